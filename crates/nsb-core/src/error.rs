@@ -1,0 +1,97 @@
+//! The crate's one error type.
+//!
+//! Load-time errors ([`Error::Urdf`], [`Error::Parameter`]) carry owned text naming the element or
+//! parameter. Step-time errors ([`Error::Input`]) carry only `&'static str` and integers, so that
+//! returning one from [`crate::Controller::step`] never allocates.
+
+use std::fmt;
+
+/// What is wrong with one step input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InputErrorKind {
+    /// An element is NaN or ±inf.
+    NonFinite,
+    /// The slice has the wrong number of elements.
+    WrongLength {
+        /// The length the argument must have.
+        expected: usize,
+        /// The length it had.
+        got: usize,
+    },
+}
+
+impl fmt::Display for InputErrorKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            InputErrorKind::NonFinite => write!(f, "is not finite (NaN or inf)"),
+            InputErrorKind::WrongLength { expected, got } => {
+                write!(f, "has length {got}, expected {expected}")
+            }
+        }
+    }
+}
+
+/// Every error nsb-core returns.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Error {
+    /// The URDF could not be parsed, or describes a robot nsb cannot control. `element` names the
+    /// link or joint (e.g. `joint 'panda_joint4'`), or `document` for parse errors.
+    #[error("URDF {element}: {reason}")]
+    Urdf {
+        /// The offending link or joint.
+        element: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A controller parameter is invalid; `name` is the parameter's name as in [`crate::Params`].
+    #[error("parameter `{name}`: {reason}")]
+    Parameter {
+        /// The parameter's field name.
+        name: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A step input is invalid. The controller state is left exactly as before the call.
+    #[error("argument `{argument}`{} {kind}", index.map(|i| format!("[{i}]")).unwrap_or_default())]
+    Input {
+        /// The argument's name (`q`, `dq`, `wrench`, ...).
+        argument: &'static str,
+        /// The first offending element, where there is one.
+        index: Option<usize>,
+        /// What is wrong.
+        kind: InputErrorKind,
+    },
+}
+
+impl Error {
+    /// A URDF error naming `element`.
+    pub fn urdf(element: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Urdf { element: element.into(), reason: reason.into() }
+    }
+
+    /// A parameter error naming `name`.
+    pub fn parameter(name: &'static str, reason: impl Into<String>) -> Self {
+        Error::Parameter { name, reason: reason.into() }
+    }
+}
+
+/// Checks that `values` are all finite; the error names `argument` and the first bad index.
+/// Allocation-free, so step paths may call it.
+pub fn check_finite(argument: &'static str, values: &[f64]) -> Result<(), Error> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(Error::Input { argument, index: Some(i), kind: InputErrorKind::NonFinite }),
+    }
+}
+
+/// Checks that `values` has `expected` elements, all finite.
+pub fn check_input(argument: &'static str, values: &[f64], expected: usize) -> Result<(), Error> {
+    if values.len() != expected {
+        return Err(Error::Input {
+            argument,
+            index: None,
+            kind: InputErrorKind::WrongLength { expected, got: values.len() },
+        });
+    }
+    check_finite(argument, values)
+}

@@ -1,0 +1,48 @@
+//! # nsb-core — null-space bypass
+//!
+//! The controller of Yun et al., *Adaptive Passivation of Admittance Controllers by Bypassing
+//! Power to Null Space on Redundant Manipulators*, for 7-DOF arms such as the Franka Emika Panda.
+//! The algorithm is defined precisely in `shared/spec/controller.md`; each module below is named
+//! after the part of that page it implements, so a reader finds each equation in one file.
+//!
+//! The crate follows Pinocchio's split: an immutable [`Model`] built once (from a URDF, with the
+//! `urdf` feature), a preallocated [`Data`] workspace, and hot functions that take
+//! `(&Model, &mut Data, ...)`. Loading may allocate; nothing after it does: no heap use, no panic
+//! and no lock in any dynamics function or in [`Controller::step`].
+//!
+//! | module | spec |
+//! |---|---|
+//! | [`model`], [`urdf`] | §1 robot model, loading and validation |
+//! | [`dynamics`] | §1 `M`, `C`, `g`, `J`, `dJ`, RNEA |
+//! | [`nullspace`] | §2 null-space coordinates (eq. 3–6) |
+//! | [`observer`] | §4.2 momentum observer (eq. 25) |
+//! | [`admittance`] | §4.4–4.5 admittance model and task errors (eq. 8) |
+//! | [`books`] | §5 energy tank, null-space budget, β, α, σ, ψ (eq. 11–24) |
+//! | [`limits`] | §4.9 torque rate and effort limits |
+//! | [`params`] | §6 parameters (Table I) |
+//! | [`controller`] | §3–§4 state and one step, which only calls the others |
+//! | [`log`] | MCAP logging (feature `mcap`) |
+
+#![deny(unsafe_op_in_unsafe_fn)]
+#![warn(missing_docs)]
+
+pub mod admittance;
+pub mod books;
+pub mod controller;
+pub mod dynamics;
+pub mod error;
+pub mod limits;
+#[cfg(feature = "mcap")]
+pub mod log;
+pub mod model;
+pub mod nullspace;
+pub mod observer;
+pub mod params;
+pub mod so3;
+#[cfg(feature = "urdf")]
+pub mod urdf;
+
+pub use controller::{Controller, ControllerState, Report, Variant};
+pub use error::{Error, InputErrorKind};
+pub use model::{Data, Model, DOF};
+pub use params::{Gain, Params};

@@ -1,0 +1,205 @@
+//! The immutable robot [`Model`] and its preallocated workspace [`Data`] (spec §1).
+//!
+//! As in Pinocchio, a `Model` is built once (see [`crate::urdf`]) and never changes; every
+//! algorithm writes into a `Data` created from it with [`Data::new`]. Nothing here allocates
+//! after construction: all sizes are fixed at compile time by [`DOF`].
+//!
+//! Frames: joint `i`'s frame is the frame of the link it moves (after fixed joints were merged),
+//! at `q_i = 0` placed by `Joint::placement` relative to joint `i-1`'s frame (joint 0's relative
+//! to the URDF root link, which is the world). The joint rotates about `Joint::axis`, a unit
+//! vector in its own frame.
+
+use nalgebra::{Isometry3, Matrix3, SMatrix, SVector, Unit, Vector3};
+
+/// Number of joints the controller is written for: 7 (one-dimensional null space of the 6-D
+/// task). A URDF whose chain has another count is rejected at load time.
+pub const DOF: usize = 7;
+
+/// A joint-space vector.
+pub type VecN = SVector<f64, DOF>;
+/// A joint-space matrix (`M`, `C`).
+pub type MatN = SMatrix<f64, DOF, DOF>;
+/// A 6×7 matrix (`J`, `dJ`): rows are `[v; ω]`, linear first.
+pub type Mat6N = SMatrix<f64, 6, DOF>;
+/// A task-space vector (twist or wrench, linear part first).
+pub type Vec6 = SVector<f64, 6>;
+/// A 6×6 task-space matrix.
+pub type Mat6 = SMatrix<f64, 6, 6>;
+
+/// Inertial parameters of one rigid body, expressed in its joint frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Inertia {
+    /// Mass in kg, > 0.
+    pub mass: f64,
+    /// Centre of mass in the joint frame, m.
+    pub com: Vector3<f64>,
+    /// Rotational inertia about the centre of mass, in joint-frame axes, kg·m².
+    pub rotational: Matrix3<f64>,
+}
+
+impl Inertia {
+    /// A body with no mass (a pure frame).
+    pub fn zero() -> Self {
+        Inertia { mass: 0.0, com: Vector3::zeros(), rotational: Matrix3::zeros() }
+    }
+
+    /// This inertia seen from a frame in which its own frame sits at `placement`
+    /// (i.e. `placement` maps points of this body's frame into the new frame).
+    pub fn transformed(&self, placement: &Isometry3<f64>) -> Self {
+        let rotation = placement.rotation.to_rotation_matrix();
+        let r = rotation.matrix();
+        Inertia {
+            mass: self.mass,
+            com: placement.transform_point(&self.com.into()).coords,
+            rotational: r * self.rotational * r.transpose(),
+        }
+    }
+
+    /// The sum of two inertias expressed in the same frame (parallel-axis theorem).
+    pub fn combined(&self, other: &Inertia) -> Self {
+        let mass = self.mass + other.mass;
+        if mass <= 0.0 {
+            return Inertia::zero();
+        }
+        let com = (self.com * self.mass + other.com * other.mass) / mass;
+        let shift = |body: &Inertia| {
+            let d = body.com - com;
+            body.rotational + body.mass * (Matrix3::identity() * d.dot(&d) - d * d.transpose())
+        };
+        Inertia { mass, com, rotational: shift(self) + shift(other) }
+    }
+}
+
+/// One revolute joint of the chain, with its limits.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Joint {
+    /// The URDF joint name.
+    pub name: String,
+    /// The URDF name of the link this joint moves.
+    pub link: String,
+    /// Placement of this joint's frame in the previous joint's frame (the world for joint 0),
+    /// at zero joint angle; fixed joints before it are folded in.
+    pub placement: Isometry3<f64>,
+    /// Rotation axis, unit, in this joint's frame.
+    pub axis: Unit<Vector3<f64>>,
+    /// Lower position limit, rad.
+    pub lower: f64,
+    /// Upper position limit, rad (> `lower`).
+    pub upper: f64,
+    /// Velocity limit, rad/s (> 0).
+    pub velocity_limit: f64,
+    /// Effort limit, N·m (> 0); the controller clips its torque to ±this.
+    pub effort_limit: f64,
+}
+
+/// The immutable robot model: a serial chain of [`DOF`] revolute joints from a fixed base to a
+/// tool-centre-point (TCP) frame.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Model {
+    /// The URDF robot name.
+    pub name: String,
+    /// The joints, base to tip.
+    pub joints: [Joint; DOF],
+    /// Body `i` is the link moved by joint `i` with every link fixed to it merged in,
+    /// expressed in joint `i`'s frame.
+    pub bodies: [Inertia; DOF],
+    /// The TCP frame's name.
+    pub tcp_name: String,
+    /// Placement of the TCP frame in the last joint's frame.
+    pub tcp_placement: Isometry3<f64>,
+    /// Gravity acceleration in the world frame, m/s² (default `[0, 0, -9.81]`).
+    pub gravity: Vector3<f64>,
+}
+
+/// Standard gravity used by default, m/s² (MuJoCo's default too).
+pub const STANDARD_GRAVITY: f64 = 9.81;
+
+impl Model {
+    /// Lower joint limits.
+    pub fn lower_limits(&self) -> VecN {
+        VecN::from_fn(|i, _| self.joints[i].lower)
+    }
+    /// Upper joint limits.
+    pub fn upper_limits(&self) -> VecN {
+        VecN::from_fn(|i, _| self.joints[i].upper)
+    }
+    /// Effort (torque) limits.
+    pub fn effort_limits(&self) -> VecN {
+        VecN::from_fn(|i, _| self.joints[i].effort_limit)
+    }
+    /// Velocity limits.
+    pub fn velocity_limits(&self) -> VecN {
+        VecN::from_fn(|i, _| self.joints[i].velocity_limit)
+    }
+    /// Total mass of the moving bodies.
+    pub fn total_mass(&self) -> f64 {
+        self.bodies.iter().map(|b| b.mass).sum()
+    }
+}
+
+/// The preallocated workspace of every algorithm in [`crate::dynamics`], and their outputs.
+///
+/// Which fields are valid depends on the last algorithm called; each algorithm's doc says what
+/// it fills. [`crate::dynamics::compute_all_terms`] fills them all with one kinematics pass.
+#[derive(Debug, Clone)]
+pub struct Data {
+    /// World placement of each joint frame (after [`crate::dynamics::forward_kinematics`]).
+    pub joint_placements: [Isometry3<f64>; DOF],
+    /// Joint axes in world axes.
+    pub axes: [Vector3<f64>; DOF],
+    /// Joint frame origins in the world.
+    pub origins: [Vector3<f64>; DOF],
+    /// Body centres of mass in the world.
+    pub coms: [Vector3<f64>; DOF],
+    /// Body rotational inertias about their centres of mass, in world axes.
+    pub inertias: [Matrix3<f64>; DOF],
+    /// Angular velocity of each body, world axes (after a velocity pass).
+    pub angular_velocities: [Vector3<f64>; DOF],
+    /// Linear velocity of each joint origin, world (after a velocity pass).
+    pub origin_velocities: [Vector3<f64>; DOF],
+    /// TCP position `p`, world.
+    pub tcp_position: Vector3<f64>,
+    /// TCP orientation `R`, world.
+    pub tcp_rotation: Matrix3<f64>,
+    /// `M(q)`.
+    pub mass_matrix: MatN,
+    /// `C(q, dq)` (Christoffel-consistent).
+    pub coriolis: MatN,
+    /// `g(q)`.
+    pub gravity: VecN,
+    /// `J(q)` at the TCP, `[v; ω]` in world axes.
+    pub jacobian: Mat6N,
+    /// `dJ(q, dq)`.
+    pub jacobian_dot: Mat6N,
+    /// RNEA output `τ = M ddq + C dq + g`.
+    pub tau: VecN,
+    /// Scratch space owned by the algorithms in [`crate::dynamics`].
+    pub(crate) scratch: crate::dynamics::Scratch,
+}
+
+impl Data {
+    /// A workspace sized for `model` (allocation happens here, not in the algorithms).
+    pub fn new(_model: &Model) -> Self {
+        Data {
+            joint_placements: [Isometry3::identity(); DOF],
+            axes: [Vector3::zeros(); DOF],
+            origins: [Vector3::zeros(); DOF],
+            coms: [Vector3::zeros(); DOF],
+            inertias: [Matrix3::zeros(); DOF],
+            angular_velocities: [Vector3::zeros(); DOF],
+            origin_velocities: [Vector3::zeros(); DOF],
+            tcp_position: Vector3::zeros(),
+            tcp_rotation: Matrix3::identity(),
+            mass_matrix: MatN::zeros(),
+            coriolis: MatN::zeros(),
+            gravity: VecN::zeros(),
+            jacobian: Mat6N::zeros(),
+            jacobian_dot: Mat6N::zeros(),
+            tau: VecN::zeros(),
+            scratch: crate::dynamics::Scratch::default(),
+        }
+    }
+}

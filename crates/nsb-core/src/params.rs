@@ -1,0 +1,6 @@
+//! placeholder
+/// placeholder
+pub struct Params;
+/// placeholder
+pub enum Gain { /// a
+Scalar(f64) }
