@@ -1,1 +1,46 @@
-//! placeholder
+//! The admittance model and the task errors (spec §4.4–4.5, paper eq. 8).
+
+use nalgebra::{Matrix3, Vector3};
+
+use crate::model::{Mat6, Vec6};
+use crate::so3;
+
+/// The virtual model's state: desired pose `p_d, R_d` and twist `v_d` (world axes).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Admittance {
+    /// `p_d`, m.
+    pub position: Vector3<f64>,
+    /// `R_d`.
+    pub rotation: Matrix3<f64>,
+    /// `v_d = [linear; angular]`.
+    pub twist: Vec6,
+}
+
+impl Admittance {
+    /// At rest at the given pose (spec §3: the TCP pose at the first step).
+    pub fn at_rest(position: Vector3<f64>, rotation: Matrix3<f64>) -> Self {
+        Admittance { position, rotation, twist: Vec6::zeros() }
+    }
+
+    /// One semi-implicit Euler step of `Λ̄ dv_d + μ̄ v_d = F'_e` (eq. 8):
+    /// `v_d ← v_d + dt Λ̄⁻¹(F'_e − μ̄ v_d)`, `p_d ← p_d + dt v_d[0:3]`, `R_d ← Exp(dt v_d[3:6]) R_d`.
+    pub fn update(&mut self, mass_inverse: &Mat6, damping: &Mat6, force: &Vec6, dt: f64) {
+        self.twist += mass_inverse * (force - damping * self.twist) * dt;
+        self.position += self.twist.fixed_rows::<3>(0) * dt;
+        let rotation_step = so3::exp(&(self.twist.fixed_rows::<3>(3) * dt));
+        self.rotation = rotation_step * self.rotation;
+    }
+
+    /// The pose error `x̃ = [p_d − p; Log(R_d Rᵀ)]` (spec §4.5).
+    pub fn pose_error(&self, position: &Vector3<f64>, rotation: &Matrix3<f64>) -> Vec6 {
+        let linear = self.position - position;
+        let angular = so3::log(&(self.rotation * rotation.transpose()));
+        Vec6::new(linear.x, linear.y, linear.z, angular.x, angular.y, angular.z)
+    }
+
+    /// `T_adm = ½ v_dᵀ Λ̄ v_d`, the admittance model's kinetic energy.
+    pub fn kinetic_energy(&self, mass: &Mat6) -> f64 {
+        0.5 * self.twist.dot(&(mass * self.twist))
+    }
+}

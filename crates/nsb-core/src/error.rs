@@ -47,7 +47,7 @@ pub enum Error {
     #[error("parameter `{name}`: {reason}")]
     Parameter {
         /// The parameter's field name.
-        name: &'static str,
+        name: String,
         /// What is wrong with it.
         reason: String,
     },
@@ -61,6 +61,14 @@ pub enum Error {
         /// What is wrong.
         kind: InputErrorKind,
     },
+    /// The inputs were finite but so large that the step's arithmetic overflowed; `quantity`
+    /// names what became non-finite. The controller state is left exactly as before the call and
+    /// no torque is returned (a caller should hold or brake).
+    #[error("the step overflowed computing `{quantity}` from finite but extreme inputs; state unchanged")]
+    Numerical {
+        /// The quantity that became non-finite.
+        quantity: &'static str,
+    },
 }
 
 impl Error {
@@ -70,8 +78,8 @@ impl Error {
     }
 
     /// A parameter error naming `name`.
-    pub fn parameter(name: &'static str, reason: impl Into<String>) -> Self {
-        Error::Parameter { name, reason: reason.into() }
+    pub fn parameter(name: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Parameter { name: name.into(), reason: reason.into() }
     }
 }
 

@@ -1,6 +1,289 @@
-//! placeholder
-/// placeholder
-pub struct Params;
-/// placeholder
-pub enum Gain { /// a
-Scalar(f64) }
+//! Controller parameters (spec §6, paper Table I) and their validation.
+//!
+//! [`Params`] is what a user writes (in Rust, from TOML with the `serde` feature, or as Python
+//! keyword arguments); [`Params::resolve`] checks it once, at construction, and turns every
+//! gain into a fixed-size matrix ([`Gains`]) so that the step never validates or allocates.
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+use crate::error::Error;
+use crate::model::{Mat6, MatN, VecN, DOF};
+
+/// A gain as the user gives it: a scalar (`k·I`), a diagonal, or a full symmetric
+/// positive-definite matrix. In TOML: a number, an array, or an array of arrays.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(untagged))]
+pub enum Gain {
+    /// `k · I`, `k > 0`.
+    Scalar(f64),
+    /// `diag(d)`, every `d_i > 0`.
+    Diagonal(Vec<f64>),
+    /// A full matrix, row-major, symmetric positive definite.
+    Full(Vec<Vec<f64>>),
+}
+
+impl From<f64> for Gain {
+    fn from(value: f64) -> Self {
+        Gain::Scalar(value)
+    }
+}
+
+impl Gain {
+    /// This gain as an `N×N` matrix, or an error naming `name` if it is not finite, not of
+    /// size `N`, not symmetric, or not positive definite.
+    pub fn to_matrix<const N: usize>(&self, name: &str) -> Result<SMatrix<f64, N, N>, Error> {
+        let matrix = match self {
+            Gain::Scalar(k) => SMatrix::<f64, N, N>::identity() * *k,
+            Gain::Diagonal(d) => {
+                if d.len() != N {
+                    return Err(Error::parameter(name, format!("diagonal has {} entries, expected {N}", d.len())));
+                }
+                SMatrix::<f64, N, N>::from_diagonal(&SVector::<f64, N>::from_fn(|i, _| d[i]))
+            }
+            Gain::Full(rows) => {
+                if rows.len() != N || rows.iter().any(|r| r.len() != N) {
+                    return Err(Error::parameter(name, format!("matrix must be {N}×{N}")));
+                }
+                SMatrix::<f64, N, N>::from_fn(|i, j| rows[i][j])
+            }
+        };
+        if matrix.iter().any(|v| !v.is_finite()) {
+            return Err(Error::parameter(name, "has a non-finite entry"));
+        }
+        let asymmetry = (matrix - matrix.transpose()).abs().max();
+        if asymmetry > 1e-12 * matrix.abs().max().max(1.0) {
+            return Err(Error::parameter(name, "matrix is not symmetric"));
+        }
+        if Cholesky::new(matrix).is_none() {
+            return Err(Error::parameter(name, "is not positive definite"));
+        }
+        Ok(matrix)
+    }
+}
+
+/// The controller parameters, with the paper's defaults (Table I) from [`Params::default`].
+///
+/// Every field is named after what it is; the paper's symbol is in its doc comment.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default, deny_unknown_fields))]
+pub struct Params {
+    /// `Λ̄`, virtual mass of the admittance model (eq. 8), kg / kg·m². Default 1.
+    pub virtual_mass: Gain,
+    /// `μ̄`, virtual damping of the admittance model (eq. 8), N·s/m / N·m·s/rad. Default 10.
+    pub virtual_damping: Gain,
+    /// `K_O` (`k_MOB`), momentum-observer gain (eq. 25), 1/s. Default 10.
+    pub observer_gain: Gain,
+    /// `K_a,p`, velocity-PI proportional gain on the twist error (eq. 9). Default 10·I₆.
+    pub task_velocity_gain: Gain,
+    /// `K_a,i`, velocity-PI integral gain, i.e. stiffness on the pose error (eq. 9). Default 10·I₆.
+    ///
+    /// The energy books are exact for a rotational block that is a multiple of identity
+    /// (then `d/dt ½ θᵀKθ = θᵀK(ω_d − ω)` holds exactly for `θ = Log(R_d Rᵀ)`); other shapes
+    /// are accepted but leave a residual of second order in the orientation error.
+    pub task_position_gain: Gain,
+    /// `K_n,p`, null-space joint stiffness (eq. 10, 20a). Default 2·I₇.
+    pub nullspace_stiffness: Gain,
+    /// `K_n,d`, null-space joint damping (eq. 10). Default 2·I₇.
+    pub nullspace_damping: Gain,
+    /// `E_t,init`, initial tank energy, J. Default 10. Must satisfy `0 < E_t,init ≤ E_t,max`.
+    pub tank_initial: f64,
+    /// `E_t,max`, tank capacity, J (eq. 13). Default 20.
+    pub tank_max: f64,
+    /// `q_d`, the null-space rest posture, rad. Default `[0, 0, 0, −π/2, 0, 0.8π, 0]`.
+    pub q_desired: [f64; DOF],
+    /// `β_max`, the cap on the adaptive null-space gain β (eq. 19). Default 4.
+    pub beta_max: f64,
+    /// Control period `dt`, s. Default 0.001.
+    pub dt: f64,
+    /// Largest torque change per second, N·m/s (libfranka enforces 1000). Default 1000.
+    pub torque_rate_max: f64,
+    /// Below this manipulability `‖z‖ = √det(J Jᵀ)` the pose counts as singular (spec §7):
+    /// `Z` is frozen, and `τ_μ` and the null-space torque are dropped. Default 1e-4.
+    pub manipulability_min: f64,
+}
+
+impl Default for Params {
+    fn default() -> Self {
+        use std::f64::consts::PI;
+        Params {
+            virtual_mass: Gain::Scalar(1.0),
+            virtual_damping: Gain::Scalar(10.0),
+            observer_gain: Gain::Scalar(10.0),
+            task_velocity_gain: Gain::Scalar(10.0),
+            task_position_gain: Gain::Scalar(10.0),
+            nullspace_stiffness: Gain::Scalar(2.0),
+            nullspace_damping: Gain::Scalar(2.0),
+            tank_initial: 10.0,
+            tank_max: 20.0,
+            q_desired: [0.0, 0.0, 0.0, -0.5 * PI, 0.0, 0.8 * PI, 0.0],
+            beta_max: 4.0,
+            dt: 0.001,
+            torque_rate_max: 1000.0,
+            manipulability_min: 1e-4,
+        }
+    }
+}
+
+/// A parameter value as a binding passes it, before it is known which field it is for.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamValue {
+    /// A number.
+    Scalar(f64),
+    /// A 1-D sequence.
+    Vector(Vec<f64>),
+    /// A 2-D sequence (rows).
+    Matrix(Vec<Vec<f64>>),
+}
+
+/// The names of every field of [`Params`], in declaration order.
+pub const PARAM_NAMES: [&str; 14] = [
+    "virtual_mass",
+    "virtual_damping",
+    "observer_gain",
+    "task_velocity_gain",
+    "task_position_gain",
+    "nullspace_stiffness",
+    "nullspace_damping",
+    "tank_initial",
+    "tank_max",
+    "q_desired",
+    "beta_max",
+    "dt",
+    "torque_rate_max",
+    "manipulability_min",
+];
+
+/// Validated, fixed-size parameters: what the step uses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gains {
+    /// `Λ̄⁻¹`.
+    pub virtual_mass_inverse: Mat6,
+    /// `Λ̄`.
+    pub virtual_mass: Mat6,
+    /// `μ̄`.
+    pub virtual_damping: Mat6,
+    /// `K_O`.
+    pub observer_gain: MatN,
+    /// `K_a,p`.
+    pub task_velocity_gain: Mat6,
+    /// `K_a,i`.
+    pub task_position_gain: Mat6,
+    /// `K_n,p`.
+    pub nullspace_stiffness: MatN,
+    /// `K_n,d`.
+    pub nullspace_damping: MatN,
+    /// `q_d`.
+    pub q_desired: VecN,
+}
+
+impl Params {
+    /// Sets the field `name` from a binding's value; an unknown name or a value of the wrong
+    /// shape is an error naming the parameter. Values are range-checked by [`Params::resolve`].
+    pub fn set(&mut self, name: &str, value: ParamValue) -> Result<(), Error> {
+        let gain = |value: ParamValue| match value {
+            ParamValue::Scalar(k) => Gain::Scalar(k),
+            ParamValue::Vector(d) => Gain::Diagonal(d),
+            ParamValue::Matrix(m) => Gain::Full(m),
+        };
+        let scalar = |value: ParamValue| match value {
+            ParamValue::Scalar(k) => Ok(k),
+            _ => Err(Error::parameter(name, "must be a number")),
+        };
+        match name {
+            "virtual_mass" => self.virtual_mass = gain(value),
+            "virtual_damping" => self.virtual_damping = gain(value),
+            "observer_gain" => self.observer_gain = gain(value),
+            "task_velocity_gain" => self.task_velocity_gain = gain(value),
+            "task_position_gain" => self.task_position_gain = gain(value),
+            "nullspace_stiffness" => self.nullspace_stiffness = gain(value),
+            "nullspace_damping" => self.nullspace_damping = gain(value),
+            "tank_initial" => self.tank_initial = scalar(value)?,
+            "tank_max" => self.tank_max = scalar(value)?,
+            "beta_max" => self.beta_max = scalar(value)?,
+            "dt" => self.dt = scalar(value)?,
+            "torque_rate_max" => self.torque_rate_max = scalar(value)?,
+            "manipulability_min" => self.manipulability_min = scalar(value)?,
+            "q_desired" => match value {
+                ParamValue::Vector(v) if v.len() == DOF => self.q_desired.copy_from_slice(&v),
+                _ => return Err(Error::parameter(name, format!("must be a sequence of {DOF} numbers"))),
+            },
+            _ => {
+                return Err(Error::parameter(
+                    name,
+                    format!("unknown parameter; known: {}", PARAM_NAMES.join(", ")),
+                ))
+            }
+        }
+        Ok(())
+    }
+
+    /// Parses parameters from TOML (every key optional; unknown keys are errors).
+    #[cfg(feature = "serde")]
+    pub fn from_toml_str(text: &str) -> Result<Params, Error> {
+        let params: Params = toml::from_str(text).map_err(|e| {
+            let message = e.message().to_string();
+            // Name the offending key where TOML tells us which one it is.
+            let name = e
+                .span()
+                .and_then(|span| text.get(span))
+                .map(|key| key.trim().to_string())
+                .filter(|key| PARAM_NAMES.contains(&key.as_str()) || message.contains("unknown field"))
+                .unwrap_or_else(|| "toml".to_string());
+            Error::parameter(name, message)
+        })?;
+        params.resolve()?;
+        Ok(params)
+    }
+
+    /// Reads parameters from a TOML file.
+    #[cfg(feature = "serde")]
+    pub fn from_toml_file(path: impl AsRef<std::path::Path>) -> Result<Params, Error> {
+        let text = std::fs::read_to_string(path.as_ref())
+            .map_err(|e| Error::parameter("toml", format!("cannot read {}: {e}", path.as_ref().display())))?;
+        Params::from_toml_str(&text)
+    }
+
+    /// Checks every parameter and returns the fixed-size [`Gains`]; the error names the first
+    /// invalid parameter.
+    pub fn resolve(&self) -> Result<Gains, Error> {
+        let positive = |name: &str, value: f64| {
+            if value.is_finite() && value > 0.0 {
+                Ok(value)
+            } else {
+                Err(Error::parameter(name, format!("must be finite and > 0, got {value}")))
+            }
+        };
+        positive("tank_max", self.tank_max)?;
+        positive("tank_initial", self.tank_initial)?;
+        if self.tank_initial > self.tank_max {
+            return Err(Error::parameter("tank_initial", "must not exceed tank_max"));
+        }
+        positive("beta_max", self.beta_max)?;
+        positive("dt", self.dt)?;
+        positive("torque_rate_max", self.torque_rate_max)?;
+        if !(self.manipulability_min.is_finite() && self.manipulability_min >= 0.0) {
+            return Err(Error::parameter("manipulability_min", "must be finite and ≥ 0"));
+        }
+        if let Some(i) = self.q_desired.iter().position(|v| !v.is_finite()) {
+            return Err(Error::parameter("q_desired", format!("entry {i} is not finite")));
+        }
+        let virtual_mass = self.virtual_mass.to_matrix::<6>("virtual_mass")?;
+        let virtual_mass_inverse = virtual_mass
+            .try_inverse()
+            .filter(|m| m.iter().all(|v| v.is_finite()))
+            .ok_or_else(|| Error::parameter("virtual_mass", "cannot be inverted"))?;
+        Ok(Gains {
+            virtual_mass_inverse,
+            virtual_mass,
+            virtual_damping: self.virtual_damping.to_matrix::<6>("virtual_damping")?,
+            observer_gain: self.observer_gain.to_matrix::<DOF>("observer_gain")?,
+            task_velocity_gain: self.task_velocity_gain.to_matrix::<6>("task_velocity_gain")?,
+            task_position_gain: self.task_position_gain.to_matrix::<6>("task_position_gain")?,
+            nullspace_stiffness: self.nullspace_stiffness.to_matrix::<DOF>("nullspace_stiffness")?,
+            nullspace_damping: self.nullspace_damping.to_matrix::<DOF>("nullspace_damping")?,
+            q_desired: VecN::from_column_slice(&self.q_desired),
+        })
+    }
+}
