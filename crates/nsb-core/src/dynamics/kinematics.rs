@@ -1,0 +1,137 @@
+//! Forward kinematics, the velocity pass, and the TCP Jacobian `J` and its derivative `dJ`
+//! (spec §1).
+//!
+//! All quantities are in the world (base) frame. Joint `i`'s frame pose is
+//! `T_i = T_{i-1} · placement_i · Rot(axis_i, q_i)`; its world axis is `a_i`, its origin `o_i`.
+//! Joint `i` moves every body `b ≥ i` about the line through `o_i` along `a_i`, so a point `x`
+//! of body `b ≥ i` gets the velocity `a_i × (x − o_i) q̇_i` from it. This is the classical
+//! geometric Jacobian of a serial chain (e.g. Siciliano et al., *Robotics: Modelling, Planning
+//! and Control*, 2009, §3.1); its time derivative follows by differentiating each column
+//! (`ȧ_i = ω_i × a_i`, `d(p − o_i)/dt = v_p − v_{o_i}`).
+
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+
+use crate::model::{Data, Mat6N, Model, VecN, DOF};
+
+/// Placements, axes, origins, centres of mass, world inertias and the TCP pose at `q`.
+///
+/// Fills `data.joint_placements`, `data.axes`, `data.origins`, `data.coms`, `data.inertias`
+/// (`R_i I_i R_iᵀ`, about the centre of mass), `data.tcp_position` and `data.tcp_rotation`
+/// (and the spatial axes `o_i × a_i` in the scratch space, used by
+/// the other algorithms). Allocation-free.
+pub fn forward_kinematics(model: &Model, data: &mut Data, q: &VecN) {
+    let mut parent = Isometry3::<f64>::identity();
+    for i in 0..DOF {
+        let joint = &model.joints[i];
+        let body = &model.bodies[i];
+        let fixed = parent * joint.placement;
+        let pose = Isometry3::from_parts(
+            fixed.translation,
+            fixed.rotation * UnitQuaternion::from_axis_angle(&joint.axis, q[i]),
+        );
+        let r = pose.rotation.to_rotation_matrix().into_inner();
+        let origin = pose.translation.vector;
+        let axis = r * joint.axis.into_inner();
+        data.joint_placements[i] = pose;
+        data.axes[i] = axis;
+        data.origins[i] = origin;
+        data.coms[i] = origin + r * body.com;
+        data.inertias[i] = r * body.rotational * r.transpose();
+        data.scratch.spatial_axes[i] = origin.cross(&axis);
+        parent = pose;
+    }
+    let tcp = parent * model.tcp_placement;
+    data.tcp_position = tcp.translation.vector;
+    data.tcp_rotation = tcp.rotation.to_rotation_matrix().into_inner();
+}
+
+/// The velocity pass at `dq`; [`forward_kinematics`] must have run at the same `q`.
+///
+/// Fills `data.angular_velocities` (`ω_i = Σ_{j≤i} a_j q̇_j`) and `data.origin_velocities`
+/// (`v_{o_i} = v_{o_{i-1}} + ω_{i-1} × (o_i − o_{i-1})`, `o_{-1} = 0`, `v_{o_{-1}} = 0`: the
+/// base is fixed), and in the scratch space the centre-of-mass velocities
+/// `v_{c_i} = v_{o_i} + ω_i × (c_i − o_i)`, the TCP velocity, the axis derivatives
+/// `ȧ_i = ω_i × a_i` and the derivatives of the spatial axes `d/dt (o_i × a_i)`.
+/// Allocation-free.
+pub fn velocity_kinematics(_model: &Model, data: &mut Data, dq: &VecN) {
+    let mut omega_prev = Vector3::<f64>::zeros();
+    let mut v_prev = Vector3::<f64>::zeros();
+    let mut o_prev = Vector3::<f64>::zeros();
+    for i in 0..DOF {
+        let axis = data.axes[i];
+        let origin = data.origins[i];
+        let v_origin = v_prev + omega_prev.cross(&(origin - o_prev));
+        // ω_{i-1} × a_i = ω_i × a_i since a_i × a_i = 0.
+        let axis_dot = omega_prev.cross(&axis);
+        let omega = omega_prev + axis * dq[i];
+        data.angular_velocities[i] = omega;
+        data.origin_velocities[i] = v_origin;
+        data.scratch.com_velocities[i] = v_origin + omega.cross(&(data.coms[i] - origin));
+        data.scratch.axis_dots[i] = axis_dot;
+        data.scratch.spatial_axis_dots[i] = v_origin.cross(&axis) + origin.cross(&axis_dot);
+        omega_prev = omega;
+        v_prev = v_origin;
+        o_prev = origin;
+    }
+    data.scratch.tcp_velocity = v_prev + omega_prev.cross(&(data.tcp_position - o_prev));
+}
+
+/// Fills `data.jacobian` from the current kinematics (after [`forward_kinematics`]).
+pub(crate) fn fill_jacobian(data: &mut Data) {
+    let p = data.tcp_position;
+    for i in 0..DOF {
+        let a = data.axes[i];
+        let v = a.cross(&(p - data.origins[i]));
+        let mut col = data.jacobian.column_mut(i);
+        col[0] = v.x;
+        col[1] = v.y;
+        col[2] = v.z;
+        col[3] = a.x;
+        col[4] = a.y;
+        col[5] = a.z;
+    }
+}
+
+/// Fills `data.jacobian_dot` from the current kinematics (after [`forward_kinematics`] and
+/// [`velocity_kinematics`]).
+pub(crate) fn fill_jacobian_dot(data: &mut Data) {
+    let p = data.tcp_position;
+    let vp = data.scratch.tcp_velocity;
+    for i in 0..DOF {
+        let a = data.axes[i];
+        let da = data.scratch.axis_dots[i];
+        let v = da.cross(&(p - data.origins[i])) + a.cross(&(vp - data.origin_velocities[i]));
+        let mut col = data.jacobian_dot.column_mut(i);
+        col[0] = v.x;
+        col[1] = v.y;
+        col[2] = v.z;
+        col[3] = da.x;
+        col[4] = da.y;
+        col[5] = da.z;
+    }
+}
+
+/// `J(q)` at the TCP: `[v; ω] = J q̇`, `v` the linear velocity of the TCP point and `ω` the
+/// angular velocity, both in world axes (spec §1). Column `i` is `[a_i × (p − o_i); a_i]`
+/// (the geometric Jacobian, Siciliano et al. 2009, §3.1.3).
+///
+/// Runs [`forward_kinematics`] (so fills what it fills) and fills `data.jacobian`.
+/// Allocation-free.
+pub fn tcp_jacobian<'a>(model: &Model, data: &'a mut Data, q: &VecN) -> &'a Mat6N {
+    forward_kinematics(model, data, q);
+    fill_jacobian(data);
+    &data.jacobian
+}
+
+/// `dJ(q, dq) = d/dt J` along `dq`. Column `i` is
+/// `[ȧ_i × (p − o_i) + a_i × (v_p − v_{o_i}); ȧ_i]` with `ȧ_i = ω_i × a_i` (the column of
+/// [`tcp_jacobian`] differentiated in time).
+///
+/// Runs [`forward_kinematics`] and [`velocity_kinematics`] (so fills what they fill) and fills
+/// `data.jacobian_dot`. Allocation-free.
+pub fn tcp_jacobian_dot<'a>(model: &Model, data: &'a mut Data, q: &VecN, dq: &VecN) -> &'a Mat6N {
+    forward_kinematics(model, data, q);
+    velocity_kinematics(model, data, dq);
+    fill_jacobian_dot(data);
+    &data.jacobian_dot
+}
