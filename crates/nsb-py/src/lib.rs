@@ -1,7 +1,33 @@
-//! placeholder
+//! Python bindings of nsb-core: the extension module `nsb._nsb`.
+//!
+//! Thin by design: every class wraps a core type and every method converts its arguments
+//! ([`convert`]), calls one core function, and converts the result. Errors are mapped to Python
+//! exceptions in one place ([`errors`]). One module per exposed class: [`robot`] (and, next to
+//! it, `controller`), registered in [`_nsb`] below.
+
+mod convert;
+mod errors;
+mod robot;
+
 use pyo3::prelude::*;
 
+/// Rust core of nsb (null-space bypass admittance control); import `nsb` instead.
 #[pymodule]
-fn _nsb(_m: &Bound<'_, PyModule>) -> PyResult<()> {
+fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    errors::register(m)?;
+    m.add_class::<robot::Robot>()?;
+    m.add("PANDA_TCP", robot::PANDA_TCP)?;
+    // The bundled URDF ships inside the package, next to this extension module.
+    let file: String = match m.getattr("__file__") {
+        Ok(f) => f.extract()?,
+        Err(_) => {
+            let spec = py.import("importlib.util")?.call_method1("find_spec", ("nsb._nsb",))?;
+            spec.getattr("origin")?.extract()?
+        }
+    };
+    let path = py.import("pathlib")?.getattr("Path")?.call1((robot::panda_urdf_path(&file),))?;
+    m.add("PANDA_URDF", path)?;
     Ok(())
 }
