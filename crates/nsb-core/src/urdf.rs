@@ -20,13 +20,14 @@
 //! - **Revolute only.** Chain joints must be `revolute` with a `<limit>`. `continuous` joints are
 //!   rejected (they have no position limits), as are prismatic, floating and planar ones.
 //!
-//! Validation (urdf-rs checks none of this): every number used is finite; inertial masses are
-//! > 0; inertia tensors (symmetric by construction) are positive definite and their principal
-//! moments satisfy the triangle inequality `λ1 + λ2 ≥ λ3` up to `1e-9·trace`; chain joint axes
-//! are non-zero (they are normalised); limits are present with `lower < upper`, `velocity > 0`
-//! and `effort > 0`; names of links and joints are unique, every joint connects existing links,
-//! each link has at most one parent joint, and all links form one tree; the TCP link exists; the
-//! chain has exactly [`DOF`] revolute joints; every moving body ends up with mass > 0.
+//! Validation (urdf-rs checks almost none of this): every number used is finite; every
+//! `<inertial>` mass is positive; inertia tensors (symmetric by construction) are positive
+//! definite and their principal moments satisfy the triangle inequality `λ1 + λ2 ≥ λ3` up to
+//! `1e-9·trace`; chain joint axes are non-zero (they are normalised); limits are present with
+//! `lower < upper`, `velocity > 0` and `effort > 0`; names of links and joints are unique, every
+//! joint connects existing links, each link has at most one parent joint, and all links form one
+//! tree; the TCP link exists; the chain has exactly [`DOF`] revolute joints; every moving body
+//! ends up with mass > 0. Inertias of the fixed base are validated like the others.
 //!
 //! Every failure is an [`Error::Urdf`] whose `element` is `link '<name>'` or `joint '<name>'`
 //! (or `document` when the text is empty or not a parsable URDF). Loading never panics.
@@ -76,6 +77,11 @@ pub fn model_from_urdf_file(path: impl AsRef<Path>, tcp: &str) -> Result<Model, 
     let text = std::fs::read_to_string(path)
         .map_err(|e| Error::urdf("document", format!("cannot read {}: {e}", path.display())))?;
     model_from_urdf_str(&text, tcp)
+}
+
+/// `x > 0`, false for NaN.
+fn is_positive(x: f64) -> bool {
+    x > 0.0
 }
 
 fn link_el(name: &str) -> String {
@@ -141,9 +147,7 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia, Error> {
     if values.iter().any(|v| !v.is_finite()) {
         return Err(Error::urdf(
             el,
-            format!(
-                "inertia (ixx ixy ixz iyy iyz izz) = {values:?} is not finite"
-            ),
+            format!("inertia (ixx ixy ixz iyy iyz izz) = {values:?} is not finite"),
         ));
     }
     let tensor = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
@@ -162,12 +166,10 @@ fn check_inertia_tensor(tensor: &Matrix3<f64>, element: &str) -> Result<(), Erro
     let mut moments = [eigen.eigenvalues[0], eigen.eigenvalues[1], eigen.eigenvalues[2]];
     moments.sort_by(f64::total_cmp);
     let [l1, l2, l3] = moments;
-    if !(l1 > 0.0) {
+    if !is_positive(l1) {
         return Err(Error::urdf(
             element,
-            format!(
-                "inertia is not positive definite (principal moments {l1:e}, {l2:e}, {l3:e})"
-            ),
+            format!("inertia is not positive definite (principal moments {l1:e}, {l2:e}, {l3:e})"),
         ));
     }
     let trace = l1 + l2 + l3;
@@ -217,13 +219,14 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3
     if !has_limit {
         return Err(Error::urdf(el, "has no <limit> element (revolute joints need limits)"));
     }
-    let numbers = [("lower", l.lower), ("upper", l.upper), ("velocity", l.velocity), ("effort", l.effort)];
+    let numbers =
+        [("lower", l.lower), ("upper", l.upper), ("velocity", l.velocity), ("effort", l.effort)];
     for (what, v) in numbers {
         if !v.is_finite() {
             return Err(Error::urdf(el, format!("limit {what} = {v} is not finite (missing?)")));
         }
     }
-    if !(l.lower < l.upper) {
+    if l.lower >= l.upper {
         return Err(Error::urdf(
             el,
             format!(
@@ -232,10 +235,10 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3
             ),
         ));
     }
-    if !(l.velocity > 0.0) {
+    if !is_positive(l.velocity) {
         return Err(Error::urdf(el, format!("limit velocity = {} must be > 0", l.velocity)));
     }
-    if !(l.effort > 0.0) {
+    if !is_positive(l.effort) {
         return Err(Error::urdf(el, format!("limit effort = {} must be > 0 (missing?)", l.effort)));
     }
     Ok(axis)
@@ -415,7 +418,7 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
         let (Some(body), Some(placement)) = (bodies.get(k), placements.get(k)) else {
             return Err(Error::urdf(joint_el(&j.name), "internal: chain index out of range"));
         };
-        if !(body.mass > 0.0) || !body.mass.is_finite() {
+        if !is_positive(body.mass) || !body.mass.is_finite() {
             return Err(Error::urdf(
                 link_el(&j.child.link),
                 format!(
@@ -470,7 +473,8 @@ fn scan_presence(text: &str) -> Presence {
         rest = from;
         let skips = [("<!--", "-->"), ("<![CDATA[", "]]>"), ("<?", "?>"), ("<!", ">")];
         if let Some(after) = skips.iter().find_map(|(open_s, close_s)| {
-            rest.strip_prefix(open_s).map(|r| r.find(close_s).and_then(|e| r.get(e + close_s.len()..)))
+            rest.strip_prefix(open_s)
+                .map(|r| r.find(close_s).and_then(|e| r.get(e + close_s.len()..)))
         }) {
             match after {
                 Some(r) => {

@@ -217,8 +217,15 @@ fn merged_body_matches_mujoco() {
     let b = panda().bodies[6];
     let com = Vector3::new(0.00172087, 0.00136035, 0.10048528);
     let rotational = Matrix3::new(
-        0.01652985, 0.00039489, -0.0007067, 0.00039489, 0.01410725, -0.00105111, -0.0007067,
-        -0.00105111, 0.00667696,
+        0.01652985,
+        0.00039489,
+        -0.0007067,
+        0.00039489,
+        0.01410725,
+        -0.00105111,
+        -0.0007067,
+        -0.00105111,
+        0.00667696,
     );
     assert!((b.com - com).norm() < 1e-8, "{}", b.com);
     assert!((b.rotational - rotational).amax() < 1e-8, "{}", b.rotational);
@@ -278,7 +285,8 @@ fn triangle_inequality_violated_but_positive_definite() {
 
 #[test]
 fn nan_in_inertial_origin() {
-    let bad = edit(PANDA, r#"xyz="-0.003141 -0.02872 0.003495""#, r#"xyz="-0.003141 NaN 0.003495""#);
+    let bad =
+        edit(PANDA, r#"xyz="-0.003141 -0.02872 0.003495""#, r#"xyz="-0.003141 NaN 0.003495""#);
     expect_err(&bad, PANDA_TCP, "link 'panda_link2'");
 }
 
@@ -301,14 +309,24 @@ fn nan_in_joint_origin() {
 
 #[test]
 fn zero_axis() {
-    let bad = edit_after(PANDA, r#"name="panda_joint5""#, r#"<axis xyz="0 0 1"/>"#, r#"<axis xyz="0 0 0"/>"#);
+    let bad = edit_after(
+        PANDA,
+        r#"name="panda_joint5""#,
+        r#"<axis xyz="0 0 1"/>"#,
+        r#"<axis xyz="0 0 0"/>"#,
+    );
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint5'");
     assert!(reason.contains("axis"), "{reason}");
 }
 
 #[test]
 fn axis_is_normalised() {
-    let scaled = edit_after(PANDA, r#"name="panda_joint5""#, r#"<axis xyz="0 0 1"/>"#, r#"<axis xyz="0 0 2"/>"#);
+    let scaled = edit_after(
+        PANDA,
+        r#"name="panda_joint5""#,
+        r#"<axis xyz="0 0 1"/>"#,
+        r#"<axis xyz="0 0 2"/>"#,
+    );
     let m = model_from_urdf_str(&scaled, PANDA_TCP).unwrap();
     assert_eq!(m.joints[4].axis.into_inner(), Vector3::z());
 }
@@ -336,7 +354,8 @@ fn missing_lower_and_upper() {
 
 #[test]
 fn lower_above_upper() {
-    let bad = edit(PANDA, r#"lower="-3.0718" upper="-0.0698""#, r#"lower="-0.0698" upper="-3.0718""#);
+    let bad =
+        edit(PANDA, r#"lower="-3.0718" upper="-0.0698""#, r#"lower="-0.0698" upper="-3.0718""#);
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint4'");
     assert!(reason.contains("lower"), "{reason}");
 }
@@ -373,14 +392,22 @@ fn chain_of_six_joints() {
 
 #[test]
 fn prismatic_joint_in_chain() {
-    let bad = edit(PANDA, r#"<joint name="panda_joint3" type="revolute">"#, r#"<joint name="panda_joint3" type="prismatic">"#);
+    let bad = edit(
+        PANDA,
+        r#"<joint name="panda_joint3" type="revolute">"#,
+        r#"<joint name="panda_joint3" type="prismatic">"#,
+    );
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint3'");
     assert!(reason.contains("prismatic"), "{reason}");
 }
 
 #[test]
 fn continuous_joint_in_chain() {
-    let bad = edit(PANDA, r#"<joint name="panda_joint1" type="revolute">"#, r#"<joint name="panda_joint1" type="continuous">"#);
+    let bad = edit(
+        PANDA,
+        r#"<joint name="panda_joint1" type="revolute">"#,
+        r#"<joint name="panda_joint1" type="continuous">"#,
+    );
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint1'");
     assert!(reason.contains("continuous"), "{reason}");
 }
@@ -424,7 +451,11 @@ fn unknown_link_in_joint() {
 
 #[test]
 fn duplicate_names() {
-    let bad = edit(PANDA, r#"<link name="panda_link8"/>"#, r#"<link name="panda_link8"/><link name="panda_link8"/>"#);
+    let bad = edit(
+        PANDA,
+        r#"<link name="panda_link8"/>"#,
+        r#"<link name="panda_link8"/><link name="panda_link8"/>"#,
+    );
     expect_err(&bad, PANDA_TCP, "link 'panda_link8'");
 }
 
@@ -454,7 +485,12 @@ fn commented_out_inertial_does_not_count() {
 
 #[test]
 fn not_xml() {
-    for text in ["this is not XML", "<robot name=\"x\"><link name=\"a\">", "\u{0}\u{1}\u{2}garbage", "{\"robot\": 1}"] {
+    for text in [
+        "this is not XML",
+        "<robot name=\"x\"><link name=\"a\">",
+        "\u{0}\u{1}\u{2}garbage",
+        "{\"robot\": 1}",
+    ] {
         expect_err(text, PANDA_TCP, "document");
     }
 }
@@ -471,7 +507,10 @@ fn unreadable_or_non_utf8_file() {
     std::fs::write(&path, [0xff, 0xfe, 0x00, 0x80, b'<']).unwrap();
     let result = model_from_urdf_file(&path, PANDA_TCP);
     let _ = std::fs::remove_file(&path);
-    assert!(matches!(result, Err(Error::Urdf { ref element, .. }) if element == "document"), "{result:?}");
+    assert!(
+        matches!(result, Err(Error::Urdf { ref element, .. }) if element == "document"),
+        "{result:?}"
+    );
     let missing = model_from_urdf_file("/nonexistent/panda.urdf", PANDA_TCP);
     assert!(matches!(missing, Err(Error::Urdf { ref element, .. }) if element == "document"));
 }
