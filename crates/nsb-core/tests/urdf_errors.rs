@@ -514,3 +514,23 @@ fn unreadable_or_non_utf8_file() {
     let missing = model_from_urdf_file("/nonexistent/panda.urdf", PANDA_TCP);
     assert!(matches!(missing, Err(Error::Urdf { ref element, .. }) if element == "document"));
 }
+
+#[test]
+fn truncated_or_corrupted_documents_never_panic() {
+    // Every prefix (sampled) and every single-byte corruption (sampled) returns, Ok or Err.
+    let bytes = PANDA.as_bytes();
+    for cut in (0..bytes.len()).step_by(13) {
+        if let Ok(prefix) = std::str::from_utf8(&bytes[..cut]) {
+            let _ = model_from_urdf_str(prefix, PANDA_TCP);
+        }
+    }
+    for (i, c) in PANDA.char_indices().step_by(29) {
+        for replacement in ["<", ">", "\"", "/", "-", "0"] {
+            let mut text = String::with_capacity(PANDA.len());
+            text.push_str(&PANDA[..i]);
+            text.push_str(replacement);
+            text.push_str(&PANDA[i + c.len_utf8()..]);
+            let _ = model_from_urdf_str(&text, PANDA_TCP);
+        }
+    }
+}
