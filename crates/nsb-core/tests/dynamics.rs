@@ -142,7 +142,7 @@ fn panda_by_hand() -> Model {
         body7,
     ];
     Model {
-        name: "panda".into(),
+        name: "panda (by hand)".into(),
         joints,
         bodies,
         tcp_name: "panda_hand_tcp".into(),
@@ -178,7 +178,7 @@ fn random_chain(seed: u64) -> Model {
     });
     let tcp_placement = Isometry3::from_parts(Translation3::from(rng.vector(0.2)), rng.rotation());
     Model {
-        name: "random".into(),
+        name: format!("random chain {seed}"),
         joints,
         bodies,
         tcp_name: "tcp".into(),
@@ -209,7 +209,10 @@ fn models() -> Vec<Model> {
 
 /// Runs `check` on `STATES` random states of every model, with a per-model seed.
 fn for_all_states(mut check: impl FnMut(&Model, &mut Data, &VecN, &VecN, &VecN)) {
-    for (k, model) in models().iter().enumerate() {
+    let models = models();
+    let names: Vec<&str> = models.iter().map(|m| m.name.as_str()).collect();
+    eprintln!("models: {names:?}");
+    for (k, model) in models.iter().enumerate() {
         let mut data = Data::new(model);
         let mut rng = Rng(0x5EED_0000 + k as u64);
         for _ in 0..STATES {
