@@ -1,0 +1,27 @@
+//! One full `Controller::step` (dynamics included) for both variants, on a moving arm.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use nsb_core::{Controller, Params, Variant};
+
+fn panda() -> nsb_core::Model {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
+    nsb_core::urdf::model_from_urdf_file(path, nsb_core::urdf::PANDA_TCP).expect("bundled Panda")
+}
+
+fn step(c: &mut Criterion) {
+    for (name, variant) in [("step_bypass", Variant::Bypass), ("step_constant_gain", Variant::ConstantGain)] {
+        let mut controller = Controller::new(panda(), Params::default(), variant).unwrap();
+        let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+        let dq = [0.1, -0.2, 0.15, 0.1, -0.05, 0.2, 0.1];
+        controller.step(&q, &dq).unwrap();
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                let report = controller.step(std::hint::black_box(&q), std::hint::black_box(&dq)).unwrap();
+                std::hint::black_box(report.torque[0])
+            })
+        });
+    }
+}
+
+criterion_group!(benches, step);
+criterion_main!(benches);

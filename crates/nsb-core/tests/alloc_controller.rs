@@ -1,0 +1,46 @@
+//! Zero allocations across 10,000 controller steps, in both variants, including steps that
+//! fire edge rules, hit the limits, pass a singular pose and reject bad input.
+
+mod common;
+
+use nsb_core::{Controller, Params, Variant};
+
+#[global_allocator]
+static GLOBAL: common::Counting = common::Counting;
+
+#[test]
+fn ten_thousand_steps_allocate_nothing() {
+    for variant in [Variant::Bypass, Variant::ConstantGain] {
+        let params = Params { tank_initial: 0.5, tank_max: 1.0, beta_max: 1.5, ..Params::default() };
+        let mut controller = Controller::new(common::panda(), params, variant).unwrap();
+        let q0 = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+        let mut q = q0;
+        let mut dq = [0.0; 7];
+        let mut wrench = [0.0; 6];
+        let nan = [f64::NAN; 7];
+        let before = common::allocations();
+        for k in 0..10_000 {
+            let t = k as f64 * 1e-3;
+            for i in 0..7 {
+                dq[i] = 0.3 * (t * (1.0 + 0.2 * i as f64)).sin();
+                q[i] = q0[i] + 0.3 / (1.0 + 0.2 * i as f64) * (1.0 - (t * (1.0 + 0.2 * i as f64)).cos());
+            }
+            wrench[0] = 20.0 * (3.0 * t).sin();
+            wrench[4] = 2.0 * (5.0 * t).cos();
+            let result = match k % 4 {
+                0 => controller.step(&q, &dq).map(|r| r.torque[0]),
+                1 => controller.step_with_wrench(&q, &dq, &wrench).map(|r| r.torque[0]),
+                2 if k % 1000 == 2 => controller.step(&[0.0; 7], &dq).map(|r| r.torque[0]), // singular
+                _ => controller.step(&q, &dq).map(|r| r.torque[0]),
+            };
+            assert!(result.is_ok());
+            if k % 997 == 0 {
+                assert!(controller.step(&nan, &dq).is_err());
+                let state = controller.state();
+                controller.restore(&state).unwrap();
+            }
+        }
+        let after = common::allocations();
+        assert_eq!(after - before, 0, "{variant:?}: {} allocations in 10,000 steps", after - before);
+    }
+}
