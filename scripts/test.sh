@@ -20,5 +20,5 @@ cd "$ROOT/tests"
 
 echo "== mypy stubtest nsb._nsb"
 cd /tmp
-"$ROOT/.venv/bin/python" -m mypy.stubtest nsb._nsb --mypy-config-file /dev/null
+"$ROOT/.venv/bin/python" -m mypy.stubtest nsb._nsb
 echo "test.sh: all passed"

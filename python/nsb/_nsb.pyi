@@ -2,10 +2,22 @@
 
 import os
 import pathlib
-from typing import Final
+from typing import Final, final
 
 import numpy as np
 import numpy.typing as npt
+
+__all__ = [
+    "InputError",
+    "NsbError",
+    "NumericalError",
+    "PANDA_TCP",
+    "PANDA_URDF",
+    "ParameterError",
+    "Robot",
+    "UrdfError",
+    "__version__",
+]
 
 __version__: Final[str]
 """Version of the Rust core (and the package)."""
@@ -42,6 +54,7 @@ class InputError(NsbError, ValueError):
 class NumericalError(NsbError, ArithmeticError):
     """A computation overflowed from finite but extreme inputs; no state was changed."""
 
+@final
 class Robot:
     """A 7-joint serial arm loaded from a URDF, with its rigid-body dynamics.
 
