@@ -1,0 +1,35 @@
+"""MuJoCo co-simulation of an nsb controller with a simulated person (``experiment.md``).
+
+Three reusable pieces and a loop:
+
+- :class:`Plant`: the robot in MuJoCo, compiled from the controller's URDF (default the
+  bundled Panda; RK4, 1 ms, fusestatic off, a TCP site), or any MuJoCo model with a TCP site;
+  torque input through ``qfrc_applied``.
+- :class:`Person`: a spring-damper hand on a path, acting at the TCP as ``τ_h = Jᵀ[F; m]``.
+- a path: any callable ``t -> (p_h, dp_h, in_contact)``; :class:`HexagonPath` is the paper's.
+- :func:`simulate`: runs a controller against them and returns a :class:`Recording` of every
+  step (the controller's full report, the person's wrench, torque, power and work, q, dq, the
+  TCP and hand paths).
+
+Needs the ``sim`` extra (``mujoco``).
+"""
+
+from nsb.sim.loop import Recording, simulate
+from nsb.sim.path import HEXAGON_A, HEXAGON_B, HandPath, HexagonPath, PolylinePath, min_jerk
+from nsb.sim.person import Person
+from nsb.sim.plant import TCP_SITE, Plant, compile_urdf
+
+__all__ = [
+    "HEXAGON_A",
+    "HEXAGON_B",
+    "TCP_SITE",
+    "HandPath",
+    "HexagonPath",
+    "Person",
+    "Plant",
+    "PolylinePath",
+    "Recording",
+    "compile_urdf",
+    "min_jerk",
+    "simulate",
+]

@@ -1,0 +1,202 @@
+"""The simulated robot: a MuJoCo model driven by joint torques.
+
+:class:`Plant` wraps an ``MjModel``/``MjData`` pair with a site at the TCP. By default it is
+compiled from the same URDF the controller loads (:data:`nsb.PANDA_URDF`), so plant and
+controller share one set of kinematic and inertial parameters; any other MuJoCo model works too
+(:meth:`Plant.from_model`), given the name of its TCP site.
+
+Torques are applied through ``qfrc_applied`` (no actuators, no joint damping or friction unless
+the model has them) and held constant over each :meth:`Plant.step` (zero-order hold), while
+MuJoCo integrates the step with its own integrator (RK4 by default).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+import nsb
+
+Array = npt.NDArray[np.float64]
+
+TCP_SITE = "nsb_tcp"
+"""Name of the site :func:`compile_urdf` adds at the TCP frame."""
+
+
+def compile_urdf(
+    urdf: str | os.PathLike[str] | None = None,
+    tcp: str | None = None,
+    *,
+    timestep: float = 0.001,
+    integrator: str = "RK4",
+    gravity: Sequence[float] = (0.0, 0.0, -9.81),
+    site: str = TCP_SITE,
+) -> mujoco.MjModel:
+    """Compiles ``urdf`` (default: the bundled Panda) so that it matches nsb's rigid-body model.
+
+    Every URDF link stays a body (``fusestatic`` off: MuJoCo's fusing drops the TCP frame and,
+    in some versions, merges the rotated Panda hand's inertia wrongly; see
+    ``assets/panda/README.md``), inertias come from the URDF only (none from geoms, no
+    balancing or bounding), and a site named ``site`` is added at the TCP link's origin.
+    ``integrator`` is a MuJoCo integrator name (``"RK4"``, ``"Euler"``, ``"implicit"``,
+    ``"implicitfast"``).
+    """
+    if urdf is None:
+        urdf = nsb.PANDA_URDF
+        tcp = nsb.PANDA_TCP if tcp is None else tcp
+    if tcp is None:
+        raise ValueError("tcp: name the TCP link of the URDF")
+    spec = mujoco.MjSpec.from_file(str(urdf))
+    spec.compiler.fusestatic = False
+    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
+    spec.compiler.balanceinertia = False
+    spec.compiler.boundmass = 0.0
+    spec.compiler.boundinertia = 0.0
+    spec.option.gravity = list(gravity)
+    spec.option.timestep = float(timestep)
+    try:
+        spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+    except AttributeError:
+        raise ValueError(f"integrator: unknown MuJoCo integrator {integrator!r}") from None
+    body = spec.body(tcp)
+    if body is None:
+        raise ValueError(f"tcp: the URDF has no link named {tcp!r}")
+    body.add_site().name = site
+    return spec.compile()
+
+
+class Plant:
+    """A torque-driven MuJoCo arm with a TCP site.
+
+    ``Plant()`` is the bundled Panda (RK4, 1 ms). The joint state is exposed in the
+    controller's joint order (``joint_names``): :attr:`q` and :attr:`dq` are copies into
+    preallocated arrays, refreshed after every :meth:`reset` and :meth:`step`, as are the TCP
+    pose (:attr:`tcp_position`, :attr:`tcp_rotation`) and Jacobian (:attr:`jacobian`, 6×n,
+    rows ``[v; ω]`` in world axes at the site, from ``mj_jacSite``).
+    """
+
+    def __init__(
+        self,
+        urdf: str | os.PathLike[str] | None = None,
+        tcp: str | None = None,
+        *,
+        timestep: float = 0.001,
+        integrator: str = "RK4",
+        joint_names: Sequence[str] | None = None,
+    ) -> None:
+        model = compile_urdf(urdf, tcp, timestep=timestep, integrator=integrator)
+        self._setup(model, TCP_SITE, joint_names)
+
+    @classmethod
+    def from_model(
+        cls, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None = None
+    ) -> Plant:
+        """A plant on a user's MuJoCo ``model`` whose TCP is the site named ``site``.
+
+        ``joint_names`` orders the controlled joints (default: every hinge joint of the model,
+        in model order). Other degrees of freedom, if any, stay uncontrolled and unforced.
+        """
+        plant = cls.__new__(cls)
+        plant._setup(model, site, joint_names)
+        return plant
+
+    def _setup(
+        self, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None
+    ) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.site_id = int(model.site(site).id)
+        if joint_names is None:
+            joint_names = [
+                model.joint(j).name
+                for j in range(model.njnt)
+                if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+            ]
+        self.joint_names = list(joint_names)
+        ids = [model.joint(n).id for n in self.joint_names]
+        self.qadr = np.array([model.jnt_qposadr[j] for j in ids], dtype=np.intp)
+        self.vadr = np.array([model.jnt_dofadr[j] for j in ids], dtype=np.intp)
+        self.dof = len(ids)
+        # Fast path (the Panda): the controlled joints are the whole state, in order.
+        self._identity = (
+            model.nq == model.nv == self.dof
+            and np.array_equal(self.qadr, np.arange(self.dof))
+            and np.array_equal(self.vadr, np.arange(self.dof))
+        )
+        self.dt = float(model.opt.timestep)
+        self.q = np.zeros(self.dof)
+        self.dq = np.zeros(self.dof)
+        self.tcp_position = np.zeros(3)
+        self.tcp_rotation = np.eye(3)
+        self.jacobian = np.zeros((6, self.dof))
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+        self._tau = np.zeros(model.nv)
+        self.limit_steps = 0
+        """Steps on which a joint-limit constraint was active (``nefc > 0``)."""
+
+    @property
+    def time(self) -> float:
+        """Simulation time, s."""
+        return float(self.data.time)
+
+    def reset(self, q: npt.ArrayLike, dq: npt.ArrayLike | None = None) -> None:
+        """Sets the state (time 0, no applied force) and refreshes the kinematics."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.qadr] = np.asarray(q, dtype=float)
+        if dq is not None:
+            self.data.qvel[self.vadr] = np.asarray(dq, dtype=float)
+        self.limit_steps = 0
+        mujoco.mj_forward(self.model, self.data)
+        self._refresh()
+
+    def step(self, tau: Array) -> None:
+        """Applies the joint torque ``tau`` (held over the step), advances one timestep and
+        refreshes the state, pose and Jacobian."""
+        d = self.data
+        if self._identity:
+            d.qfrc_applied[:] = tau
+        else:
+            self._tau[:] = 0.0
+            self._tau[self.vadr] = tau
+            d.qfrc_applied[:] = self._tau
+        mujoco.mj_step(self.model, d)
+        if d.nefc:
+            self.limit_steps += 1
+        # mj_step leaves the derived quantities at the step's start; recompute what we need.
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+        self._refresh()
+
+    def _refresh(self) -> None:
+        d = self.data
+        if self._identity:
+            self.q[:] = d.qpos
+            self.dq[:] = d.qvel
+        else:
+            self.q[:] = d.qpos[self.qadr]
+            self.dq[:] = d.qvel[self.vadr]
+        self.tcp_position[:] = d.site_xpos[self.site_id]
+        self.tcp_rotation.flat[:] = d.site_xmat[self.site_id]
+        mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self.site_id)
+        if self._identity:
+            self.jacobian[:3] = self._jacp
+            self.jacobian[3:] = self._jacr
+        else:
+            self.jacobian[:3] = self._jacp[:, self.vadr]
+            self.jacobian[3:] = self._jacr[:, self.vadr]
+
+    def mass_matrix(self) -> Array:
+        """Joint-space inertia at the current state (``mj_fullM``), controlled joints only."""
+        mujoco.mj_crb(self.model, self.data)
+        full = np.zeros((self.model.nv, self.model.nv))
+        mujoco.mj_fullM(self.model, self.data, full)
+        return full[np.ix_(self.vadr, self.vadr)]
+
+    def kinetic_energy(self) -> float:
+        """``½ dqᵀ M dq`` at the current state, J."""
+        return 0.5 * float(self.dq @ self.mass_matrix() @ self.dq)

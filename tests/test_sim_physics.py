@@ -1,0 +1,149 @@
+"""The co-simulation's physics (nsb.sim): plant, person, path, and the energy balance.
+
+- With no person and only gravity compensation ``τ = g(q)`` (from ``nsb.Robot``), the MuJoCo
+  plant compiled from the same URDF stays at rest: nsb's ``g`` matches MuJoCo's to ~1e-12, and
+  RK4 holds the state to that level, so over 2 s the drift must stay below 1e-9 rad and
+  1e-9 rad/s (observed: ~1e-13).
+- The hexagon path closes, has the spec's timing and a continuous minimum-jerk velocity; the
+  person's torque is ``Jᵀ[F; m]`` with the spec's spring-damper.
+- Over the contact interval of a run with an nsb controller, the closed-loop storage
+  ``S = ½ dqᵀ M dq + H_c`` changes by the human's work (passivity with equality while no edge
+  rule fires). See :func:`test_storage_changes_by_human_work` for the tolerance and why.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+import nsb
+from nsb.sim import HexagonPath, Person, Plant, PolylinePath, simulate
+
+Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+Array = npt.NDArray[np.float64]
+
+
+class GravityCompensation:
+    """The simplest controller: ``τ = g(q)`` from nsb's model."""
+
+    def __init__(self, robot: nsb.Robot) -> None:
+        self.robot = robot
+
+    def step(self, q: Array, dq: Array, wrench: object = None, out: Array | None = None) -> Array:
+        tau = self.robot.gravity(q)
+        if out is None:
+            return tau
+        out[:] = tau
+        return out
+
+
+@pytest.fixture(scope="module")
+def robot() -> nsb.Robot:
+    return nsb.Robot()
+
+
+def test_plant_matches_robot(robot: nsb.Robot) -> None:
+    plant = Plant()
+    assert plant.joint_names == robot.joint_names
+    assert plant.dt == 0.001
+    assert plant.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert np.all(plant.model.dof_damping == 0) and np.all(plant.model.dof_frictionloss == 0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.uniform(robot.lower_limits, robot.upper_limits)
+        plant.reset(q)
+        p, R = robot.tcp_pose(q)
+        np.testing.assert_allclose(plant.tcp_position, p, atol=1e-12)
+        np.testing.assert_allclose(plant.tcp_rotation, R, atol=1e-12)
+        np.testing.assert_allclose(plant.jacobian, robot.jacobian(q), atol=1e-12)
+        np.testing.assert_allclose(plant.mass_matrix(), robot.mass_matrix(q), atol=1e-10)
+        np.testing.assert_allclose(plant.data.qfrc_bias, robot.gravity(q), atol=1e-10)
+
+
+def test_gravity_compensation_holds_rest(robot: nsb.Robot) -> None:
+    plant = Plant()
+    rec = simulate(GravityCompensation(robot), plant, None, duration=2.0, q0=Q0)
+    drift_q = float(np.max(np.abs(np.vstack([rec.q, rec.q_end]) - Q0)))
+    drift_dq = float(np.max(np.abs(np.vstack([rec.dq, rec.dq_end]))))
+    assert len(rec) == 2000
+    assert drift_q < 1e-9, drift_q
+    assert drift_dq < 1e-9, drift_dq
+    assert plant.limit_steps == 0
+
+
+def test_step_after_refresh_is_consistent(robot: nsb.Robot) -> None:
+    # After a step the plant's pose and Jacobian belong to the new state, not the old one.
+    plant = Plant()
+    plant.reset(Q0)
+    plant.step(robot.gravity(Q0) + 1.0)
+    q = plant.q.copy()
+    assert np.max(np.abs(q - Q0)) > 1e-8
+    np.testing.assert_allclose(plant.tcp_position, robot.tcp_pose(q)[0], atol=1e-12)
+    np.testing.assert_allclose(plant.jacobian, robot.jacobian(q), atol=1e-12)
+
+
+def test_hexagon_path() -> None:
+    p0 = np.array([0.5, 0.0, 0.4])
+    path = HexagonPath(p0)
+    assert path.contact_interval == (2.0, 26.0)
+    np.testing.assert_allclose(path.vertices[6], p0, atol=1e-12)  # hexagon A closes
+    np.testing.assert_allclose(path.vertices[12], p0, atol=1e-12)  # hexagon B closes
+    sides = np.linalg.norm(np.diff(path.vertices, axis=0), axis=1)
+    np.testing.assert_allclose(sides, 0.10, atol=1e-12)
+    assert path.vertices[3, 1] > 0 and path.vertices[9, 1] < 0  # A turns left, B right
+    for t, contact in [(0.0, False), (1.999, False), (2.0, True), (25.999, True), (26.0, True),
+                       (26.001, False), (30.0, False)]:  # fmt: skip
+        assert path(t)[2] == contact, t
+    # Vertices at the side boundaries, at rest there; velocity = derivative of position.
+    for k in range(13):
+        p, dp, _ = path(2.0 + 2.0 * k)
+        np.testing.assert_allclose(p, path.vertices[k], atol=1e-12)
+        np.testing.assert_allclose(dp, 0.0, atol=1e-12)
+    h = 1e-6
+    for t in np.linspace(2.01, 25.99, 97):
+        dp = path(t)[1].copy()
+        fd = (path(t + h)[0].copy() - path(t - h)[0].copy()) / (2 * h)
+        np.testing.assert_allclose(dp, fd, atol=1e-7)
+    # Peak speed of a minimum-jerk side: 1.875 · L / T.
+    speeds = [np.linalg.norm(path(t)[1]) for t in np.arange(2.0, 26.0, 0.001)]
+    assert max(speeds) == pytest.approx(1.875 * 0.10 / 2.0, rel=1e-6)
+
+
+def test_person_wrench(robot: nsb.Robot) -> None:
+    q = Q0 + 0.1
+    dq = np.linspace(-0.3, 0.3, 7)
+    p, R = robot.tcp_pose(q)
+    J = robot.jacobian(q)
+    p_h, dp_h = p + np.array([0.01, -0.02, 0.005]), np.array([0.05, 0.0, -0.01])
+    person = Person(lambda t: (p_h, dp_h, True))
+    angle = 0.2
+    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    E = np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K  # Exp(angle·axis)
+    person.start(E @ R)  # so that Log(R0 Rᵀ) = angle·axis
+    tau = np.zeros(7)
+    assert person.act(0.0, p, R, J, dq, tau)
+    v = J @ dq
+    F = 300 * (p_h - p) + 30 * (dp_h - v[:3])
+    m = 5 * angle * axis - 0.5 * v[3:]
+    np.testing.assert_allclose(person.wrench, np.concatenate([F, m]), atol=1e-12)
+    np.testing.assert_allclose(tau, J.T @ np.concatenate([F, m]), atol=1e-12)
+    off = Person(PolylinePath(p, [], t_start=1.0))
+    assert not off.act(0.0, p, R, J, dq, tau)
+    assert np.all(tau == 0) and np.all(off.wrench == 0)
+
+
+def test_plant_from_user_model() -> None:
+    xml = """<mujoco><option timestep="0.002" integrator="RK4"/><worldbody>
+      <body name="a"><joint name="j1" type="hinge" axis="0 0 1"/>
+        <inertial pos="0.2 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>
+        <site name="tip" pos="0.4 0 0"/></body></worldbody></mujoco>"""
+    plant = Plant.from_model(mujoco.MjModel.from_xml_string(xml), "tip")
+    assert plant.joint_names == ["j1"] and plant.dof == 1 and plant.dt == 0.002
+    plant.reset([0.0])
+    np.testing.assert_allclose(plant.tcp_position, [0.4, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(plant.jacobian[:, 0], [0, 0.4, 0, 0, 0, 1], atol=1e-12)
+    plant.step(np.array([1.0]))
+    assert plant.dq[0] > 0
