@@ -36,7 +36,11 @@ impl Rng {
         lo + (hi - lo) * self.unit()
     }
     fn vector(&mut self, half: f64) -> Vector3<f64> {
-        Vector3::new(self.uniform(-half, half), self.uniform(-half, half), self.uniform(-half, half))
+        Vector3::new(
+            self.uniform(-half, half),
+            self.uniform(-half, half),
+            self.uniform(-half, half),
+        )
     }
     fn rotation(&mut self) -> UnitQuaternion<f64> {
         UnitQuaternion::from_scaled_axis(self.vector(std::f64::consts::PI))
@@ -88,7 +92,14 @@ fn inertia(mass: f64, com: [f64; 3], i: [f64; 6]) -> Inertia {
     }
 }
 
-fn joint(name: &str, placement: Isometry3<f64>, lower: f64, upper: f64, vel: f64, eff: f64) -> Joint {
+fn joint(
+    name: &str,
+    placement: Isometry3<f64>,
+    lower: f64,
+    upper: f64,
+    vel: f64,
+    eff: f64,
+) -> Joint {
     Joint {
         name: name.into(),
         link: name.replace("joint", "link"),
@@ -108,12 +119,47 @@ fn panda_by_hand() -> Model {
     let z = UnitQuaternion::identity();
     let joints = [
         joint("panda_joint1", iso([0.0, 0.0, 0.333], z), -2.8973, 2.8973, 2.175, 87.0),
-        joint("panda_joint2", iso([0.0, 0.0, 0.0], rpy(-H, 0.0, 0.0)), -1.7628, 1.7628, 2.175, 87.0),
-        joint("panda_joint3", iso([0.0, -0.316, 0.0], rpy(H, 0.0, 0.0)), -2.8973, 2.8973, 2.175, 87.0),
-        joint("panda_joint4", iso([0.0825, 0.0, 0.0], rpy(H, 0.0, 0.0)), -3.0718, -0.0698, 2.175, 87.0),
-        joint("panda_joint5", iso([-0.0825, 0.384, 0.0], rpy(-H, 0.0, 0.0)), -2.8973, 2.8973, 2.61, 12.0),
+        joint(
+            "panda_joint2",
+            iso([0.0, 0.0, 0.0], rpy(-H, 0.0, 0.0)),
+            -1.7628,
+            1.7628,
+            2.175,
+            87.0,
+        ),
+        joint(
+            "panda_joint3",
+            iso([0.0, -0.316, 0.0], rpy(H, 0.0, 0.0)),
+            -2.8973,
+            2.8973,
+            2.175,
+            87.0,
+        ),
+        joint(
+            "panda_joint4",
+            iso([0.0825, 0.0, 0.0], rpy(H, 0.0, 0.0)),
+            -3.0718,
+            -0.0698,
+            2.175,
+            87.0,
+        ),
+        joint(
+            "panda_joint5",
+            iso([-0.0825, 0.384, 0.0], rpy(-H, 0.0, 0.0)),
+            -2.8973,
+            2.8973,
+            2.61,
+            12.0,
+        ),
         joint("panda_joint6", iso([0.0, 0.0, 0.0], rpy(H, 0.0, 0.0)), -0.0175, 3.7525, 2.61, 12.0),
-        joint("panda_joint7", iso([0.088, 0.0, 0.0], rpy(H, 0.0, 0.0)), -2.8973, 2.8973, 2.61, 12.0),
+        joint(
+            "panda_joint7",
+            iso([0.088, 0.0, 0.0], rpy(H, 0.0, 0.0)),
+            -2.8973,
+            2.8973,
+            2.61,
+            12.0,
+        ),
     ];
     let link7 = inertia(
         0.735522,
@@ -133,12 +179,36 @@ fn panda_by_hand() -> Model {
         .combined(&finger.transformed(&finger_in_7))
         .combined(&finger.transformed(&finger_in_7));
     let bodies = [
-        inertia(4.970684, [0.003875, 0.002081, -0.04762], [0.70337, -0.000139, 0.006772, 0.70661, 0.019169, 0.009117]),
-        inertia(0.646926, [-0.003141, -0.02872, 0.003495], [0.007962, -0.003925, 0.010254, 0.02811, 0.000704, 0.025995]),
-        inertia(3.228604, [2.7518e-02, 3.9252e-02, -6.6502e-02], [0.037242, -0.004761, -0.011396, 0.036155, -0.012805, 0.01083]),
-        inertia(3.587895, [-5.317e-02, 1.04419e-01, 2.7454e-02], [0.025853, 0.007796, -0.001332, 0.019552, 0.008641, 0.028323]),
-        inertia(1.225946, [-1.1953e-02, 4.1065e-02, -3.8437e-02], [0.035549, -0.002117, -0.004037, 0.029474, 0.000229, 0.008627]),
-        inertia(1.666555, [6.0149e-02, -1.4117e-02, -1.0517e-02], [0.001964, 0.000109, -0.001158, 0.004354, 0.000341, 0.005433]),
+        inertia(
+            4.970684,
+            [0.003875, 0.002081, -0.04762],
+            [0.70337, -0.000139, 0.006772, 0.70661, 0.019169, 0.009117],
+        ),
+        inertia(
+            0.646926,
+            [-0.003141, -0.02872, 0.003495],
+            [0.007962, -0.003925, 0.010254, 0.02811, 0.000704, 0.025995],
+        ),
+        inertia(
+            3.228604,
+            [2.7518e-02, 3.9252e-02, -6.6502e-02],
+            [0.037242, -0.004761, -0.011396, 0.036155, -0.012805, 0.01083],
+        ),
+        inertia(
+            3.587895,
+            [-5.317e-02, 1.04419e-01, 2.7454e-02],
+            [0.025853, 0.007796, -0.001332, 0.019552, 0.008641, 0.028323],
+        ),
+        inertia(
+            1.225946,
+            [-1.1953e-02, 4.1065e-02, -3.8437e-02],
+            [0.035549, -0.002117, -0.004037, 0.029474, 0.000229, 0.008627],
+        ),
+        inertia(
+            1.666555,
+            [6.0149e-02, -1.4117e-02, -1.0517e-02],
+            [0.001964, 0.000109, -0.001158, 0.004354, 0.000341, 0.005433],
+        ),
         body7,
     ];
     Model {
@@ -305,8 +375,16 @@ fn forward_kinematics_matches_homogeneous_matrices() {
             let o: Vector3<f64> = t.fixed_view::<3, 1>(0, 3).into();
             let b = &model.bodies[i];
             worst = worst.max(assert_close("origin", model, &data.origins[i], &o, 1e-12, 1.0));
-            worst = worst.max(assert_close("axis", model, &data.axes[i], &(r * j.axis.into_inner()), 1e-12, 1.0));
-            worst = worst.max(assert_close("com", model, &data.coms[i], &(o + r * b.com), 1e-12, 1.0));
+            worst = worst.max(assert_close(
+                "axis",
+                model,
+                &data.axes[i],
+                &(r * j.axis.into_inner()),
+                1e-12,
+                1.0,
+            ));
+            worst =
+                worst.max(assert_close("com", model, &data.coms[i], &(o + r * b.com), 1e-12, 1.0));
             let iw = r * b.rotational * r.transpose();
             worst = worst.max(assert_close("inertia", model, &data.inertias[i], &iw, 1e-12, 1e-3));
             let placement = data.joint_placements[i].to_homogeneous();
@@ -351,7 +429,8 @@ fn jacobian_dot_matches_finite_differences_of_the_jacobian() {
     let mut worst: f64 = 0.0;
     for_all_states(|model, data, q, dq, _| {
         let dj = *tcp_jacobian_dot(model, data, q, dq);
-        let fd = (jacobian(model, data, &(q + dq * H)) - jacobian(model, data, &(q - dq * H))) / (2.0 * H);
+        let fd = (jacobian(model, data, &(q + dq * H)) - jacobian(model, data, &(q - dq * H)))
+            / (2.0 * H);
         worst = worst.max(assert_close("dJ", model, &dj, &fd, FD_TOL, 1.0));
     });
     eprintln!("dJ vs FD: worst relative error {worst:e}");
@@ -373,8 +452,10 @@ fn velocity_kinematics_matches_finite_differences() {
             let rr = r1[i].rotation.to_rotation_matrix().into_inner()
                 * r0[i].rotation.to_rotation_matrix().into_inner().transpose();
             let w = log(&rr) / (2.0 * H);
-            worst = worst.max(assert_close("v_o", model, &data.origin_velocities[i], &v, FD_TOL, 1.0));
-            worst = worst.max(assert_close("ω", model, &data.angular_velocities[i], &w, FD_TOL, 1.0));
+            worst =
+                worst.max(assert_close("v_o", model, &data.origin_velocities[i], &v, FD_TOL, 1.0));
+            worst =
+                worst.max(assert_close("ω", model, &data.angular_velocities[i], &w, FD_TOL, 1.0));
         }
     });
     eprintln!("velocity pass vs FD: worst relative error {worst:e}");
@@ -434,7 +515,9 @@ fn mass_matrix_derivative_is_c_plus_c_transpose() {
     let mut worst: f64 = 0.0;
     for_all_states(|model, data, q, dq, _| {
         let c = *coriolis_matrix(model, data, q, dq);
-        let dm = (mass_matrix(model, data, &(q + dq * H)) - mass_matrix(model, data, &(q - dq * H))) / (2.0 * H);
+        let dm = (mass_matrix(model, data, &(q + dq * H))
+            - mass_matrix(model, data, &(q - dq * H)))
+            / (2.0 * H);
         worst = worst.max(assert_close("C + Cᵀ", model, &(c + c.transpose()), &dm, FD_TOL, 1e-2));
     });
     eprintln!("dM/dt vs C + Cᵀ: worst relative error {worst:e}");
@@ -466,7 +549,8 @@ fn coriolis_matrix_is_symmetric_in_its_velocity_arguments() {
         let cy = *coriolis_matrix(model, data, q, &y);
         let cxy = *coriolis_matrix(model, data, q, &(x * 2.0 - y * 3.0));
         worst = worst.max(assert_close("C(x)y", model, &(cx * y), &(cy * x), 1e-12, 1e-2));
-        worst = worst.max(assert_close("C linear", model, &cxy, &(cx * 2.0 - cy * 3.0), 1e-12, 1e-2));
+        worst =
+            worst.max(assert_close("C linear", model, &cxy, &(cx * 2.0 - cy * 3.0), 1e-12, 1e-2));
     });
     eprintln!("C(x)y = C(y)x: worst relative error {worst:e}");
 }
@@ -513,7 +597,8 @@ fn rnea_matches_mass_coriolis_and_gravity() {
         for k in 0..DOF {
             let tau = *rnea(model, data, q, &zero, &unit(k));
             let col: VecN = m.column(k).into();
-            worst = worst.max(assert_close("RNEA(q,0,e_k) − g", model, &(tau - g), &col, 1e-11, 1e-2));
+            worst =
+                worst.max(assert_close("RNEA(q,0,e_k) − g", model, &(tau - g), &col, 1e-11, 1e-2));
         }
     });
     eprintln!("RNEA vs M, C, g: worst relative error {worst:e}");
@@ -529,9 +614,14 @@ fn rnea_matches_lagrange_equations() {
     for_all_states(|model, data, q, dq, _| {
         let g = *generalized_gravity(model, data, q);
         let tau = *rnea(model, data, q, dq, &zero);
-        let dm = (mass_matrix(model, data, &(q + dq * H)) - mass_matrix(model, data, &(q - dq * H))) / (2.0 * H);
-        let dt = VecN::from_fn(|k, _| 0.5 * (dq.transpose() * mass_matrix_partial(model, data, q, k) * dq)[(0, 0)]);
-        worst = worst.max(assert_close("Lagrange", model, &(tau - g), &(dm * dq - dt), FD_TOL, 1.0));
+        let dm = (mass_matrix(model, data, &(q + dq * H))
+            - mass_matrix(model, data, &(q - dq * H)))
+            / (2.0 * H);
+        let dt = VecN::from_fn(|k, _| {
+            0.5 * (dq.transpose() * mass_matrix_partial(model, data, q, k) * dq)[(0, 0)]
+        });
+        worst =
+            worst.max(assert_close("Lagrange", model, &(tau - g), &(dm * dq - dt), FD_TOL, 1.0));
     });
     eprintln!("RNEA vs Lagrange: worst relative error {worst:e}");
 }
