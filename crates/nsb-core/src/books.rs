@@ -71,8 +71,11 @@ pub fn adaptive_gain(variant: Variant, w1: f64, budget: f64, previous_beta: f64,
     if variant == Variant::ConstantGain {
         return BetaUpdate { beta: 1.0, budget, capped: false, w1_zero: false };
     }
-    if !(w1 > 0.0) {
-        return BetaUpdate { beta: previous_beta, budget, capped: false, w1_zero: true };
+    // `w1 <= 0` or NaN: nothing to divide by.
+    if w1.is_nan() || w1 <= 0.0 {
+        // The kept β is clamped to [0, β_max]: the initial β = 1 (spec §3) exceeds a β_max < 1
+        // when the run starts at q_d, and a restored state may carry any β.
+        return BetaUpdate { beta: previous_beta.max(0.0).min(beta_max), budget, capped: false, w1_zero: true };
     }
     let beta = (budget.max(0.0) / w1).sqrt();
     if beta > beta_max {
@@ -167,7 +170,13 @@ impl Books {
                 rules.tank_full = true;
             }
         }
+        let before = self.tank_energy;
         self.tank_energy += tank_delta;
+        // `E_t + (E_t,max − E_t)` can round one ulp above `E_t,max`; a charge never lifts E_t
+        // above the capacity (nor above where it already was).
+        if tank_delta > 0.0 && self.tank_energy > tank_max {
+            self.tank_energy = tank_max.max(before);
+        }
 
         let budget = self.budget + budget_delta;
         if budget < 0.0 {

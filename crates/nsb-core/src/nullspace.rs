@@ -78,7 +78,7 @@ impl NullSpace {
         let z_raw = generalized_cross_product(jacobian);
         let manipulability = z_raw.norm();
         let task_cholesky = Cholesky::new(task_mobility);
-        let singular = !(manipulability > manipulability_min) || task_cholesky.is_none();
+        let singular = manipulability.is_nan() || manipulability <= manipulability_min || task_cholesky.is_none();
 
         let lambda_x = match (&task_cholesky, singular) {
             (Some(chol), false) => chol.inverse(),

@@ -46,7 +46,7 @@ pub fn log(rotation: &Matrix3<f64>) -> Vector3<f64> {
     let k = (0..3).fold(0, |best, i| if sym[(i, i)] > sym[(best, best)] { i } else { best });
     let column = sym.column(k).into_owned();
     let scale = (sym[(k, k)].max(0.0) * one_minus_cos).sqrt();
-    if !(scale > 0.0) {
+    if scale.is_nan() || scale <= 0.0 {
         return Vector3::zeros();
     }
     let mut axis = column / scale;
@@ -68,7 +68,7 @@ mod tests {
     fn exp_matches_axis_angle_closed_form() {
         // Rotation by θ about z: [[c, −s, 0], [s, c, 0], [0, 0, 1]].
         for &theta in &[0.0, 1e-9, 1e-5, 0.3, 1.5, 3.0, std::f64::consts::PI] {
-            let (s, c) = (theta as f64).sin_cos();
+            let (s, c) = f64::sin_cos(theta);
             let expected = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
             assert!(close(&exp(&Vector3::new(0.0, 0.0, theta)), &expected, 1e-14), "θ = {theta}");
         }
@@ -79,7 +79,7 @@ mod tests {
         let axes = [Vector3::new(1.0, 2.0, -0.5), Vector3::new(-0.3, 0.1, 0.9), Vector3::x()];
         for axis in axes {
             let axis = axis.normalize();
-            for &theta in &[0.0, 1e-10, 1e-6, 0.1, 1.0, 2.5, 3.0, 3.14, 3.141592, std::f64::consts::PI - 1e-9] {
+            for &theta in &[0.0, 1e-10, 1e-6, 0.1, 1.0, 2.5, 3.0, std::f64::consts::PI - 1e-3, std::f64::consts::PI - 1e-6, std::f64::consts::PI - 1e-9] {
                 let omega = axis * theta;
                 let back = log(&exp(&omega));
                 assert!((back - omega).norm() <= 1e-8 * (1.0 + theta), "θ = {theta}: {back} vs {omega}");
