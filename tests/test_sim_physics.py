@@ -147,3 +147,52 @@ def test_plant_from_user_model() -> None:
     np.testing.assert_allclose(plant.jacobian[:, 0], [0, 0.4, 0, 0, 0, 1], atol=1e-12)
     plant.step(np.array([1.0]))
     assert plant.dq[0] > 0
+
+
+def _balance_residual(robot: nsb.Robot, variant: str, dt: float) -> tuple[float, float, float]:
+    """Runs the experiment's person against ``variant`` at timestep ``dt`` up to the end of the
+    contact (26 s) and returns ``(max |D|, ΔS, W)`` over the contact interval [2, 26] s, with
+    ``D(k) = [S(k) − S(a)] − [W(k) − W(a)]``, ``S = ½ dqᵀ M dq + H_c`` and ``W`` the human's
+    work (``Σ dqᵀ τ_h dt``, the spec's rectangle rule)."""
+    controller = nsb.Controller(robot, variant=variant, dt=dt)  # type: ignore[attr-defined]
+    plant = Plant(timestep=dt)
+    p0, _ = robot.tcp_pose(Q0)
+    rec = simulate(controller, plant, Person(HexagonPath(p0)), duration=26.0, q0=Q0)
+    assert not np.any(rec["tank_full"] + rec["budget_empty"] + rec["beta_capped"] > 0)
+    # Report row k holds H_c after step k's books, i.e. at t_{k+1}; pair it with the state at
+    # t_{k+1} and with the human's work through step k (work_h[k]).
+    q_next = np.vstack([rec.q[1:], rec.q_end])
+    dq_next = np.vstack([rec.dq[1:], rec.dq_end])
+    a = int(round(2.0 / dt)) - 1  # storage at t = 2 s, when the hand takes hold
+    kinetic = np.array(
+        [0.5 * v @ robot.mass_matrix(q) @ v for q, v in zip(q_next[a:], dq_next[a:])]
+    )
+    storage = kinetic + rec["controller_energy"][a:]
+    work = rec.work_h[a:]
+    residual = (storage - storage[0]) - (work - work[0])
+    return float(np.max(np.abs(residual))), float(storage[-1] - storage[0]), float(work[-1] - work[0])
+
+
+@pytest.mark.parametrize("variant", ["bypass", "constant"])
+def test_storage_changes_by_human_work(robot: nsb.Robot, variant: str) -> None:
+    """``½ dqᵀ M dq + H_c`` changes by the human's work over the contact interval.
+
+    Both sides are exact in continuous time; the discrete loop makes them differ by a residual
+    that is first-order in ``dt``: the torques are held over each step (zero-order hold) while
+    RK4 integrates the plant, so the work actually done differs from the rectangle-rule books.
+    Decomposed (bypass, 1 ms, over [2, 26] s; ΔS ≈ W ≈ 0.42 J): the held gravity compensation
+    ``Σ g(q_k)ᵀΔq_k − ΔV_g`` ≈ +8.4 mJ (most of it), the controller's ``P_out`` rectangle
+    ≈ +0.7 mJ, the human's rectangle ≈ +0.8 mJ and the controller's own books ≈ −0.6 mJ:
+    9.3 mJ in all, 4.7 mJ at 0.5 ms, 2.3 mJ at 0.25 ms. So the test allows 20 mJ (≈ 5 % of the
+    human's work, 2× the observed residual) at 1 ms and checks the first order: halving ``dt``
+    halves the residual (ratio 2 ± 0.1), and the Richardson extrapolation ``2 D(dt/2) − D(dt)``
+    (the residual as dt → 0) stays below 0.1 mJ (observed ~2e-6 J).
+    """
+    d1, storage1, work1 = _balance_residual(robot, variant, 0.001)
+    assert work1 > 0.1, work1  # the person did work
+    assert d1 < 0.02, (d1, storage1, work1)
+    if variant != "bypass":
+        return  # the convergence check once is enough (it costs a 2× finer run)
+    d2, _, _ = _balance_residual(robot, variant, 0.0005)
+    assert 1.9 < d1 / d2 < 2.1, (d1, d2)
+    assert abs(2 * d2 - d1) < 1e-4, (d1, d2)

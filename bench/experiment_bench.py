@@ -1,0 +1,42 @@
+"""Wall time of the whole experiment: both runs (2 × 30 s simulated at 1 kHz), no output files.
+
+Usage: ``.venv/bin/python bench/experiment_bench.py [--repeat N] [--duration S]``. Prints each
+repetition and the median; the target is < 10 s for the default experiment. Run it from outside
+the repository's ``python/`` folder's reach (it imports the installed ``nsb``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=5, help="repetitions (default 5)")
+    parser.add_argument("--duration", type=float, default=30.0, help="seconds per run (default 30)")
+    args = parser.parse_args()
+
+    from nsb import experiment
+
+    config = experiment.Config(duration=args.duration)
+    times = []
+    for i in range(args.repeat):
+        start = time.perf_counter()
+        experiment.run(config)
+        times.append(time.perf_counter() - start)
+        print(f"run {i + 1}/{args.repeat}: {times[-1]:.3f} s", flush=True)
+    steps = 2 * round(args.duration / 0.001)
+    median = statistics.median(times)
+    print(
+        f"experiment (2 × {args.duration:g} s simulated, {steps} steps): median {median:.3f} s, "
+        f"min {min(times):.3f} s, max {max(times):.3f} s over {args.repeat} runs; "
+        f"{1e6 * median / steps:.1f} µs per step; real-time factor {2 * args.duration / median:.1f}×"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,401 @@
+"""The paper's experiment in simulation (``experiment.md``): both controllers, one person.
+
+A simulated person pulls the Panda's TCP along two connected hexagons (:class:`nsb.sim.HexagonPath`)
+with a spring-damper, once against the constant-gain controller and once against the bypass
+controller, from ``q0`` at rest with the default parameters. :func:`run` does the runs,
+:func:`summarize` computes the figures of the spec's table, :func:`write` saves the table
+(``summary.txt``, ``summary.md``, ``summary.json``), the six plots (PNG) and each run's raw
+recording (``.npz`` by default; the writer is pluggable, see :data:`WRITERS`).
+
+Library code prints nothing; progress goes through a callback.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+import nsb
+from nsb.sim import HexagonPath, Person, Plant, Recording, simulate
+
+Array = npt.NDArray[np.float64]
+
+Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
+"""Start configuration, rad (at rest)."""
+
+VARIANTS = ("constant", "bypass")
+"""The two controllers, in the order they run."""
+
+PAPER = {
+    "tank_end": {"constant": 11.18, "bypass": 11.02},
+    "non_passive_energy": {"constant": 1.61, "bypass": 0.12},
+    "beta": {"min": 0.678, "max": 1.469, "end": 1.043},
+    "stored_energy_swing": {"constant": 1.757, "bypass": 0.059},
+    "human_work_end": {"constant": 1.10, "bypass": 1.07},
+    "human_work_between": {"rmse": 0.03, "max_abs": 0.08},
+    "joint_error_between": {"rmse": 0.026, "max_abs": 0.057},
+    "regulated_error": {"min": 1.017, "max": 1.050, "mean": 1.034},
+}
+"""The paper's values on the real robot (§III-B), as in the spec's table."""
+
+Progress = Callable[[str, int, int], None]
+"""``progress(variant, steps_done, steps_total)`` during each run."""
+
+
+@dataclass
+class Config:
+    """The experiment's settings; the defaults are those of ``experiment.md``."""
+
+    duration: float = 30.0
+    """Length of each run, s."""
+    hand_stiffness: float = 300.0
+    """Translational stiffness of the person's hand, N/m."""
+    hand_damping: float = 30.0
+    """Translational damping of the person's hand, N·s/m."""
+    hand_rotational_stiffness: float = 5.0
+    """Orientation-hold stiffness, N·m/rad."""
+    hand_rotational_damping: float = 0.5
+    """Orientation-hold damping, N·m·s/rad."""
+    side_length: float = 0.10
+    """Hexagon side, m."""
+    side_time: float = 2.0
+    """Time per side, s."""
+    contact_start: float = 2.0
+    """Time the hand takes hold and starts the path, s."""
+    q0: tuple[float, ...] = Q0
+    """Start configuration, rad."""
+    params: dict[str, Any] = field(default_factory=dict)
+    """Controller parameters (``nsb.Controller`` keyword arguments) for both runs."""
+    variants: tuple[str, ...] = VARIANTS
+    """Which controllers to run."""
+
+    @property
+    def contact_interval(self) -> tuple[float, float]:
+        """``[start, end]`` of the contact, clipped to the run."""
+        end = self.contact_start + 12 * self.side_time
+        return self.contact_start, min(end, self.duration)
+
+
+@dataclass
+class Result:
+    """The recordings of an experiment, by variant, and its :class:`Config`."""
+
+    config: Config
+    recordings: dict[str, Recording]
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def run_variant(
+    variant: str, config: Config | None = None, progress: Progress | None = None
+) -> Recording:
+    """One run of the experiment with the controller ``variant``."""
+    config = config or Config()
+    robot = nsb.Robot()
+    controller = nsb.Controller(robot, variant=variant, **config.params)  # type: ignore[attr-defined]
+    plant = Plant(timestep=float(controller.dt))
+    q0 = np.array(config.q0, dtype=float)
+    p0, _ = robot.tcp_pose(q0)
+    path = HexagonPath(
+        p0,
+        side_length=config.side_length,
+        side_time=config.side_time,
+        t_start=config.contact_start,
+    )
+    person = Person(
+        path,
+        stiffness=config.hand_stiffness,
+        damping=config.hand_damping,
+        rotational_stiffness=config.hand_rotational_stiffness,
+        rotational_damping=config.hand_rotational_damping,
+    )
+    report = None if progress is None else (lambda done, total: progress(variant, done, total))
+    return simulate(
+        controller,
+        plant,
+        person,
+        duration=config.duration,
+        q0=q0,
+        progress=report,
+        meta={"variant": variant, "params": _jsonable(controller.params)},
+    )
+
+
+def run(config: Config | None = None, progress: Progress | None = None) -> Result:
+    """Runs every variant of ``config`` and summarizes them."""
+    config = config or Config()
+    for v in config.variants:
+        if v not in VARIANTS:
+            raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
+    recordings = {v: run_variant(v, config, progress) for v in config.variants}
+    result = Result(config, recordings)
+    result.summary = summarize(recordings, config.contact_interval)
+    return result
+
+
+# ---- figures -------------------------------------------------------------------------------
+
+
+def stored_energy(rec: Recording) -> Array:
+    """``T_adm + V_pi + V_n`` per step, J."""
+    return rec["admittance_energy"] + rec["task_potential"] + rec["nullspace_potential"]
+
+
+def joint_error_norm(rec: Recording) -> Array:
+    """``‖q_d − q‖₂`` per step, rad."""
+    return np.linalg.norm(rec.vector("joint_error"), axis=1)
+
+
+def largest_drop(x: Array, t: Array | None = None) -> tuple[float, float, float]:
+    """Largest drop of ``x`` below its running maximum: ``(drop, t_peak, t_trough)``."""
+    if len(x) == 0:
+        return 0.0, math.nan, math.nan
+    run_max = np.maximum.accumulate(x)
+    drops = run_max - x
+    k = int(np.argmax(drops))
+    j = int(np.argmax(x[: k + 1]))
+    times = np.arange(len(x)) if t is None else t
+    return float(drops[k]), float(times[j]), float(times[k])
+
+
+def _window(rec: Recording, interval: tuple[float, float]) -> npt.NDArray[np.bool_]:
+    eps = 1e-9
+    return (rec.t >= interval[0] - eps) & (rec.t <= interval[1] + eps)
+
+
+def summarize_run(rec: Recording, interval: tuple[float, float]) -> dict[str, Any]:
+    """The per-run figures of the spec's table (and a few more), over ``interval``."""
+    w = _window(rec, interval)
+    tank = rec["tank_energy"]
+    drop, t_peak, t_trough = largest_drop(tank[w], rec.t[w])
+    stored = stored_energy(rec)[w]
+    qerr = joint_error_norm(rec)
+    out: dict[str, Any] = {
+        "tank_end": float(tank[-1]),
+        "tank_min": float(tank.min()),
+        "tank_max": float(tank.max()),
+        "tank_empty_steps": int(np.sum(rec["tank_empty"] > 0.5)),
+        "non_passive_energy": drop,
+        "non_passive_from": t_peak,
+        "non_passive_to": t_trough,
+        "stored_energy_swing": float(np.ptp(stored)) if stored.size else 0.0,
+        "human_work_end": float(rec.work_h[-1]),
+        "joint_error_min": float(qerr[w].min()),
+        "joint_error_max": float(qerr[w].max()),
+        "beta_min": float(rec["beta"][w].min()),
+        "beta_max": float(rec["beta"][w].max()),
+        "beta_end": float(rec["beta"][-1]),
+        "rate_limited_steps": int(np.sum(rec["rate_limited"] > 0.5)),
+        "effort_limited_steps": int(np.sum(rec["effort_limited"] > 0.5)),
+        "singular_steps": int(np.sum(rec["singular"] > 0.5)),
+        "joint_limit_steps": int(rec.meta.get("limit_steps", 0)),
+        "tcp_path_error_max": float(
+            np.max(np.linalg.norm(rec.tcp[w] - rec.hand[w], axis=1), initial=0.0)
+        ),
+    }
+    reg = rec["beta"][w] * qerr[w]
+    out["regulated_error_min"] = float(reg.min())
+    out["regulated_error_max"] = float(reg.max())
+    out["regulated_error_mean"] = float(reg.mean())
+    return out
+
+
+def _diff(a: Array, b: Array) -> tuple[float, float]:
+    d = a - b
+    return float(np.sqrt(np.mean(d * d))), float(np.max(np.abs(d)))
+
+
+def summarize(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> dict[str, Any]:
+    """The spec's table: per-run figures, between-run figures (if both ran), the paper's values."""
+    summary: dict[str, Any] = {
+        "contact_interval": list(interval),
+        "runs": {v: summarize_run(r, interval) for v, r in recordings.items()},
+        "paper": PAPER,
+    }
+    if "constant" in recordings and "bypass" in recordings:
+        c, b = recordings["constant"], recordings["bypass"]
+        if len(c) != len(b):
+            raise ValueError("the two runs have different lengths")
+        w = _window(c, interval)
+        hw_rmse, hw_max = _diff(c.work_h[w], b.work_h[w])
+        qe_rmse, qe_max = _diff(joint_error_norm(c)[w], joint_error_norm(b)[w])
+        rc, rb = summary["runs"]["constant"], summary["runs"]["bypass"]
+        summary["between"] = {
+            "human_work_rmse": hw_rmse,
+            "human_work_max_abs": hw_max,
+            "human_work_rel_diff": abs(rb["human_work_end"] - rc["human_work_end"])
+            / max(abs(rc["human_work_end"]), 1e-12),
+            "joint_error_rmse": qe_rmse,
+            "joint_error_max_abs": qe_max,
+            "non_passive_ratio": rc["non_passive_energy"] / max(rb["non_passive_energy"], 1e-12),
+            "stored_energy_swing_ratio": rc["stored_energy_swing"]
+            / max(rb["stored_energy_swing"], 1e-12),
+        }
+    return summary
+
+
+# ---- the table -----------------------------------------------------------------------------
+
+
+def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
+    """Rows ``(figure, constant, bypass, paper const → bypass)`` of the summary table."""
+    runs = summary["runs"]
+    c, b = runs.get("constant"), runs.get("bypass")
+    bt = summary.get("between")
+    p = summary["paper"]
+
+    def f(x: float | None, nd: int = 3) -> str:
+        return "–" if x is None else f"{x:.{nd}f}"
+
+    def g(run: Mapping[str, Any] | None, key: str, nd: int = 3) -> str:
+        return "–" if run is None else f(run[key], nd)
+
+    def gs(run: Mapping[str, Any] | None, keys: Sequence[str], nd: int = 3) -> str:
+        return "–" if run is None else ", ".join(f(run[k], nd) for k in keys)
+
+    rows = [
+        ("tank at the end [J]", g(c, "tank_end"), g(b, "tank_end"),
+         f"{p['tank_end']['constant']} → {p['tank_end']['bypass']}"),
+        ("non-passive energy [J]", g(c, "non_passive_energy"), g(b, "non_passive_energy"),
+         f"{p['non_passive_energy']['constant']} → {p['non_passive_energy']['bypass']}"),
+        ("β min, max, end", gs(c, ["beta_min", "beta_max", "beta_end"]),
+         gs(b, ["beta_min", "beta_max", "beta_end"]),
+         f"(bypass) {p['beta']['min']}, {p['beta']['max']}, {p['beta']['end']}"),
+        ("stored-energy swing [J]", g(c, "stored_energy_swing"), g(b, "stored_energy_swing"),
+         f"{p['stored_energy_swing']['constant']} → {p['stored_energy_swing']['bypass']}"),
+        ("human work at the end [J]", g(c, "human_work_end"), g(b, "human_work_end"),
+         f"{p['human_work_end']['constant']} → {p['human_work_end']['bypass']}"),
+    ]  # fmt: skip
+    if bt is not None:
+        rows += [
+            ("human work between runs: RMSE, max [J]",
+             f"{bt['human_work_rmse']:.4f}, {bt['human_work_max_abs']:.4f}", "",
+             f"{p['human_work_between']['rmse']}, {p['human_work_between']['max_abs']}"),
+            ("joint error between runs: RMSE, max [rad]",
+             f"{bt['joint_error_rmse']:.4f}, {bt['joint_error_max_abs']:.4f}", "",
+             f"{p['joint_error_between']['rmse']}, {p['joint_error_between']['max_abs']}"),
+        ]  # fmt: skip
+    rows += [
+        ("regulated error β‖q_d − q‖ min, max, mean [rad]",
+         gs(c, ["regulated_error_min", "regulated_error_max", "regulated_error_mean"]),
+         gs(b, ["regulated_error_min", "regulated_error_max", "regulated_error_mean"]),
+         "(bypass) {min}, {max}, {mean}".format(**p["regulated_error"])),
+        ("‖q_d − q‖ min, max [rad]", gs(c, ["joint_error_min", "joint_error_max"]),
+         gs(b, ["joint_error_min", "joint_error_max"]), ""),
+        ("tank min over the run [J]", g(c, "tank_min"), g(b, "tank_min"), ""),
+    ]  # fmt: skip
+    if bt is not None:
+        rows += [
+            ("ratio const/bypass: non-passive energy, swing",
+             f"{bt['non_passive_ratio']:.1f}×, {bt['stored_energy_swing_ratio']:.1f}×", "",
+             f"{1.61 / 0.12:.1f}×, {1.757 / 0.059:.1f}×"),
+            ("human work at the end, relative difference",
+             f"{100 * bt['human_work_rel_diff']:.2f} %", "", f"{100 * 0.03 / 1.10:.1f} %"),
+        ]  # fmt: skip
+    return rows
+
+
+def format_table(summary: Mapping[str, Any], markdown: bool = False) -> str:
+    """The summary table as aligned text, or as a Markdown table."""
+    header = ("figure (contact interval unless 'end')", "constant", "bypass", "paper (real robot)")
+    rows = [header, *table_rows(summary)]
+    if markdown:
+        lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = ["  ".join(r[i].ljust(widths[i]) for i in range(len(header))).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    t0, t1 = summary["contact_interval"]
+    return "\n".join(lines) + f"\n(contact interval {t0:g}–{t1:g} s)\n"
+
+
+# ---- output --------------------------------------------------------------------------------
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def write_npz(rec: Recording, stem: Path) -> Path:
+    """Writes ``rec`` as ``<stem>.npz`` (every array, the report with its column names)."""
+    path = stem.with_suffix(".npz")
+    arrays = {name: getattr(rec, name) for name in Recording.ARRAYS}
+    np.savez_compressed(
+        path,
+        dt=np.float64(rec.dt),
+        columns=np.array(rec.columns, dtype=str),
+        meta=np.array(json.dumps(_jsonable(rec.meta))),
+        **arrays,
+    )
+    return path
+
+
+def read_npz(path: str | Path) -> Recording:
+    """Reads a recording written by :func:`write_npz`."""
+    with np.load(path) as z:
+        fields = {name: z[name] for name in Recording.ARRAYS}
+        return Recording(
+            dt=float(z["dt"]),
+            columns=tuple(str(c) for c in z["columns"]),
+            meta=json.loads(str(z["meta"])),
+            **fields,
+        )
+
+
+RecordingWriter = Callable[[Recording, Path], Path]
+"""``writer(recording, stem) -> path written``; ``stem`` is the path without suffix."""
+
+WRITERS: dict[str, RecordingWriter] = {"npz": write_npz}
+"""Raw-recording writers by format name (add one to support another format)."""
+
+
+def write(
+    result: Result,
+    out: str | Path,
+    *,
+    formats: Sequence[str] = ("npz",),
+    plots: bool = True,
+) -> dict[str, Path]:
+    """Writes the summary (txt, md, json), the plots and the raw recordings into ``out``.
+
+    Returns the written paths by name (``"summary.txt"``, ``"tank.png"``, ``"bypass.npz"``…).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    summary = result.summary or summarize(result.recordings, result.config.contact_interval)
+    (out / "summary.txt").write_text(format_table(summary))
+    (out / "summary.md").write_text(format_table(summary, markdown=True))
+    doc = {"config": _jsonable(asdict(result.config)), **_jsonable(summary)}
+    (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
+    for name in ("summary.txt", "summary.md", "summary.json"):
+        paths[name] = out / name
+    for fmt in formats:
+        try:
+            writer = WRITERS[fmt]
+        except KeyError:
+            raise ValueError(f"format: unknown recording format {fmt!r} (have {sorted(WRITERS)})") from None
+        for variant, rec in result.recordings.items():
+            p = writer(rec, out / variant)
+            paths[p.name] = p
+    if plots:
+        from nsb import plots as _plots
+
+        for p in _plots.write_all(result.recordings, result.config.contact_interval, out):
+            paths[p.name] = p
+    return paths

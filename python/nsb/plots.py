@@ -1,0 +1,145 @@
+"""The experiment's plots (in the spirit of the paper's Figs. 4–8), one PNG each.
+
+Drawn with matplotlib's object API on the Agg canvas (no pyplot, no global backend change):
+tank level, β, stored energy ``T_adm + V_pi + V_n``, human work, ``‖q_d − q‖`` with
+``β‖q_d − q‖``, and the TCP path against the hand's path in the x–y plane. The contact
+interval is shaded on the time plots.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from nsb.sim import Recording
+
+COLORS = {"constant": "tab:red", "bypass": "tab:blue"}
+# The constant-gain run is drawn wide underneath, the bypass run thin on top, so that both stay
+# visible where they coincide (the human work, the joint error, the path).
+WIDTHS = {"constant": 2.6, "bypass": 1.1}
+LABELS = {"constant": "constant gain (no bypass)", "bypass": "null-space bypass"}
+PLOTS = ("tank", "beta", "stored_energy", "human_work", "joint_error", "path")
+"""The plot names; each is written as ``<name>.png``."""
+
+
+def _figure() -> tuple[Figure, Axes]:
+    fig = Figure(figsize=(7.0, 3.6), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot()
+
+
+def _shade(ax: Axes, interval: tuple[float, float]) -> None:
+    ax.axvspan(*interval, color="0.85", alpha=0.6, lw=0, label="contact")
+
+
+def _time_plot(
+    recordings: Mapping[str, Recording],
+    interval: tuple[float, float],
+    series: Mapping[str, np.ndarray],
+    ylabel: str,
+    title: str,
+) -> Figure:
+    fig, ax = _figure()
+    _shade(ax, interval)
+    for variant, y in series.items():
+        rec = recordings[variant]
+        ax.plot(rec.t, y, color=COLORS.get(variant), lw=WIDTHS.get(variant, 1.2), alpha=0.85,
+                label=LABELS.get(variant, variant))  # fmt: skip
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def tank(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+    """Tank level ``E_t`` of each run (paper Fig. 4)."""
+    s = {v: r["tank_energy"] for v, r in recordings.items()}
+    return _time_plot(recordings, interval, s, "$E_t$ [J]", "Energy tank level")
+
+
+def beta(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+    """β of the bypass run (paper Fig. 5); of every run if there is no bypass run."""
+    runs = {v: r for v, r in recordings.items() if v == "bypass"} or dict(recordings)
+    s = {v: r["beta"] for v, r in runs.items()}
+    return _time_plot(runs, interval, s, "β", "Adaptive null-space gain β")
+
+
+def stored_energy(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+    """``T_adm + V_pi + V_n`` of each run (paper Fig. 6)."""
+    s = {
+        v: r["admittance_energy"] + r["task_potential"] + r["nullspace_potential"]
+        for v, r in recordings.items()
+    }
+    return _time_plot(
+        recordings, interval, s, "$T_{adm} + V_{pi} + V_n$ [J]", "Stored energy (admittance + null space)"
+    )
+
+
+def human_work(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+    """The human's work ``Σ dqᵀ τ_h dt`` of each run (paper Fig. 7)."""
+    s = {v: r.work_h for v, r in recordings.items()}
+    return _time_plot(recordings, interval, s, "work [J]", "Work done by the human on the robot")
+
+
+def joint_error(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+    """``‖q_d − q‖`` of each run and ``β‖q_d − q‖`` of the bypass run (paper Fig. 8)."""
+    fig, ax = _figure()
+    _shade(ax, interval)
+    for variant, rec in recordings.items():
+        e = np.linalg.norm(rec.vector("joint_error"), axis=1)
+        ax.plot(rec.t, e, color=COLORS.get(variant), lw=WIDTHS.get(variant, 1.2), alpha=0.85,
+                label=f"‖q_d − q‖, {LABELS.get(variant, variant)}")  # fmt: skip
+        if variant == "bypass":
+            ax.plot(rec.t, rec["beta"] * e, color="tab:green", lw=1.2, ls="--",
+                    label="β‖q_d − q‖, null-space bypass")  # fmt: skip
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("[rad]")
+    ax.set_title("Joint error norm")
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def path(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+    """The TCP path of each run against the hand's path, x–y plane (contact interval only)."""
+    fig = Figure(figsize=(5.6, 5.6), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    first = True
+    for variant, rec in recordings.items():
+        w = (rec.t >= interval[0]) & (rec.t <= interval[1])
+        if first:
+            ax.plot(rec.hand[w, 0], rec.hand[w, 1], color="k", lw=2.0, alpha=0.35,
+                    label="hand target $p_h$")  # fmt: skip
+            first = False
+        ax.plot(rec.tcp[w, 0], rec.tcp[w, 1], color=COLORS.get(variant), lw=WIDTHS.get(variant, 1.0),
+                label=f"TCP, {LABELS.get(variant, variant)}")  # fmt: skip
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"TCP path vs hand path ({interval[0]:g}–{interval[1]:g} s)")
+    ax.grid(True, lw=0.3)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
+def write_all(
+    recordings: Mapping[str, Recording], interval: tuple[float, float], out: str | Path
+) -> list[Path]:
+    """Writes the six plots as PNGs into ``out``; returns their paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in PLOTS:
+        fig = globals()[name](recordings, interval)
+        p = out / f"{name}.png"
+        fig.savefig(p)
+        paths.append(p)
+    return paths
