@@ -3,7 +3,8 @@
 Subcommands:
 
 - ``nsb info [--urdf PATH --tcp LINK]``: summary of a robot model (default: the bundled Panda).
-- ``nsb experiment``: the paper's experiment (not yet implemented; exits with status 2).
+- ``nsb experiment [--out DIR ...]``: the paper's experiment in simulation (both controllers),
+  writing the summary table, six plots and the raw recordings into ``DIR``.
 """
 
 from __future__ import annotations
@@ -51,10 +52,72 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
+class _ProgressBar:
+    """A text progress bar on stderr, one line per run (no dependency)."""
+
+    WIDTH = 30
+
+    def __init__(self) -> None:
+        self.current: str | None = None
+
+    def __call__(self, variant: str, done: int, total: int) -> None:
+        frac = done / total if total else 1.0
+        filled = int(round(self.WIDTH * frac))
+        bar = "#" * filled + "." * (self.WIDTH - filled)
+        end = "\n" if done >= total else ""
+        print(f"\r{variant:>9} [{bar}] {100 * frac:5.1f} %", end=end, file=sys.stderr, flush=True)
+
+
+def _param(text: str) -> tuple[str, object]:
+    """``name=value`` with ``value`` a float or JSON (e.g. a list) → ``(name, value)``."""
+    import json
+
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"expected name=value, got {text!r}")
+    try:
+        parsed: object = float(value)
+    except ValueError:
+        try:
+            parsed = json.loads(value)
+        except json.JSONDecodeError:
+            raise argparse.ArgumentTypeError(
+                f"{name}: value {value!r} is neither a number nor JSON"
+            ) from None
+    return name.strip(), parsed
+
+
 def _experiment(args: argparse.Namespace) -> int:
-    """Placeholder for the paper's experiment."""
-    print("nsb experiment: not yet implemented", file=sys.stderr)
-    return 2
+    """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
+    import time
+
+    from nsb import experiment
+
+    config = experiment.Config(
+        duration=args.duration,
+        hand_stiffness=args.hand_stiffness,
+        hand_damping=args.hand_damping,
+        hand_rotational_stiffness=args.hand_rotational_stiffness,
+        hand_rotational_damping=args.hand_rotational_damping,
+        side_length=args.side_length,
+        side_time=args.side_time,
+        params=dict(args.param),
+        variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
+    )
+    progress = None if args.quiet else _ProgressBar()
+    start = time.perf_counter()
+    result = experiment.run(config, progress=progress)
+    elapsed = time.perf_counter() - start
+    paths = experiment.write(result, args.out, plots=not args.no_plots)
+    print(experiment.format_table(result.summary))
+    pngs = sorted(str(p) for name, p in paths.items() if name.endswith(".png"))
+    print(f"simulated {len(result.recordings)} × {config.duration:g} s in {elapsed:.1f} s wall time")
+    print(f"summary: {paths['summary.txt']} (.md, .json)")
+    if pngs:
+        print(f"figures: {', '.join(pngs)}")
+    raws = sorted(str(p) for name, p in paths.items() if name.endswith(".npz"))
+    print(f"raw recordings: {', '.join(raws)}")
+    return 0
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -68,7 +131,44 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("--urdf", help="URDF file (default: the bundled Panda)")
     info.add_argument("--tcp", help="TCP link name (required with --urdf)")
     info.set_defaults(func=_info)
-    experiment = sub.add_parser("experiment", help="run the paper's experiment")
+    experiment = sub.add_parser(
+        "experiment",
+        help="run the paper's experiment in simulation",
+        description="The paper's experiment (Yun et al. §III) in MuJoCo: a simulated person "
+        "pulls the Panda's TCP along two hexagons, once with the constant-gain controller and "
+        "once with the bypass controller; writes summary.{txt,md,json}, six PNG plots and the "
+        "raw recordings (.npz) into --out, and prints the summary table.",
+    )
+    experiment.add_argument("--duration", type=float, default=30.0, help="length of each run, s (default: %(default)s)")
+    experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
+    experiment.add_argument(
+        "--hand-stiffness", type=float, default=300.0, help="hand spring stiffness, N/m (default: %(default)s)"
+    )
+    experiment.add_argument(
+        "--hand-damping", type=float, default=30.0, help="hand damping, N·s/m (default: %(default)s)"
+    )
+    experiment.add_argument(
+        "--hand-rotational-stiffness", type=float, default=5.0,
+        help="orientation-hold stiffness, N·m/rad (default: %(default)s)",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--hand-rotational-damping", type=float, default=0.5,
+        help="orientation-hold damping, N·m·s/rad (default: %(default)s)",
+    )  # fmt: skip
+    experiment.add_argument("--side-length", type=float, default=0.10, help="hexagon side, m (default: %(default)s)")
+    experiment.add_argument("--side-time", type=float, default=2.0, help="time per side, s (default: %(default)s)")
+    experiment.add_argument(
+        "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+        help="controller parameter for both runs (repeatable), named as nsb.Controller's "
+        "keyword arguments; VALUE is a number or JSON, e.g. --param observer_gain=20 "
+        "--param 'q_desired=[0,0,0,-1.57,0,2.5,0]'",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--variant", choices=["constant", "bypass"], action="append",
+        help="run only this controller (repeatable; default: both)",
+    )  # fmt: skip
+    experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
     return parser
 

@@ -45,6 +45,18 @@ PAPER = {
 }
 """The paper's values on the real robot (§III-B), as in the spec's table."""
 
+PAPER_TEXT = {
+    "tank_end": "11.18 → 11.02",
+    "non_passive_energy": "1.61 → 0.12",
+    "beta": "(bypass) 0.678, 1.469, 1.043",
+    "stored_energy_swing": "1.757 → 0.059",
+    "human_work_end": "1.10 → 1.07",
+    "human_work_between": "0.03, 0.08",
+    "joint_error_between": "0.026, 0.057",
+    "regulated_error": "(bypass) 1.017, 1.050, 1.034",
+}
+"""The paper's values as the spec's table prints them (const → bypass)."""
+
 Progress = Callable[[str, int, int], None]
 """``progress(variant, steps_done, steps_total)`` during each run."""
 
@@ -248,7 +260,6 @@ def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
     runs = summary["runs"]
     c, b = runs.get("constant"), runs.get("bypass")
     bt = summary.get("between")
-    p = summary["paper"]
 
     def f(x: float | None, nd: int = 3) -> str:
         return "–" if x is None else f"{x:.{nd}f}"
@@ -259,33 +270,35 @@ def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
     def gs(run: Mapping[str, Any] | None, keys: Sequence[str], nd: int = 3) -> str:
         return "–" if run is None else ", ".join(f(run[k], nd) for k in keys)
 
+    def small(x: float) -> str:
+        return f"{x:.4f}" if abs(x) >= 1e-3 or x == 0 else f"{x:.1e}"
+
+    pt = PAPER_TEXT
     rows = [
-        ("tank at the end [J]", g(c, "tank_end"), g(b, "tank_end"),
-         f"{p['tank_end']['constant']} → {p['tank_end']['bypass']}"),
+        ("tank at the end [J]", g(c, "tank_end"), g(b, "tank_end"), pt["tank_end"]),
         ("non-passive energy [J]", g(c, "non_passive_energy"), g(b, "non_passive_energy"),
-         f"{p['non_passive_energy']['constant']} → {p['non_passive_energy']['bypass']}"),
+         pt["non_passive_energy"]),
         ("β min, max, end", gs(c, ["beta_min", "beta_max", "beta_end"]),
-         gs(b, ["beta_min", "beta_max", "beta_end"]),
-         f"(bypass) {p['beta']['min']}, {p['beta']['max']}, {p['beta']['end']}"),
+         gs(b, ["beta_min", "beta_max", "beta_end"]), pt["beta"]),
         ("stored-energy swing [J]", g(c, "stored_energy_swing"), g(b, "stored_energy_swing"),
-         f"{p['stored_energy_swing']['constant']} → {p['stored_energy_swing']['bypass']}"),
+         pt["stored_energy_swing"]),
         ("human work at the end [J]", g(c, "human_work_end"), g(b, "human_work_end"),
-         f"{p['human_work_end']['constant']} → {p['human_work_end']['bypass']}"),
+         pt["human_work_end"]),
     ]  # fmt: skip
     if bt is not None:
         rows += [
             ("human work between runs: RMSE, max [J]",
-             f"{bt['human_work_rmse']:.4f}, {bt['human_work_max_abs']:.4f}", "",
-             f"{p['human_work_between']['rmse']}, {p['human_work_between']['max_abs']}"),
+             f"{small(bt['human_work_rmse'])}, {small(bt['human_work_max_abs'])}", "",
+             pt["human_work_between"]),
             ("joint error between runs: RMSE, max [rad]",
-             f"{bt['joint_error_rmse']:.4f}, {bt['joint_error_max_abs']:.4f}", "",
-             f"{p['joint_error_between']['rmse']}, {p['joint_error_between']['max_abs']}"),
+             f"{small(bt['joint_error_rmse'])}, {small(bt['joint_error_max_abs'])}", "",
+             pt["joint_error_between"]),
         ]  # fmt: skip
     rows += [
         ("regulated error β‖q_d − q‖ min, max, mean [rad]",
          gs(c, ["regulated_error_min", "regulated_error_max", "regulated_error_mean"]),
          gs(b, ["regulated_error_min", "regulated_error_max", "regulated_error_mean"]),
-         "(bypass) {min}, {max}, {mean}".format(**p["regulated_error"])),
+         pt["regulated_error"]),
         ("‖q_d − q‖ min, max [rad]", gs(c, ["joint_error_min", "joint_error_max"]),
          gs(b, ["joint_error_min", "joint_error_max"]), ""),
         ("tank min over the run [J]", g(c, "tank_min"), g(b, "tank_min"), ""),
