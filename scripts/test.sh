@@ -8,8 +8,10 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$ROOT/target}"
 
 bash scripts/setup.sh
 
-echo "== cargo test --workspace --release"
-cargo test --workspace --release
+# nsb-py has no Rust tests (it is tested from Python below); leaving it out also keeps cargo from
+# rebuilding pyo3 with another interpreter config than maturin's on every run.
+echo "== cargo test --workspace --exclude nsb-py --release"
+cargo test --workspace --exclude nsb-py --release
 
 echo "== pytest (installed package)"
 # Run from tests/ with importlib mode so that ./python can never shadow the installed nsb;
