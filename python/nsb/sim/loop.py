@@ -141,7 +141,7 @@ def simulate(
     if report_row is not None:
         cols = tuple(columns) if columns is not None else _default_columns(controller)
 
-    t = np.arange(n) * dt
+    t = np.arange(n, dtype=np.float64) * dt
     q_rec = np.empty((n, dof))
     dq_rec = np.empty((n, dof))
     tau_rec = np.empty((n, dof))
