@@ -144,10 +144,13 @@ impl Books {
     /// Constant gain (eq. 24): `ΔE_t = dt(−(P_a + P_n + P_e) + D_adm − dx̃ᵀK_ai x̃ + β dqᵀK_np q̃)`.
     /// Both: `ΔE_t −= dt dqᵀ(τ_clipped − τ)`.
     ///
-    /// Edge rules, in order: a full tank refuses charge but never a draw — a choice where the
-    /// spec is terse: a charge is refused in the part that would lift `E_t` above `E_t,max`
-    /// (so `E_t ≤ E_t,max` always; the spec's rule "refuse when `E_t ≥ E_t,max`" is the case
-    /// of no room at all); then if `w2 + Δw2 < 0`, that deficit is taken from `E_t` and `w2 = 0`.
+    /// Edge rules: if `w2 + Δw2 < 0`, that deficit is taken from `E_t` and `w2 = 0`; a full
+    /// tank refuses charge but never a draw — a choice where the spec is terse: a charge is
+    /// refused in the part that would leave `E_t` above `E_t,max` at the end of the step, the
+    /// deficit included (so `E_t ≤ E_t,max` always, and a charge that only covers this step's
+    /// deficit is never lost; the spec's rule "refuse when `E_t ≥ E_t,max`" is the case of no
+    /// room at all). Judging the room before the deficit, as a literal reading of the spec's
+    /// order would, dropped energy from a tank that was not full (even from a negative one).
     pub fn update(&mut self, variant: Variant, powers: &Powers, alpha: f64, tank_max: f64, dt: f64) -> BookRules {
         let mut rules = BookRules::default();
         let exchange = powers.task + powers.nullspace + powers.external;
@@ -163,28 +166,33 @@ impl Books {
         };
         tank_delta -= dt * powers.clipping;
 
+        // Budget empty: a negative `w2 + Δw2` is taken from the tank and `w2 = 0`.
+        let budget = self.budget + budget_delta;
+        let deficit = if budget < 0.0 {
+            rules.budget_empty = true;
+            self.budget = 0.0;
+            budget
+        } else {
+            self.budget = budget;
+            0.0
+        };
+
+        // Tank full: a charge is refused in the part that would leave `E_t` above `E_t,max` at
+        // the end of this step, i.e. after the deficit has been taken; a draw never is.
         if tank_delta > 0.0 {
             let room = (tank_max - self.tank_energy).max(0.0);
-            if tank_delta > room {
-                tank_delta = room;
+            let excess = tank_delta + deficit - room;
+            if excess > 0.0 {
+                tank_delta -= excess; // = room − deficit ≥ 0
                 rules.tank_full = true;
             }
         }
         let before = self.tank_energy;
-        self.tank_energy += tank_delta;
+        self.tank_energy += tank_delta + deficit;
         // `E_t + (E_t,max − E_t)` can round one ulp above `E_t,max`; a charge never lifts E_t
         // above the capacity (nor above where it already was).
-        if tank_delta > 0.0 && self.tank_energy > tank_max {
+        if tank_delta + deficit > 0.0 && self.tank_energy > tank_max {
             self.tank_energy = tank_max.max(before);
-        }
-
-        let budget = self.budget + budget_delta;
-        if budget < 0.0 {
-            self.tank_energy += budget;
-            self.budget = 0.0;
-            rules.budget_empty = true;
-        } else {
-            self.budget = budget;
         }
         rules
     }
