@@ -69,6 +69,14 @@ pub enum Error {
         /// The quantity that became non-finite.
         quantity: &'static str,
     },
+    /// The MCAP logger ([`crate::log`]) could not create, write or finish its file (an I/O or
+    /// MCAP error, or its writer thread panicked). Never returned by the control-thread side
+    /// ([`crate::log::LogProducer::push`] only counts drops).
+    #[error("log: {reason}")]
+    Log {
+        /// What went wrong, with the file's path where known.
+        reason: String,
+    },
 }
 
 impl Error {
