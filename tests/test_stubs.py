@@ -108,10 +108,14 @@ def test_command_line(tmp_path: Path) -> None:
         assert info.returncode == 0, info.stderr
         assert "panda_hand_tcp" in info.stdout and "panda_joint7" in info.stdout
         experiment = subprocess.run(
-            [*command, "experiment"], cwd=tmp_path, capture_output=True, text=True, check=False
+            [*command, "experiment", "--help"],
+            cwd=tmp_path,
+            capture_output=True,
+            text=True,
+            check=False,
         )
-        assert experiment.returncode == 2
-        assert "not yet implemented" in experiment.stderr
+        assert experiment.returncode == 0, experiment.stderr
+        assert "experiment" in experiment.stdout
     bad = subprocess.run(
         [str(nsb_exe), "info", "--urdf", str(tmp_path / "none.urdf"), "--tcp", "x"],
         cwd=tmp_path,

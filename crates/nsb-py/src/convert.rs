@@ -30,9 +30,7 @@ pub fn vector<const N: usize>(
     }
     let py = obj.py();
     let numpy = py.import("numpy")?;
-    let array = numpy
-        .call_method1("asarray", (obj,))
-        .map_err(|_| type_error(obj, argument))?;
+    let array = numpy.call_method1("asarray", (obj,)).map_err(|_| type_error(obj, argument))?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
     let ndim: usize = array.getattr("ndim")?.extract()?;
     if !matches!(kind.as_str(), "i" | "u" | "f") || ndim == 0 {
@@ -70,11 +68,7 @@ fn from_view<const N: usize>(
 }
 
 fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
-    let got = obj
-        .get_type()
-        .name()
-        .map(|n| n.to_string())
-        .unwrap_or_else(|_| "?".to_owned());
+    let got = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".to_owned());
     NsbPyError::Type { argument, got }
 }
 

@@ -90,6 +90,10 @@ fn core_to_pyerr(py: Python<'_>, e: &nsb_core::Error) -> PyErr {
         nsb_core::Error::Parameter { .. } => parameter_error(py),
         nsb_core::Error::Input { .. } => input_error(py),
         nsb_core::Error::Numerical { .. } => numerical_error(py),
+        // Any other (newer) core error is still an NsbError; give it its own class here when
+        // the bindings expose what returns it.
+        #[allow(unreachable_patterns)]
+        _ => nsb_error(py),
     };
     match class {
         Ok(class) => PyErr::from_type(class.clone(), message),
@@ -148,8 +152,7 @@ pub fn urdf_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
 pub fn parameter_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
     PARAMETER_ERROR
         .get_or_try_init(py, || {
-            let bases =
-                PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyValueError>()])?;
+            let bases = PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyValueError>()])?;
             new_class(
                 py,
                 "ParameterError",
@@ -165,8 +168,7 @@ pub fn parameter_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
 pub fn input_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
     INPUT_ERROR
         .get_or_try_init(py, || {
-            let bases =
-                PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyValueError>()])?;
+            let bases = PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyValueError>()])?;
             new_class(
                 py,
                 "InputError",
