@@ -124,3 +124,7 @@ def test_command_line(tmp_path: Path) -> None:
         check=False,
     )
     assert bad.returncode == 1 and "none.urdf" in bad.stderr
+
+
+def test_repr() -> None:
+    assert repr(nsb.Robot()) == "Robot(name='panda', tcp='panda_hand_tcp', dof=7)"

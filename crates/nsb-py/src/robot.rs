@@ -6,6 +6,7 @@ use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
+use pyo3::types::PyString;
 
 use nsb_core::dynamics;
 use nsb_core::model::VecN;
@@ -248,7 +249,9 @@ impl Robot {
         ))
     }
 
-    fn __repr__(&self) -> String {
-        format!("Robot(name={:?}, tcp={:?}, dof={})", self.model.name, self.model.tcp_name, DOF)
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let name = PyString::new(py, &self.model.name).repr()?;
+        let tcp = PyString::new(py, &self.model.tcp_name).repr()?;
+        Ok(format!("Robot(name={name}, tcp={tcp}, dof={DOF})"))
     }
 }
