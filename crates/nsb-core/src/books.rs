@@ -79,7 +79,10 @@ pub fn adaptive_gain(variant: Variant, w1: f64, budget: f64, previous_beta: f64,
     }
     let beta = (budget.max(0.0) / w1).sqrt();
     if beta > beta_max {
-        BetaUpdate { beta: beta_max, budget: beta_max * beta_max * w1, capped: true, w1_zero: false }
+        // β_max (β_max w1), not β_max² w1: β_max² overflows for β_max > 1.3e154 while the
+        // product does not; and the cap never raises w2 (rounding).
+        let budget = (beta_max * (beta_max * w1)).min(budget);
+        BetaUpdate { beta: beta_max, budget, capped: true, w1_zero: false }
     } else {
         BetaUpdate { beta, budget, capped: false, w1_zero: false }
     }
