@@ -641,3 +641,17 @@ fn regression_charge_that_covers_a_deficit_is_not_refused() {
     assert!(rules.tank_full && rules.budget_empty);
     assert_eq!(b.tank_energy, tank_max);
 }
+
+/// Found by the `books` fuzz target: with a (valid) huge β_max and a subnormal w1, the cap
+/// `w2 = β_max² w1` overflowed to inf (β_max² > f64::MAX), so the step failed as non-finite;
+/// it is now `β_max (β_max w1)`, never above the w2 it caps.
+#[test]
+fn regression_beta_cap_does_not_overflow() {
+    let (w1, budget, beta_max) = (5e-324, 0.49177526169621877, 1e200);
+    let update = books::adaptive_gain(Variant::Bypass, w1, budget, 1.0, beta_max);
+    assert!(update.capped);
+    assert_eq!(update.beta, beta_max);
+    assert!(update.budget.is_finite() && update.budget <= budget, "w2 = {}", update.budget);
+    // An ordinary cap is unchanged: 0.25 · 0.5.
+    assert_eq!(books::adaptive_gain(Variant::Bypass, 0.5, 50.0, 1.0, 0.5).budget, 0.125);
+}
