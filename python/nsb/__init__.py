@@ -5,6 +5,8 @@ to Null Space on Redundant Manipulators*, implemented in Rust (``nsb-core``) and
 
 - :class:`Robot`: a 7-joint arm loaded from a URDF (``Robot()`` is the bundled Franka Panda)
   with its rigid-body dynamics ``M``, ``C``, ``g``, ``J``, ``dJ``, RNEA and TCP pose.
+- :class:`Controller`: the bypass controller (or its constant-gain baseline); ``step(q, dq)``
+  returns the joint torque and keeps a :class:`Report` of every quantity the spec names.
 - :data:`PANDA_URDF`: path of the Panda URDF installed with the package.
 - Errors: every error is an :class:`NsbError`; :class:`UrdfError` for models,
   :class:`ParameterError` and :class:`InputError` (both also ``ValueError``) for parameters and
@@ -14,10 +16,13 @@ to Null Space on Redundant Manipulators*, implemented in Rust (``nsb-core``) and
 from nsb._nsb import (
     PANDA_TCP,
     PANDA_URDF,
+    Controller,
+    ControllerState,
     InputError,
     NsbError,
     NumericalError,
     ParameterError,
+    Report,
     Robot,
     UrdfError,
     __version__,
@@ -26,10 +31,13 @@ from nsb._nsb import (
 __all__ = [
     "PANDA_TCP",
     "PANDA_URDF",
+    "Controller",
+    "ControllerState",
     "InputError",
     "NsbError",
     "NumericalError",
     "ParameterError",
+    "Report",
     "Robot",
     "UrdfError",
     "__version__",

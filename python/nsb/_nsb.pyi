@@ -2,18 +2,21 @@
 
 import os
 import pathlib
-from typing import Final, final
+from typing import ClassVar, Final, final
 
 import numpy as np
 import numpy.typing as npt
 
 __all__ = [
+    "Controller",
+    "ControllerState",
     "InputError",
     "NsbError",
     "NumericalError",
     "PANDA_TCP",
     "PANDA_URDF",
     "ParameterError",
+    "Report",
     "Robot",
     "UrdfError",
     "__version__",
@@ -141,3 +144,212 @@ class Robot:
         self, q: _Vector, dq: _Vector
     ) -> tuple[_F64Array, _F64Array, _F64Array, _F64Array, _F64Array]:
         """``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass)."""
+
+_ParamValue = float | npt.ArrayLike
+"""A parameter value: a real number, or a 1-D/2-D sequence (diagonal, vector, matrix)."""
+
+@final
+class ControllerState:
+    """A copy of the controller's full state (from :meth:`Controller.state`), to hand to
+    :meth:`Controller.restore` for replay. Opaque; compare with ``==``."""
+
+    @property
+    def step_index(self) -> int:
+        """Steps taken in the run this state belongs to."""
+    @property
+    def tank_energy(self) -> float:
+        """``E_t``, J."""
+    @property
+    def budget(self) -> float:
+        """``w2``, J."""
+    @property
+    def beta(self) -> float:
+        """``β``."""
+    def __eq__(self, value: object, /) -> bool: ...
+    def __ne__(self, value: object, /) -> bool: ...
+
+@final
+class Report:
+    """Every quantity of one controller step (a copy of the core report).
+
+    Scalars are floats, vectors float64 arrays, flags bools; :meth:`as_dict` gives them all by
+    name and :attr:`COLUMNS` / :meth:`Controller.report_row` a flat float row for recording.
+    """
+
+    COLUMNS: ClassVar[tuple[str, ...]]
+    """Names of the columns of :meth:`Controller.report_row`: scalars and flags by name, vector
+    elements as ``name[i]``."""
+
+    @property
+    def step_index(self) -> int:
+        """Step number in the run, from 0."""
+    @property
+    def time(self) -> float:
+        """Control time of this step, s."""
+    @property
+    def tank_energy(self) -> float:
+        """``E_t`` after this step, J."""
+    @property
+    def budget(self) -> float:
+        """``w2`` after this step (eq. 20b), J."""
+    @property
+    def error_energy(self) -> float:
+        """``w1 = ½ q̄ᵀ K_np q̄`` (eq. 20a), J."""
+    @property
+    def beta(self) -> float:
+        """``β`` (eq. 19)."""
+    @property
+    def alpha(self) -> float:
+        """``α`` (eq. 15); 1 for the constant-gain controller."""
+    @property
+    def sigma(self) -> float:
+        """``σ`` (eq. 16)."""
+    @property
+    def psi(self) -> float:
+        """``ψ`` (eq. 21)."""
+    @property
+    def power_task(self) -> float:
+        """``P_a = dxᵀσF_a``, W."""
+    @property
+    def power_nullspace(self) -> float:
+        """``P_n = (N dq)(Z σF_n)``, W."""
+    @property
+    def power_external(self) -> float:
+        """``P_e = v_dᵀσF_e``, W."""
+    @property
+    def power_bypass(self) -> float:
+        """``B = dx̃ᵀK_ai x̃ + D_pi``, W."""
+    @property
+    def power_dissipation(self) -> float:
+        """``D = D_adm + D_pi``, W."""
+    @property
+    def power_clipping(self) -> float:
+        """``dqᵀ(τ_clipped − τ)``, the power the limits added, W."""
+    @property
+    def power_out(self) -> float:
+        """``P_out = dqᵀ(τ − g)``, the power into the robot, W."""
+    @property
+    def admittance_energy(self) -> float:
+        """``T_adm = ½ v_dᵀΛ̄v_d``, J."""
+    @property
+    def task_potential(self) -> float:
+        """``V_pi = ½ x̃ᵀK_ai x̃``, J."""
+    @property
+    def nullspace_potential(self) -> float:
+        """``V_n`` (``w2`` for the bypass controller), J."""
+    @property
+    def controller_energy(self) -> float:
+        """``H_c = T_adm + V_pi + V_n + E_t``, J."""
+    @property
+    def manipulability(self) -> float:
+        """``‖z‖ = √det(J Jᵀ)``."""
+    @property
+    def rate_limited(self) -> bool:
+        """The torque-rate limit changed the torque."""
+    @property
+    def effort_limited(self) -> bool:
+        """The effort limits changed the torque."""
+    @property
+    def tank_full(self) -> bool:
+        """A full tank refused (part of) a charge."""
+    @property
+    def budget_empty(self) -> bool:
+        """``w2`` ran out; the deficit came from the tank."""
+    @property
+    def beta_capped(self) -> bool:
+        """β was capped at ``beta_max``."""
+    @property
+    def w1_zero(self) -> bool:
+        """``w1 = 0``; β kept its last value."""
+    @property
+    def singular(self) -> bool:
+        """Singular pose: ``Z`` frozen, ``τ_μ`` and the null-space torque dropped."""
+    @property
+    def tank_empty(self) -> bool:
+        """``σ = 0``: no admittance input and no task or null-space force."""
+    @property
+    def wrench_measured(self) -> bool:
+        """The step used a measured wrench."""
+    @property
+    def torque(self) -> _F64Array:
+        """``τ``, the commanded joint torque, N·m, shape (7,)."""
+    @property
+    def external_wrench(self) -> _F64Array:
+        """``F_e``, the wrench the admittance model sees, shape (6,)."""
+    @property
+    def external_torque(self) -> _F64Array:
+        """``τ̂_h = r``, the observer's external joint torque, shape (7,)."""
+    @property
+    def pose_error(self) -> _F64Array:
+        """``x̃ = [p_d − p; Log(R_d Rᵀ)]``, shape (6,)."""
+    @property
+    def twist_error(self) -> _F64Array:
+        """``dx̃ = v_d − J dq``, shape (6,)."""
+    @property
+    def joint_error(self) -> _F64Array:
+        """``q̄ = q_d − q``, shape (7,)."""
+    @property
+    def desired_position(self) -> _F64Array:
+        """``p_d``, shape (3,)."""
+    @property
+    def desired_twist(self) -> _F64Array:
+        """``v_d``, shape (6,)."""
+    @property
+    def tcp_position(self) -> _F64Array:
+        """``p``, the TCP position, shape (3,)."""
+    def as_dict(self) -> dict[str, float | bool | int | _F64Array]:
+        """Every field by name: floats, bools and float64 arrays."""
+
+@final
+class Controller:
+    """The bypass controller of Yun et al., or its constant-gain baseline, for one robot.
+
+    ``Controller(robot=None, variant="bypass", **params)``: ``robot`` defaults to the bundled
+    Panda; ``variant`` is ``"bypass"`` (adaptive β, the paper's controller) or ``"constant"``
+    (β = 1, the paper's baseline). Keyword parameters override the paper's defaults (Table I):
+    ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
+    ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
+    diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
+    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
+    Invalid values raise :class:`ParameterError` naming the parameter.
+    """
+
+    def __new__(
+        cls, robot: Robot | None = None, variant: str = "bypass", **params: _ParamValue
+    ) -> Controller: ...
+    def step(
+        self,
+        q: _Vector,
+        dq: _Vector,
+        wrench: _Vector | None = None,
+        out: _F64Array | None = None,
+    ) -> _F64Array:
+        """One control step; returns the joint torque, shape (7,), or writes it into ``out``.
+
+        ``wrench`` (6 values, ``[f; m]`` at the TCP, world axes) replaces the momentum
+        observer's estimate. Raises :class:`InputError` or :class:`NumericalError`; then the
+        controller state is unchanged.
+        """
+    def reset(self, q: _Vector) -> None:
+        """Starts a new run at the pose ``q``."""
+    @property
+    def report(self) -> Report:
+        """The :class:`Report` of the last successful step (a copy)."""
+    def report_row(self, out: _F64Array | None = None) -> _F64Array:
+        """The last report flattened in :attr:`Report.COLUMNS` order into a float64 array."""
+    def state(self) -> ControllerState:
+        """A copy of the controller's full state, for :meth:`restore`."""
+    def restore(self, state: ControllerState) -> None:
+        """Replaces the state with one from :meth:`state`."""
+    @property
+    def params(self) -> dict[str, float | _F64Array]:
+        """The parameters in effect (gains as float, 1-D diagonal or 2-D matrix)."""
+    @property
+    def variant(self) -> str:
+        """``"bypass"`` or ``"constant"``."""
+    @property
+    def dt(self) -> float:
+        """The control period, s."""
+    @property
+    def robot(self) -> Robot:
+        """The robot this controller is for (a new :class:`Robot` with its own workspace)."""

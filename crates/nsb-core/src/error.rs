@@ -11,6 +11,8 @@ use std::fmt;
 pub enum InputErrorKind {
     /// An element is NaN or ±inf.
     NonFinite,
+    /// An output buffer is a strided view where a contiguous one is required.
+    NotContiguous,
     /// The slice has the wrong number of elements.
     WrongLength {
         /// The length the argument must have.
@@ -24,6 +26,7 @@ impl fmt::Display for InputErrorKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             InputErrorKind::NonFinite => write!(f, "is not finite (NaN or inf)"),
+            InputErrorKind::NotContiguous => write!(f, "must be C-contiguous (got a strided view)"),
             InputErrorKind::WrongLength { expected, got } => {
                 write!(f, "has length {got}, expected {expected}")
             }

@@ -5,6 +5,7 @@
 //! exceptions in one place ([`errors`]). One module per exposed class: [`robot`] (and, next to
 //! it, `controller`), registered in [`_nsb`] below.
 
+mod controller;
 mod convert;
 mod errors;
 mod robot;
@@ -18,6 +19,9 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     errors::register(m)?;
     m.add_class::<robot::Robot>()?;
+    m.add_class::<controller::Controller>()?;
+    m.add_class::<controller::Report>()?;
+    m.add_class::<controller::ControllerState>()?;
     m.add("PANDA_TCP", robot::PANDA_TCP)?;
     // The bundled URDF ships inside the package, next to this extension module.
     let file: String = match m.getattr("__file__") {

@@ -45,6 +45,13 @@ pub struct Robot {
 }
 
 impl Robot {
+    /// The bundled Panda's model, loaded from the URDF installed next to the extension module.
+    pub fn bundled_model(py: Python<'_>) -> NsbResult<Model> {
+        let module = py.import("nsb._nsb")?;
+        let file: String = module.getattr("__file__")?.extract()?;
+        Ok(nsb_core::urdf::model_from_urdf_file(panda_urdf_path(&file), PANDA_TCP)?)
+    }
+
     /// Wraps a loaded model.
     pub fn from_model(model: Model) -> Self {
         let data = Data::new(&model);
@@ -61,10 +68,7 @@ impl Robot {
     /// The Franka Emika Panda bundled with the package.
     #[new]
     fn new(py: Python<'_>) -> NsbResult<Self> {
-        let module = py.import("nsb._nsb")?;
-        let file: String = module.getattr("__file__")?.extract()?;
-        let model = nsb_core::urdf::model_from_urdf_file(panda_urdf_path(&file), PANDA_TCP)?;
-        Ok(Robot::from_model(model))
+        Ok(Robot::from_model(Robot::bundled_model(py)?))
     }
 
     /// Loads a robot from the URDF file at ``path``; ``tcp`` names the link used as the TCP
