@@ -154,7 +154,7 @@ def _balance_residual(robot: nsb.Robot, variant: str, dt: float) -> tuple[float,
     contact (26 s) and returns ``(max |D|, ΔS, W)`` over the contact interval [2, 26] s, with
     ``D(k) = [S(k) − S(a)] − [W(k) − W(a)]``, ``S = ½ dqᵀ M dq + H_c`` and ``W`` the human's
     work (``Σ dqᵀ τ_h dt``, the spec's rectangle rule)."""
-    controller = nsb.Controller(robot, variant=variant, dt=dt)  # type: ignore[attr-defined]
+    controller = nsb.Controller(robot, variant=variant, dt=dt)
     plant = Plant(timestep=dt)
     p0, _ = robot.tcp_pose(Q0)
     rec = simulate(controller, plant, Person(HexagonPath(p0)), duration=26.0, q0=Q0)

@@ -110,7 +110,7 @@ def run_variant(
     """One run of the experiment with the controller ``variant``."""
     config = config or Config()
     robot = nsb.Robot()
-    controller = nsb.Controller(robot, variant=variant, **config.params)  # type: ignore[attr-defined]
+    controller = nsb.Controller(robot, variant=variant, **config.params)
     plant = Plant(timestep=float(controller.dt))
     q0 = np.array(config.q0, dtype=float)
     p0, _ = robot.tcp_pose(q0)

@@ -88,7 +88,7 @@ class Recording:
         if name in self.columns:
             return self.column(name)
         if name in self.ARRAYS:
-            return getattr(self, name)  # type: ignore[no-any-return]
+            return getattr(self, name)
         return self.vector(name)
 
     def __len__(self) -> int:
@@ -100,7 +100,7 @@ def _default_columns(controller: object) -> tuple[str, ...]:
     if cols is None:
         import nsb
 
-        cols = nsb.Report.COLUMNS  # type: ignore[attr-defined]
+        cols = nsb.Report.COLUMNS
     return tuple(cols)
 
 
