@@ -378,7 +378,9 @@ impl Controller {
             tank_empty: sigma == 0.0,
             wrench_measured: measured_wrench.is_some(),
         };
-        state.step_index += 1;
+        // Wrapping: a restored state may carry any index, and the step must not panic (overflow
+        // checks in debug builds).
+        state.step_index = state.step_index.wrapping_add(1);
 
         // Commit only a fully finite result (spec §7: never a NaN torque, state untouched on error).
         if !torque.iter().all(|v| v.is_finite()) {
