@@ -655,3 +655,18 @@ fn regression_beta_cap_does_not_overflow() {
     // An ordinary cap is unchanged: 0.25 · 0.5.
     assert_eq!(books::adaptive_gain(Variant::Bypass, 0.5, 50.0, 1.0, 0.5).budget, 0.125);
 }
+
+/// Found while writing the `step` fuzz target (its restored states carry any `step_index`): a
+/// restored `step_index = u64::MAX` made the next step panic on overflow in debug builds.
+#[test]
+fn regression_restored_step_index_does_not_overflow() {
+    let mut controller = Controller::new(model().clone(), Params::default(), Variant::Bypass).unwrap();
+    let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+    controller.step(&q, &[0.0; DOF]).unwrap();
+    let mut state = controller.state();
+    state.step_index = u64::MAX;
+    controller.restore(&state).unwrap();
+    let report = *controller.step(&q, &[0.0; DOF]).unwrap();
+    assert_eq!(report.step_index, u64::MAX);
+    assert_eq!(controller.state().step_index, 0);
+}
