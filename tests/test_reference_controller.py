@@ -1,0 +1,164 @@
+"""nsb against an independent numpy + Pinocchio implementation of the spec (bench/reference_controller.py).
+
+* ``nsb.Robot``'s ``M, C, g, J, dJ`` and TCP pose vs Pinocchio on the same URDF (200 random
+  states, 1e-9 norm-relative), and Pinocchio's ``dJ`` vs a central difference of its ``J`` (so
+  both sides use the spec's convention: ``[v; ω]`` of the TCP point in world axes).
+* ``nsb.Controller.step`` vs ``ReferenceController.step`` along the same smooth joint
+  trajectory, both variants, with the momentum-observer estimate and with a varying measured
+  wrench (a mild one and a strong one that empties the tank): torques to 1e-8 of the torque
+  scale, and the reports (``E_t``, ``β``, ``w2``, ``H_c``, the powers, the edge-rule flags).
+
+Skipped only when Pinocchio (PyPI ``pin``, the ``bench`` extra) is not installed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from collections.abc import Iterator
+from types import ModuleType
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from conftest import REPO
+
+import nsb
+
+pin = pytest.importorskip("pinocchio")
+
+Array = npt.NDArray[np.float64]
+
+TORQUE_RTOL = 1e-8
+DYN_RTOL = 1e-9
+ENERGY_ATOL = 1e-9  # J, against energies of order 10 J
+N_STEPS = 1500
+DT = 1e-3
+
+
+def _load_reference() -> ModuleType:
+    path = REPO / "bench" / "reference_controller.py"
+    spec = importlib.util.spec_from_file_location("nsb_reference_controller", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+ref = _load_reference()
+
+
+def assert_close(actual: Array, expected: Array, rtol: float, what: str) -> None:
+    """``‖a − b‖ ≤ rtol · max(1, ‖b‖)``."""
+    err = float(np.linalg.norm(actual - expected))
+    scale = max(1.0, float(np.linalg.norm(expected)))
+    assert err <= rtol * scale, f"{what}: ‖a−b‖ = {err:.3e} > {rtol:.0e}·{scale:.3e}"
+
+
+@pytest.fixture(scope="module")
+def pair() -> tuple[nsb.Robot, object]:
+    return nsb.Robot(), ref.PinocchioRobot(nsb.PANDA_URDF, nsb.PANDA_TCP)
+
+
+def test_dynamics_against_pinocchio(pair: tuple[nsb.Robot, object]) -> None:
+    robot, pr = pair
+    rng = np.random.default_rng(7)
+    lo, hi, v = robot.lower_limits, robot.upper_limits, robot.velocity_limits
+    for i in range(200):
+        q, dq = rng.uniform(lo, hi), rng.uniform(-v, v)
+        theirs = pr.terms(q, dq)  # type: ignore[attr-defined]
+        p, R = pr.tcp_pose()  # type: ignore[attr-defined]
+        ours = robot.all_terms(q, dq)
+        for name, a, b in zip(("M", "C", "g", "J", "dJ"), ours, theirs):
+            assert_close(a, b, DYN_RTOL, f"state {i}: {name}")
+        p_nsb, R_nsb = robot.tcp_pose(q)
+        assert_close(p_nsb, p, DYN_RTOL, f"state {i}: TCP position")
+        assert_close(R_nsb, R, DYN_RTOL, f"state {i}: TCP rotation")
+
+
+def test_pinocchio_dj_is_time_derivative(pair: tuple[nsb.Robot, object]) -> None:
+    """LOCAL_WORLD_ALIGNED's time variation is d/dt of that Jacobian (the spec's dJ)."""
+    robot, pr = pair
+    rng = np.random.default_rng(8)
+    h = 1e-6
+    for _ in range(20):
+        q, dq = rng.uniform(robot.lower_limits, robot.upper_limits), rng.uniform(-1, 1, 7)
+        dJ = pr.terms(q, dq)[4]  # type: ignore[attr-defined]
+        Jp = pr.terms(q + h * dq, dq)[3]  # type: ignore[attr-defined]
+        Jm = pr.terms(q - h * dq, dq)[3]  # type: ignore[attr-defined]
+        assert_close(dJ, (Jp - Jm) / (2 * h), 1e-7, "dJ vs central difference")
+
+
+def trajectory(n: int, wrench_scale: float) -> Iterator[tuple[Array, Array, Array]]:
+    """A smooth joint trajectory around the experiment's start pose (every joint moving),
+    with a smoothly varying wrench."""
+    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+    amp = 0.3 * np.array([1.0, 0.8, 0.6, 0.5, 0.7, 0.4, 0.9])
+    omega = 2 * np.pi * np.array([0.5, 0.7, 0.3, 0.9, 0.6, 0.4, 0.8])
+    for k in range(n):
+        t = k * DT
+        wrench = wrench_scale * np.array(
+            [5 * np.sin(3 * t), 3 * np.cos(2 * t), -4 * np.sin(t),
+             0.5 * np.sin(4 * t), 0.3 * np.cos(5 * t), 0.2 * np.sin(2 * t)]
+        )
+        yield q0 + amp * np.sin(omega * t), amp * omega * np.cos(omega * t), wrench
+
+
+ENERGIES = ("tank_energy", "budget", "controller_energy", "admittance_energy",
+            "task_potential", "nullspace_potential", "error_energy")
+POWERS = ("power_task", "power_nullspace", "power_external", "power_bypass",
+          "power_dissipation", "power_clipping", "power_out")
+FLAGS = ("rate_limited", "effort_limited", "tank_full", "budget_empty", "beta_capped",
+         "w1_zero", "singular")
+
+CASES = {
+    "observer": (False, 1.0),
+    "measured": (True, 1.0),
+    "measured-strong": (True, 40.0),  # empties the tank: σ = 0 for most of the run
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("variant", ["bypass", "constant"])
+def test_controller_agrees_with_reference(variant: str, case: str) -> None:
+    measured, scale = CASES[case]
+    ours = nsb.Controller(variant=variant)
+    theirs = ref.ReferenceController(variant=variant)
+    fired: set[str] = set()
+    max_dtau, tau_scale = 0.0, 0.0
+    for k, (q, dq, wrench) in enumerate(trajectory(N_STEPS, scale)):
+        w = wrench if measured else None
+        tau = ours.step(q, dq, w)
+        tau_ref = theirs.step(q, dq, w)
+        max_dtau = max(max_dtau, float(np.max(np.abs(tau - tau_ref))))
+        tau_scale = max(tau_scale, float(np.max(np.abs(tau_ref))))
+        rep, rr = ours.report, theirs.report
+        where = f"{variant}/{case} step {k}"
+        for name in ENERGIES:
+            assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"{where}: {name}"
+        for name in POWERS:
+            assert abs(getattr(rep, name) - rr[name]) <= 1e-7, f"{where}: {name}"
+        # β = √(w2/w1) amplifies rounding of w2 near 0 (budget empty): compare β² = w2/w1,
+        # and β itself where it is not tiny.
+        assert abs(rep.beta**2 - rr["beta"] ** 2) <= 1e-9, f"{where}: β²"
+        if rr["beta"] > 1e-3:
+            assert abs(rep.beta - rr["beta"]) <= 1e-9, f"{where}: β"
+        assert abs(rep.alpha - rr["alpha"]) <= 1e-6, f"{where}: α"
+        assert rep.sigma == rr["sigma"] and rep.psi == rr["psi"], f"{where}: σ, ψ"
+        for name in FLAGS:
+            assert getattr(rep, name) == rr[name], f"{where}: {name}"
+            if rr[name]:
+                fired.add(name)
+        if rr["sigma"] == 0.0:
+            fired.add("tank_empty")
+    rel = max_dtau / tau_scale
+    print(f"{variant}/{case}: max |Δτ| / max |τ| = {rel:.2e} (torque scale {tau_scale:.1f} N·m);"
+          f" fired: {sorted(fired)}")
+    assert rel <= TORQUE_RTOL
+    # The sequence exercises the limits and the edge rules, so they are compared too.
+    assert {"rate_limited", "effort_limited"} <= fired or case == "measured-strong"
+    if case == "measured-strong":
+        assert "tank_empty" in fired
+    else:
+        assert "tank_full" in fired
