@@ -147,7 +147,8 @@ struct Config {
 fn load_config(path: &Path) -> Result<Config, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let mut table: toml::Table = toml::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
-    let section = |table: &mut toml::Table, name: &str| table.remove(name).unwrap_or(toml::Value::Table(Default::default()));
+    let section =
+        |table: &mut toml::Table, name: &str| table.remove(name).unwrap_or(toml::Value::Table(Default::default()));
     let daemon: DaemonConfig =
         section(&mut table, "daemon").try_into().map_err(|e| format!("{} [daemon]: {e}", path.display()))?;
     let simulation: SimulationConfig =
@@ -172,9 +173,7 @@ fn parse_cli() -> Result<Cli, String> {
         let mut value = |name: &str| args.next().ok_or_else(|| format!("{name} needs a value"));
         match arg.as_str() {
             "--config" => cli.config = Some(value("--config")?.into()),
-            "--duration" => {
-                cli.duration = Some(value("--duration")?.parse().map_err(|e| format!("--duration: {e}"))?)
-            }
+            "--duration" => cli.duration = Some(value("--duration")?.parse().map_err(|e| format!("--duration: {e}"))?),
             "--log" => cli.log = Some(value("--log")?.into()),
             "-h" | "--help" => {
                 println!(
@@ -214,8 +213,7 @@ fn main() {
 
 fn run() -> Result<(), String> {
     let cli = parse_cli()?;
-    let config_path =
-        cli.config.unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/examples/daemon.toml").into());
+    let config_path = cli.config.unwrap_or_else(|| concat!(env!("CARGO_MANIFEST_DIR"), "/examples/daemon.toml").into());
     let Config { params, daemon, simulation, base } = load_config(&config_path)?;
     let duration = cli.duration.unwrap_or(daemon.duration);
     let period = Duration::from_micros(daemon.period_us);
@@ -254,7 +252,8 @@ fn run() -> Result<(), String> {
             metadata.extra.insert("backend".into(), robot.name().into());
             metadata.extra.insert("period_us".into(), daemon.period_us.to_string());
             metadata.extra.insert("config".into(), config_path.display().to_string());
-            let options = LogOptions { queue_capacity: daemon.log_queue, start_time_ns: unix_time_ns(), ..Default::default() };
+            let options =
+                LogOptions { queue_capacity: daemon.log_queue, start_time_ns: unix_time_ns(), ..Default::default() };
             Some(Logger::start_with_options(path, metadata, options).map_err(|e| e.to_string())?)
         }
         None => None,

@@ -107,8 +107,7 @@ fn assert_steps(logged: &Logged, pushed: &[(VecN, VecN, Report)], n: usize) {
     for topic in [TOPIC_STATE, TOPIC_COMMAND, TOPIC_CONTROLLER] {
         let messages = logged.topics.get(topic).map(Vec::as_slice).unwrap_or_default();
         assert_eq!(messages.len(), n, "{topic}: message count");
-        for (k, ((sequence, log_time, publish_time, value), (q, dq, report))) in
-            messages.iter().zip(pushed).enumerate()
+        for (k, ((sequence, log_time, publish_time, value), (q, dq, report))) in messages.iter().zip(pushed).enumerate()
         {
             assert_eq!(*sequence as u64, report.step_index, "{topic} step {k}: sequence");
             assert_eq!(report.step_index, k as u64, "{topic}: steps in order");
@@ -216,7 +215,12 @@ fn a_run_reads_back_exactly() {
 }
 
 /// Pushes `n` steps at a pace the writer keeps up with, and waits until it has written them.
-fn push_and_wait(run: &mut Run, producer: &mut nsb_core::log::LogProducer, stats: impl Fn() -> LogStats, n: usize) -> Vec<(VecN, VecN, Report)> {
+fn push_and_wait(
+    run: &mut Run,
+    producer: &mut nsb_core::log::LogProducer,
+    stats: impl Fn() -> LogStats,
+    n: usize,
+) -> Vec<(VecN, VecN, Report)> {
     let mut pushed = Vec::with_capacity(n);
     for i in 0..n {
         let (q, dq, report) = run.step();
@@ -255,8 +259,7 @@ fn assert_crashed_file(path: &PathBuf, pushed: &[(VecN, VecN, Report)], stats: L
 fn abort_without_finish_leaves_completed_chunks_readable() {
     let path = temp_path("abort.mcap");
     let mut run = Run::new();
-    let (mut producer, writer) =
-        Logger::start_with_options(&path, metadata(&run.controller), crash_options()).unwrap();
+    let (mut producer, writer) = Logger::start_with_options(&path, metadata(&run.controller), crash_options()).unwrap();
     let pushed = push_and_wait(&mut run, &mut producer, || writer.stats(), 1500);
     let stats = writer.abort_without_finish().unwrap();
     assert_crashed_file(&path, &pushed, stats);
@@ -273,8 +276,7 @@ fn abort_without_finish_leaves_completed_chunks_readable() {
 fn dropping_the_handle_is_an_abort() {
     let path = temp_path("dropped.mcap");
     let mut run = Run::new();
-    let (mut producer, writer) =
-        Logger::start_with_options(&path, metadata(&run.controller), crash_options()).unwrap();
+    let (mut producer, writer) = Logger::start_with_options(&path, metadata(&run.controller), crash_options()).unwrap();
     let pushed = push_and_wait(&mut run, &mut producer, || writer.stats(), 700);
     drop(writer);
     // The drop joined the writer thread; the producer still sees its final counters.

@@ -73,12 +73,7 @@ pub fn us(d: Duration) -> f64 {
 impl LoopStats {
     pub fn print(&self, period_us: f64) {
         let line = |name: &str, s: &Series| {
-            println!(
-                "  {name:<28} mean {:>8.2} µs  std {:>7.2} µs  max {:>8.2} µs",
-                s.mean(),
-                s.std(),
-                s.max()
-            );
+            println!("  {name:<28} mean {:>8.2} µs  std {:>7.2} µs  max {:>8.2} µs", s.mean(), s.std(), s.max());
         };
         println!("timing over {} cycles (nominal period {period_us:.0} µs):", self.cycle.count());
         println!(
@@ -93,9 +88,6 @@ impl LoopStats {
         line("controller step", &self.step);
         line("log push", &self.push);
         line("backend write_torque", &self.backend);
-        println!(
-            "  overruns (cycle past next deadline): {}   deadlines skipped: {}",
-            self.overruns, self.skipped
-        );
+        println!("  overruns (cycle past next deadline): {}   deadlines skipped: {}", self.overruns, self.skipped);
     }
 }

@@ -67,8 +67,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 pub use schema::{
-    topic_schemas, CommandMessage, StateMessage, TopicSchema, MESSAGE_ENCODING, SCHEMA_COMMAND,
-    SCHEMA_CONTROLLER, SCHEMA_ENCODING, SCHEMA_STATE, TOPIC_COMMAND, TOPIC_CONTROLLER, TOPIC_STATE,
+    topic_schemas, CommandMessage, StateMessage, TopicSchema, MESSAGE_ENCODING, SCHEMA_COMMAND, SCHEMA_CONTROLLER,
+    SCHEMA_ENCODING, SCHEMA_STATE, TOPIC_COMMAND, TOPIC_CONTROLLER, TOPIC_STATE,
 };
 
 use crate::controller::{Controller, Report, Variant};
@@ -168,7 +168,8 @@ pub struct LogOptions {
     /// Chunk compression (default zstd).
     pub compression: LogCompression,
     /// Added to every log/publish time, ns (e.g. the Unix time of the run's start; default 0,
-    /// so times are the control time since the start of the run).
+    /// so times are the control time since the start of the run). `report.time` restarts at 0
+    /// on [`Controller::reset`]: log each run with its own logger (or offset).
     pub start_time_ns: u64,
 }
 
@@ -307,10 +308,7 @@ impl Logger {
     }
 }
 
-fn open_writer(
-    file: BufWriter<File>,
-    options: &LogOptions,
-) -> Result<mcap::Writer<BufWriter<File>>, mcap::McapError> {
+fn open_writer(file: BufWriter<File>, options: &LogOptions) -> Result<mcap::Writer<BufWriter<File>>, mcap::McapError> {
     let compression = match options.compression {
         LogCompression::None => None,
         LogCompression::Zstd => Some(mcap::Compression::Zstd),
