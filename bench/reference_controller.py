@@ -16,7 +16,10 @@ Where the spec leaves a choice, this follows the choice that nsb's documentation
 * The sign of the cofactor vector ``z`` is kept continuous with the last good ``Z``.
 * Singular pose (``‖z‖ < manipulability_min`` or ``J M⁻¹ Jᵀ`` not positive definite): ``Z`` is
   the last good one, ``dZ = dN = 0``, ``μ = 0`` (no ``τμ``), the null-space torque is dropped,
-  and ``Λx = (J M⁻¹ Jᵀ + δ I)⁻¹`` with ``δ = 0.01``.
+  and ``Λx = (J M⁻¹ Jᵀ + δ I)⁻¹`` with ``δ = 0.01``, as nullspace.rs documents it.
+  nsb's code actually damps with ``δ · max(1, |tr J M⁻¹ Jᵀ|)`` (``damped_inverse``; tr ≈ 176
+  1/kg at the Panda's stretched pose); ``singular_damping="trace"`` does that instead, so the
+  two agree through a singular pass as well (see tests/test_reference_controller.py).
 
 Usage::
 
@@ -138,6 +141,7 @@ class ReferenceController:
         urdf: str | Path | None = None,
         tcp: str = PANDA_TCP,
         variant: str = "bypass",
+        singular_damping: str = "documented",
         **params: Any,
     ) -> None:
         if urdf is None:
@@ -145,6 +149,8 @@ class ReferenceController:
 
             urdf = nsb.PANDA_URDF
         assert variant in ("bypass", "constant")
+        assert singular_damping in ("documented", "trace")
+        self.singular_damping = singular_damping
         self.variant = variant
         self.robot = PinocchioRobot(urdf, tcp)
         p = Params(**params)
@@ -183,7 +189,10 @@ class ReferenceController:
             Z = self.Z_prev if self.Z_prev is not None else (
                 z / norm_z if norm_z > 0 else np.eye(7)[6]
             )
-            Lam_x = np.linalg.inv(A + SINGULAR_DAMPING * np.eye(6))
+            delta = SINGULAR_DAMPING
+            if self.singular_damping == "trace":
+                delta *= max(abs(float(np.trace(A))), 1.0)
+            Lam_x = np.linalg.inv(A + delta * np.eye(6))
             Lam_n = float(Z @ M @ Z)
             N = (Z @ M) / Lam_n
             return dict(Z=Z, N=N, Lam_x=Lam_x, Minv=Minv, tau_mu=np.zeros(7), singular=True,
@@ -282,7 +291,7 @@ class ReferenceController:
         step_max = p.torque_rate_max * dt
         tau_c = np.clip(tau, self.tau_prev - step_max, self.tau_prev + step_max)
         rate_limited = bool(np.any(tau_c != tau))
-        tau_e = np.clip(tau_c, -self.robot.effort, self.robot.effort)
+        tau_e: Array = np.clip(tau_c, -self.robot.effort, self.robot.effort)
         effort_limited = bool(np.any(tau_e != tau_c))
         P_clip = float(dq @ (tau_e - tau))
         # 10. Books (§5).

@@ -162,3 +162,43 @@ def test_controller_agrees_with_reference(variant: str, case: str) -> None:
         assert "tank_empty" in fired
     else:
         assert "tank_full" in fired
+
+
+STRETCHED = np.zeros(7)  # the arm straight up: J loses rank (‖z‖ = 0)
+BENT = np.array([0.2, -0.3, 0.1, -0.6, 0.1, 0.8, 0.3])
+
+
+def singular_pass(variant: str, singular_damping: str) -> tuple[float, int]:
+    """Moves BENT → STRETCHED → BENT (cosine blend, 1 s, observer estimate); returns the largest
+    torque difference and the number of singular steps, checking flags and finiteness."""
+    ours = nsb.Controller(variant=variant)
+    theirs = ref.ReferenceController(variant=variant, singular_damping=singular_damping)
+    n, max_dtau, n_singular = 1000, 0.0, 0
+    for k in range(n):
+        s = 0.5 * (1 + np.cos(2 * np.pi * k / n))
+        ds = -0.5 * (2 * np.pi / (n * DT)) * np.sin(2 * np.pi * k / n)
+        q, dq = STRETCHED + s * (BENT - STRETCHED), ds * (BENT - STRETCHED)
+        tau, tau_ref = ours.step(q, dq), theirs.step(q, dq)
+        assert np.all(np.isfinite(tau))
+        assert ours.report.singular == theirs.report["singular"], f"step {k}: singular flag"
+        n_singular += ours.report.singular
+        max_dtau = max(max_dtau, float(np.max(np.abs(tau - tau_ref))))
+    return max_dtau, n_singular
+
+
+@pytest.mark.parametrize("variant", ["bypass", "constant"])
+def test_singular_pass_matches_code(variant: str) -> None:
+    """Through a singularity nsb freezes Z, drops τμ and the null-space torque, and damps Λx
+    with δ·max(1, |tr J M⁻¹ Jᵀ|): the reference with that damping agrees to 1e-8 N·m."""
+    max_dtau, n_singular = singular_pass(variant, "trace")
+    assert n_singular > 50
+    assert max_dtau <= 1e-8
+
+
+@pytest.mark.xfail(strict=True, reason="nullspace.rs documents Λx = (J M⁻¹ Jᵀ + δI)⁻¹ with "
+                   "δ = 0.01 (Λx ≤ 100 kg), but damped_inverse scales δ by max(1, |tr J M⁻¹ Jᵀ|) "
+                   "(≈176 at the stretched Panda): observer wrench differs while singular")
+@pytest.mark.parametrize("variant", ["bypass", "constant"])
+def test_singular_pass_matches_docs(variant: str) -> None:
+    max_dtau, _ = singular_pass(variant, "documented")
+    assert max_dtau <= 1e-8
