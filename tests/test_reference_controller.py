@@ -105,6 +105,14 @@ def trajectory(n: int, wrench_scale: float) -> Iterator[tuple[Array, Array, Arra
         yield q0 + amp * np.sin(omega * t), amp * omega * np.cos(omega * t), wrench
 
 
+def assert_beta_close(beta: float, beta_ref: float, w1: float, where: str) -> None:
+    """β = √(w2/w1) is ill-conditioned where w2 or w1 is small (budget empty, arm near q_d):
+    a rounding-level difference of w2 becomes a large one of β. So β is compared through the
+    energy it stands for, β² w1 (= w2 after the cap), to ENERGY_ATOL, and to 1e-6 relative."""
+    assert abs(beta**2 - beta_ref**2) * w1 <= ENERGY_ATOL, f"{where}: β² w1"
+    assert abs(beta - beta_ref) <= 1e-6 * max(1.0, beta_ref), f"{where}: β"
+
+
 ENERGIES = ("tank_energy", "budget", "controller_energy", "admittance_energy",
             "task_potential", "nullspace_potential", "error_energy")
 POWERS = ("power_task", "power_nullspace", "power_external", "power_bypass",
@@ -139,11 +147,7 @@ def test_controller_agrees_with_reference(variant: str, case: str) -> None:
             assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"{where}: {name}"
         for name in POWERS:
             assert abs(getattr(rep, name) - rr[name]) <= 1e-7, f"{where}: {name}"
-        # β = √(w2/w1) amplifies rounding of w2 near 0 (budget empty): compare β² = w2/w1,
-        # and β itself where it is not tiny.
-        assert abs(rep.beta**2 - rr["beta"] ** 2) <= 1e-9, f"{where}: β²"
-        if rr["beta"] > 1e-3:
-            assert abs(rep.beta - rr["beta"]) <= 1e-9, f"{where}: β"
+        assert_beta_close(rep.beta, rr["beta"], rr["error_energy"], where)
         assert abs(rep.alpha - rr["alpha"]) <= 1e-6, f"{where}: α"
         assert rep.sigma == rr["sigma"] and rep.psi == rr["psi"], f"{where}: σ, ψ"
         for name in FLAGS:
@@ -202,3 +206,29 @@ def test_singular_pass_matches_code(variant: str) -> None:
 def test_singular_pass_matches_docs(variant: str) -> None:
     max_dtau, _ = singular_pass(variant, "documented")
     assert max_dtau <= 1e-8
+
+
+@pytest.mark.parametrize("variant", ["bypass", "constant"])
+def test_beta_cap_and_w1_zero(variant: str) -> None:
+    """Held still at q0, then at 1 % of q0's distance from q_d (w1 drops 10⁴×: β hits β_max
+    and w2 is lowered to β_max² w1), then exactly at q_d (w1 = 0: β keeps its value)."""
+    q_d = np.array([0.0, 0.0, 0.0, -0.5 * np.pi, 0.0, 0.8 * np.pi, 0.0])
+    q0 = np.array([0.3, -0.4, 0.2, -1.9, 0.2, 2.2, 0.4])
+    ours = nsb.Controller(variant=variant)
+    theirs = ref.ReferenceController(variant=variant)
+    fired: set[str] = set()
+    dq = np.zeros(7)
+    for k in range(600):
+        q = q0 if k < 100 else (q_d + 0.01 * (q0 - q_d) if k < 300 else q_d)
+        tau, tau_ref = ours.step(q, dq), theirs.step(q, dq)
+        assert float(np.max(np.abs(tau - tau_ref))) <= 1e-10, f"step {k}"
+        rep, rr = ours.report, theirs.report
+        for name in ENERGIES:
+            assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"step {k}: {name}"
+        assert_beta_close(rep.beta, rr["beta"], rr["error_energy"], f"step {k}")
+        for name in FLAGS:
+            assert getattr(rep, name) == rr[name], f"step {k}: {name}"
+            if rr[name]:
+                fired.add(name)
+    if variant == "bypass":
+        assert {"beta_capped", "w1_zero"} <= fired, fired
