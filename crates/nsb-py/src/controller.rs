@@ -230,6 +230,19 @@ impl Controller {
         Robot::from_model(self.inner.model().clone())
     }
 
+    /// Benchmark hook (not API): runs ``iterations`` core steps at ``(q, dq)`` inside Rust and
+    /// returns the mean seconds per step, so bench/step_bench.py can compare a Python ``step``
+    /// call with the Rust step alone in the same process. Advances the controller's state.
+    fn _bench_rust_step(&mut self, q: &Bound<'_, PyAny>, dq: &Bound<'_, PyAny>, iterations: u32) -> NsbResult<f64> {
+        let q = vector::<DOF>(q, "q")?;
+        let dq = vector::<DOF>(dq, "dq")?;
+        let start = std::time::Instant::now();
+        for _ in 0..iterations {
+            std::hint::black_box(self.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
+        }
+        Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
+    }
+
     fn __repr__(&self) -> String {
         format!("Controller(robot={:?}, variant={:?})", self.inner.model().name, self.variant())
     }
