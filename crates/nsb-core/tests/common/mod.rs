@@ -1,6 +1,8 @@
 //! Shared test helpers: the bundled Panda, a deterministic PRNG, random states.
 #![allow(dead_code)]
 
+pub mod hand_panda;
+
 use nsb_core::model::{Model, VecN, DOF};
 
 /// The Panda shipped in `assets/panda`.
