@@ -1,0 +1,141 @@
+//! The energy books alone (spec §5): `adaptive_gain`, `tank_share`, `tank_valve`, `flow_valve`
+//! and `Books::update` on arbitrary scalars, with the invariants as assertions. Inputs outside
+//! the domain the controller can produce (non-finite, β_max ≤ 0, E_t,max ≤ 0, dt ≤ 0, α ∉
+//! [0, 1]) must not panic; the invariants are asserted on the domain.
+#![no_main]
+
+#[path = "common.rs"]
+mod common;
+
+use arbitrary::Arbitrary;
+use common::Num;
+use libfuzzer_sys::fuzz_target;
+use nsb_core::books::{self, Books, Powers, Variant};
+
+#[derive(Arbitrary, Debug)]
+struct Input {
+    constant_gain: bool,
+    w1: Num,
+    budget: Num,
+    previous_beta: Num,
+    beta_max: Num,
+    tank: Num,
+    tank_max: Num,
+    dt: Num,
+    powers: [Num; 9],
+    /// Use this α instead of `tank_share`'s (still within [0, 1] for the identity).
+    alpha: Option<u16>,
+}
+
+fuzz_target!(|input: Input| {
+    let variant = if input.constant_gain { Variant::ConstantGain } else { Variant::Bypass };
+    let (w1, budget, previous_beta, beta_max) =
+        (input.w1.get(), input.budget.get(), input.previous_beta.get(), input.beta_max.get());
+    let (tank, tank_max, dt) = (input.tank.get(), input.tank_max.get(), input.dt.get());
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+
+    // σ and ψ are 0 or 1, 1 exactly when the argument is > 0.
+    assert_eq!(books::tank_valve(tank), if tank > 0.0 { 1.0 } else { 0.0 });
+    assert_eq!(books::flow_valve(previous_beta), if previous_beta > 0.0 { 1.0 } else { 0.0 });
+
+    // β rule (eq. 19).
+    let update = books::adaptive_gain(variant, w1, budget, previous_beta, beta_max);
+    let in_domain = finite(&[w1, budget, previous_beta, beta_max]) && beta_max > 0.0 && w1 >= 0.0;
+    if in_domain {
+        match variant {
+            Variant::ConstantGain => {
+                assert_eq!(update.beta, 1.0);
+                assert_eq!(update.budget.to_bits(), budget.to_bits(), "the baseline's β rule touched w2");
+            }
+            Variant::Bypass => {
+                assert!((0.0..=beta_max).contains(&update.beta), "β = {} ∉ [0, {beta_max}]", update.beta);
+                // The cap only removes energy; otherwise w2 is untouched.
+                if update.capped {
+                    assert!(update.budget <= budget * (1.0 + 1e-12), "cap raised w2 {budget} → {}", update.budget);
+                    assert_eq!(update.beta, beta_max);
+                } else {
+                    assert_eq!(update.budget.to_bits(), budget.to_bits());
+                }
+                assert_eq!(update.w1_zero, w1 == 0.0);
+                if w1 > 0.0 && !update.capped && budget >= 0.0 {
+                    let expected = (budget / w1).sqrt();
+                    assert!((update.beta - expected).abs() <= 1e-12 * expected.max(1e-300), "β = {} vs {expected}", update.beta);
+                }
+            }
+        }
+    }
+
+    // α (eq. 15) ∈ [0, 1] for β ≥ 0 and a positive capacity, whatever the tank holds.
+    let beta = if update.beta.is_finite() && update.beta >= 0.0 { update.beta } else { 0.0 };
+    let alpha_rule = books::tank_share(beta, tank, tank_max);
+    if finite(&[tank, tank_max]) && tank_max > 0.0 {
+        assert!((0.0..=1.0).contains(&alpha_rule), "α({beta}, {tank}, {tank_max}) = {alpha_rule}");
+    }
+    let alpha = match (variant, input.alpha) {
+        (Variant::ConstantGain, _) => 1.0,
+        (_, Some(a)) => a as f64 / u16::MAX as f64,
+        (_, None) => alpha_rule,
+    };
+
+    // Books::update.
+    let p: Vec<f64> = input.powers.iter().map(|n| n.get()).collect();
+    let powers = Powers {
+        task: p[0],
+        nullspace: p[1],
+        external: p[2],
+        bypass: p[3],
+        admittance_dissipation: p[4].abs(),
+        pi_dissipation: p[5].abs(),
+        pi_spring: p[6],
+        nullspace_spring: p[7],
+        clipping: p[8],
+    };
+    let start_budget = if budget.is_finite() { budget.max(0.0) } else { budget };
+    let mut b = Books { tank_energy: tank, budget: start_budget };
+    let rules = b.update(variant, &powers, alpha, tank_max, dt);
+    let domain = finite(&p) && finite(&[tank, tank_max, dt, start_budget, alpha]) && tank_max > 0.0 && dt > 0.0;
+    if !domain {
+        return;
+    }
+    // The deltas of spec §5, formed independently.
+    let exchange = powers.task + powers.nullspace + powers.external;
+    let (mut d_tank, d_budget) = match variant {
+        Variant::Bypass => (
+            dt * (-exchange + alpha * powers.dissipation()),
+            dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation()),
+        ),
+        Variant::ConstantGain => {
+            (dt * (-exchange + powers.admittance_dissipation - powers.pi_spring + powers.nullspace_spring), 0.0)
+        }
+    };
+    d_tank -= dt * powers.clipping;
+    if !finite(&[d_tank, d_budget, b.tank_energy, b.budget]) {
+        return; // overflowed: the controller rejects such a step (state unchanged)
+    }
+    assert!(b.budget >= 0.0, "w2 = {} after update", b.budget);
+    if tank <= tank_max {
+        assert!(b.tank_energy <= tank_max, "E_t {tank} → {} > E_t,max {tank_max}", b.tank_energy);
+    }
+    if tank >= tank_max {
+        assert!(b.tank_energy <= tank, "a full tank rose: {tank} → {}", b.tank_energy);
+    }
+    // Edge rules: a deficit of w2 comes from the tank; of a charge, the part that would leave the
+    // tank above capacity at the end of the step is refused (spec §5 with books.rs's reading).
+    let deficit = (start_budget + d_budget).min(0.0);
+    let refused = if d_tank > 0.0 { (d_tank + deficit - (tank_max - tank).max(0.0)).max(0.0) } else { 0.0 };
+    assert_eq!(rules.budget_empty, start_budget + d_budget < 0.0);
+    // Bookkeeping identity: Δ(E_t + w2) = ΔE_t + Δw2 − refused (the deficit only moves energy).
+    let change = (b.tank_energy + b.budget) - (tank + start_budget);
+    let expected = d_tank + d_budget - refused;
+    if !finite(&[change, expected]) {
+        return; // the sum of the storages overflowed
+    }
+    let scale = 1e-12 * (tank.abs() + start_budget + tank_max + d_tank.abs() + d_budget.abs() + b.tank_energy.abs());
+    assert!(
+        (change - expected).abs() <= scale + 1e-300,
+        "Δ(E_t + w2) = {change:e}, formed {d_tank:e} + {d_budget:e} − refused {refused:e} = {expected:e}"
+    );
+    if rules.tank_full {
+        assert!(refused > 0.0 || (refused == 0.0 && (tank_max - tank).abs() <= scale));
+    }
+});

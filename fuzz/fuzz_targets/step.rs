@@ -1,0 +1,291 @@
+//! `Controller` under arbitrary parameters (valid and not), arbitrary restored states and
+//! arbitrary step inputs. Asserts: nothing panics; construction with invalid parameters and
+//! `restore` of a non-finite state return `Err`; every `Ok` torque is finite and within the
+//! effort limits (and within the rate limit of a previous torque that was within them); every
+//! `Ok` report has β ∈ [0, β_max] (bypass), α ∈ [0, 1], w2 ≥ 0, and E_t ≤ E_t,max when it started
+//! there; every `Err` leaves `state()` unchanged.
+#![no_main]
+
+#[path = "common.rs"]
+mod common;
+
+use std::sync::OnceLock;
+
+use arbitrary::Arbitrary;
+use common::{Num, PANDA_URDF};
+use libfuzzer_sys::fuzz_target;
+use nsb_core::model::{Model, VecN, DOF};
+use nsb_core::nullspace::RowN;
+use nsb_core::params::{Gain, Params};
+use nsb_core::{so3, Controller, ControllerState, Variant};
+use nalgebra::{Matrix3, Vector3};
+
+fn model() -> &'static Model {
+    static MODEL: OnceLock<Model> = OnceLock::new();
+    MODEL.get_or_init(|| nsb_core::urdf::model_from_urdf_str(PANDA_URDF, "panda_hand_tcp").expect("bundled Panda"))
+}
+
+#[derive(Arbitrary, Debug)]
+enum FuzzGain {
+    Default,
+    Scalar(Num),
+    Diagonal(Vec<Num>),
+    Full(Vec<Vec<Num>>),
+}
+
+impl FuzzGain {
+    fn apply(&self, gain: &mut Gain) {
+        *gain = match self {
+            FuzzGain::Default => return,
+            FuzzGain::Scalar(k) => Gain::Scalar(k.get()),
+            FuzzGain::Diagonal(d) => Gain::Diagonal(d.iter().take(9).map(|v| v.get()).collect()),
+            FuzzGain::Full(rows) => {
+                Gain::Full(rows.iter().take(9).map(|r| r.iter().take(9).map(|v| v.get()).collect()).collect())
+            }
+        }
+    }
+}
+
+#[derive(Arbitrary, Debug)]
+struct FuzzParams {
+    gains: [FuzzGain; 7],
+    scalars: [Option<Num>; 6],
+    q_desired: Option<[Num; DOF]>,
+}
+
+impl FuzzParams {
+    fn build(&self) -> Params {
+        let mut p = Params::default();
+        let [a, b, c, d, e, f, g] = &self.gains;
+        a.apply(&mut p.virtual_mass);
+        b.apply(&mut p.virtual_damping);
+        c.apply(&mut p.observer_gain);
+        d.apply(&mut p.task_velocity_gain);
+        e.apply(&mut p.task_position_gain);
+        f.apply(&mut p.nullspace_stiffness);
+        g.apply(&mut p.nullspace_damping);
+        let fields: [&mut f64; 6] =
+            [&mut p.tank_initial, &mut p.tank_max, &mut p.beta_max, &mut p.dt, &mut p.torque_rate_max, &mut p.manipulability_min];
+        for (field, value) in fields.into_iter().zip(&self.scalars) {
+            if let Some(v) = value {
+                *field = v.get();
+            }
+        }
+        if let Some(q) = &self.q_desired {
+            p.q_desired = q.map(Num::get);
+        }
+        p
+    }
+}
+
+/// Changes to a state taken from a real first step.
+#[derive(Arbitrary, Debug)]
+struct FuzzState {
+    started: Option<bool>,
+    observer_started: Option<bool>,
+    step_index: Option<u64>,
+    position: Option<[Num; 3]>,
+    /// A proper rotation `Exp(ω)`, or any 3×3 matrix.
+    rotation: Option<Result<[Num; 3], [Num; 9]>>,
+    twist: Option<[Num; 6]>,
+    tank_energy: Option<Num>,
+    budget: Option<Num>,
+    beta: Option<Num>,
+    integral: Option<[Num; DOF]>,
+    residual: Option<[Num; DOF]>,
+    previous_torque: Option<[Num; DOF]>,
+    last_z: Option<[Num; DOF]>,
+}
+
+impl FuzzState {
+    fn apply(&self, s: &mut ControllerState) {
+        let vec_n = |v: &[Num; DOF]| VecN::from_fn(|i, _| v[i].get());
+        if let Some(v) = self.started {
+            s.started = v;
+        }
+        if let Some(v) = self.observer_started {
+            s.observer_started = v;
+        }
+        if let Some(v) = self.step_index {
+            s.step_index = v;
+        }
+        if let Some(p) = &self.position {
+            s.admittance.position = Vector3::new(p[0].get(), p[1].get(), p[2].get());
+        }
+        match &self.rotation {
+            Some(Ok(w)) => s.admittance.rotation = so3::exp(&Vector3::new(w[0].get(), w[1].get(), w[2].get())),
+            Some(Err(m)) => s.admittance.rotation = Matrix3::from_fn(|r, c| m[3 * r + c].get()),
+            None => {}
+        }
+        if let Some(t) = &self.twist {
+            s.admittance.twist = nsb_core::model::Vec6::from_fn(|i, _| t[i].get());
+        }
+        if let Some(v) = self.tank_energy {
+            s.books.tank_energy = v.get();
+        }
+        if let Some(v) = self.budget {
+            s.books.budget = v.get();
+        }
+        if let Some(v) = self.beta {
+            s.beta = v.get();
+        }
+        if let Some(v) = &self.integral {
+            s.observer.integral = vec_n(v);
+        }
+        if let Some(v) = &self.residual {
+            s.observer.residual = vec_n(v);
+        }
+        if let Some(v) = &self.previous_torque {
+            s.previous_torque = vec_n(v);
+        }
+        if let Some(v) = &self.last_z {
+            s.last_z = RowN::from_fn(|_, i| v[i].get());
+        }
+    }
+}
+
+/// A joint position: raw numbers, or placed relative to the limits.
+#[derive(Arbitrary, Debug)]
+enum FuzzQ {
+    Raw([Num; DOF]),
+    /// Fraction of each joint's range: 0 = lower, u16::MAX = upper.
+    Inside([u16; DOF]),
+    /// At a limit (0 lower, 1 upper) or beyond it by `Num`.
+    AtLimit([(bool, Option<Num>); DOF]),
+    /// The singular stretched pose.
+    Zero,
+    Desired,
+}
+
+#[derive(Arbitrary, Debug)]
+struct FuzzStep {
+    q: FuzzQ,
+    dq: [Num; DOF],
+    wrench: Option<[Num; 6]>,
+    /// Cut the slices to this length (wrong-length inputs).
+    truncate: Option<(u8, u8, u8)>,
+    /// `reset(q)` before this step.
+    reset: bool,
+}
+
+#[derive(Arbitrary, Debug)]
+struct Input {
+    params: FuzzParams,
+    constant_gain: bool,
+    warm_up: bool,
+    state: Option<FuzzState>,
+    steps: Vec<FuzzStep>,
+}
+
+fn q_of(q: &FuzzQ, model: &Model, params: &Params) -> [f64; DOF] {
+    match q {
+        FuzzQ::Raw(v) => v.map(Num::get),
+        FuzzQ::Inside(f) => std::array::from_fn(|i| {
+            let (lo, hi) = (model.joints[i].lower, model.joints[i].upper);
+            lo + (hi - lo) * f[i] as f64 / u16::MAX as f64
+        }),
+        FuzzQ::AtLimit(l) => std::array::from_fn(|i| {
+            let (upper, beyond) = l[i];
+            let limit = if upper { model.joints[i].upper } else { model.joints[i].lower };
+            let beyond = beyond.map(|b| b.get().abs()).unwrap_or(0.0);
+            if upper {
+                limit + beyond
+            } else {
+                limit - beyond
+            }
+        }),
+        FuzzQ::Zero => [0.0; DOF],
+        FuzzQ::Desired => params.q_desired,
+    }
+}
+
+fuzz_target!(|input: Input| {
+    let model = model();
+    let params = input.params.build();
+    let variant = if input.constant_gain { Variant::ConstantGain } else { Variant::Bypass };
+    let valid = params.resolve().is_ok();
+    let mut controller = match Controller::new(model.clone(), params.clone(), variant) {
+        Ok(c) => {
+            assert!(valid, "Controller::new accepted parameters that resolve() rejects");
+            c
+        }
+        Err(_) => {
+            assert!(!valid, "Controller::new rejected parameters that resolve() accepts");
+            return;
+        }
+    };
+    let effort = model.effort_limits();
+    let home = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+
+    if input.warm_up || input.state.is_some() {
+        let _ = controller.step(&home, &[0.0; DOF]);
+    }
+    if let Some(changes) = &input.state {
+        let before = controller.state();
+        let mut state = before;
+        changes.apply(&mut state);
+        match controller.restore(&state) {
+            Ok(()) => assert_eq!(controller.state(), state, "restore did not take the state"),
+            Err(_) => assert_eq!(controller.state(), before, "a rejected restore changed the state"),
+        }
+    }
+
+    for s in input.steps.iter().take(32) {
+        // One element more than needed, so that truncation can also make a slice too long.
+        let mut q = q_of(&s.q, model, &params).to_vec();
+        q.push(0.0);
+        let mut dq: Vec<f64> = s.dq.iter().map(|n| n.get()).collect();
+        dq.push(0.0);
+        let wrench = s.wrench.map(|w| {
+            let mut w: Vec<f64> = w.iter().map(|n| n.get()).collect();
+            w.push(0.0);
+            w
+        });
+        let (lq, ldq, lw) = match s.truncate {
+            Some((a, b, c)) => (a as usize % (DOF + 2), b as usize % (DOF + 2), c as usize % 8),
+            None => (DOF, DOF, 6),
+        };
+        if s.reset {
+            let before = controller.state();
+            if controller.reset(&q[..lq]).is_err() {
+                assert_eq!(controller.state(), before, "a failed reset changed the state");
+            }
+        }
+        let before = controller.state();
+        let result = match &wrench {
+            Some(w) => controller.step_with_wrench(&q[..lq], &dq[..ldq], &w[..lw]),
+            None => controller.step(&q[..lq], &dq[..ldq]),
+        };
+        match result {
+            Ok(report) => {
+                let report = *report;
+                for i in 0..DOF {
+                    let tau = report.torque[i];
+                    assert!(tau.is_finite() && tau.abs() <= effort[i], "τ[{i}] = {tau}");
+                    let prev = before.previous_torque[i];
+                    let max_step = params.torque_rate_max * params.dt;
+                    if before.started && prev.abs() <= effort[i] {
+                        assert!(
+                            (tau - prev).abs() <= max_step * (1.0 + 1e-9) + 1e-9 * prev.abs(),
+                            "τ[{i}] jumped {prev} → {tau} (limit {max_step})"
+                        );
+                    }
+                }
+                assert!((0.0..=1.0).contains(&report.alpha), "α = {}", report.alpha);
+                if variant == Variant::Bypass {
+                    assert!((0.0..=params.beta_max).contains(&report.beta), "β = {}", report.beta);
+                }
+                assert!(report.budget >= 0.0, "w2 = {}", report.budget);
+                let started_below = !before.started || before.books.tank_energy <= params.tank_max;
+                if started_below {
+                    assert!(report.tank_energy <= params.tank_max, "E_t = {} > {}", report.tank_energy, params.tank_max);
+                }
+                if report.tank_empty {
+                    assert!(report.power_task == 0.0 && report.power_nullspace == 0.0 && report.power_external == 0.0);
+                }
+                assert_eq!(controller.state().step_index, report.step_index.wrapping_add(1));
+            }
+            Err(_) => assert_eq!(controller.state(), before, "a failed step changed the state"),
+        }
+    }
+});
