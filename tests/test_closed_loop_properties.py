@@ -29,7 +29,7 @@ from hypothesis import event, given, settings
 import nsb
 import strategies as S
 from nsb.sim import TCP_SITE, Person, Plant, PolylinePath, Recording, compile_urdf, simulate
-from test_properties import VD, Run, check_invariants, diag, quad
+from test_properties import Run, check_invariants, epsilons
 
 Array = npt.NDArray[np.float64]
 VARIANTS = ("bypass", "constant")
@@ -78,13 +78,14 @@ def check_balance(case: S.ClosedCase, variant: str, rec: Recording) -> None:
     ``ΔS_j − ΔW_j = (τ + τ_h − g_j)ᵀ(Δq − dt dq_j) + (g_jᵀΔq − ΔV_g) + [ΔH_c + P_out dt]``;
     the first two terms are the zero-order hold's, each O(dt²) (``Δq − dt dq = ½ddq dt² + …``,
     ``g_jᵀΔq − ΔV_g = −½Δqᵀ(∂g/∂q)Δq + …``), the bracket is the controller's own books, bounded
-    by the plant-free ``ε_j`` (``test_properties``). ``tol(k) = Σ_{j=1..k}`` of the magnitudes of
-    the three: O(dt) over a run of fixed duration. Plus 1e-9 of the energies moved, for rounding.
+    above by the plant-free ``tol⁺`` and below by ``tol⁻`` (``test_properties``). So
+    ``tol⁺(k) = Σ_{j=1..k} (|hold terms| + ε⁺_j)`` (``tol⁻`` with ``ε⁻_j``): O(dt) over a run of
+    fixed duration. Plus 1e-9 of the energies moved, for rounding, and 1e-10 J per step for the
+    plant's integration.
     (For scale: the 24 s hexagon experiment at 1 ms has a residual of ~9 mJ, test_sim_physics.)
     """
-    tolerance, residual, work = balance(case, variant, rec)
     n = free_steps(rec)
-    tolerance, residual, work = tolerance[:n], residual[:n], work[:n]
+    tolerance, tol_down, residual, work = (a[:n] for a in balance(case, variant, rec))
     storage_change = residual + work
     if np.any(residual > tolerance):
         k = int(np.flatnonzero(residual > tolerance)[0])
@@ -93,12 +94,12 @@ def check_balance(case: S.ClosedCase, variant: str, rec: Recording) -> None:
             f" (ΔS = {storage_change[k]:e}, W = {work[k]:e})"
         )
     removed = np.logical_or.accumulate((rec["tank_full"][:n] != 0) | (rec["beta_capped"][:n] != 0))
-    bad = ~removed & (residual < -tolerance)
+    bad = ~removed & (residual < -tol_down)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
         raise AssertionError(
             f"{variant}, step {k}: the loop lost {-residual[k]:e} J with no edge rule removing "
-            f"energy (tol {tolerance[k]:e})"
+            f"energy (tol {tol_down[k]:e})"
         )
 
 
@@ -120,8 +121,8 @@ def free_steps(rec: Recording) -> int:
     return n
 
 
-def balance(case: S.ClosedCase, variant: str, rec: Recording) -> tuple[Array, Array, Array]:
-    """``(tol(k) + rounding, [S(k) − S(0)] − [W(k) − W(0)], W(k) − W(0))``, see
+def balance(case: S.ClosedCase, variant: str, rec: Recording) -> tuple[Array, Array, Array, Array]:
+    """``(tol⁺(k), tol⁻(k), [S(k) − S(0)] − [W(k) − W(0)], W(k) − W(0))``, see
     :func:`check_balance`."""
     p = case.params
     dt = rec.dt
@@ -140,29 +141,17 @@ def balance(case: S.ClosedCase, variant: str, rec: Recording) -> tuple[Array, Ar
     dq_step = q_next - rec.q
     hold = np.abs(np.einsum("ki,ki->k", rec.tau + rec.tau_h - g, dq_step - dt * rec.dq))
     hold += np.abs(np.einsum("ki,ki->k", g, dq_step) - np.diff(v))
-    # The controller's books: ε_j of test_properties.check_invariants.
-    rows = rec.report
-    cols = {c: i for i, c in enumerate(rec.columns)}
-    idx = [[i for i, c in enumerate(rec.columns) if c.startswith(n + "[")]
-           for n in ("pose_error", "twist_error", "joint_error")]  # fmt: skip
-    pose, twist, jerr = (rows[:, i] for i in idx)
-    vd = rows[:, VD]
-    mass, damping = diag(p["virtual_mass"], 6), diag(p["virtual_damping"], 6)
-    k_ai, k_np = diag(p["task_position_gain"], 6), diag(p["nullspace_stiffness"], 7)
-    dv, dx = np.diff(vd, axis=0), np.diff(pose, axis=0)
-    eps = 0.5 * quad(mass, dv, dv) + dt * np.abs(quad(damping, dv, vd[1:]))
-    eps += np.abs(quad(k_ai, pose[1:], dx - twist[1:] * dt)) + 0.5 * quad(k_ai, dx, dx)
-    if variant == "constant":
-        dqbar = np.diff(jerr, axis=0)
-        eps += np.abs(quad(k_np, jerr[1:], dqbar + rec.dq[1:] * dt)) + 0.5 * quad(k_np, dqbar, dqbar)
-    tolerance = np.concatenate([[0.0], np.cumsum(hold[1:] + eps)])
-    moved = np.cumsum(dt * (np.abs(rows[:, cols["power_out"]]) + np.abs(rec.power_h)))
+    # The controller's books: tol⁺ / tol⁻ of test_properties.check_invariants.
+    tol_up, tol_down = epsilons(variant, p, rec.report, rec.dq)
+    held = np.concatenate([[0.0], np.cumsum(hold[1:])])
+    tolerance = held + tol_down
+    moved = np.cumsum(dt * (np.abs(rec["power_out"]) + np.abs(rec.power_h)))
     rounding = 1e-9 * (1 + np.abs(storage[0]) + np.maximum.accumulate(np.abs(storage)) + moved
                        + tolerance)  # fmt: skip
     # MuJoCo's RK4 and the ~1e-12 mismatch of its M, g with nsb's: ΔT + ΔV_g − uᵀΔq was
     # observed ≤ 7e-12 J per step (4 ms); allowed 1e-10 J per step.
     plant = 1e-10 * np.arange(len(rec))
-    return tolerance + rounding + plant, residual, work - work[0]
+    return held + tol_up + rounding + plant, held + tol_down + rounding + plant, residual, work - work[0]
 
 
 def simulate_case(case: S.ClosedCase, variant: str) -> tuple[Recording, Plant]:

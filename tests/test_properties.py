@@ -8,7 +8,7 @@ through the Python binding, i.e. through what users call.
 
 | property | test |
 |---|---|
-| passivity ``H_c(k) + Σ_{j=1..k} P_out(j) dt ≤ H_c(0) + tol(k)``, and equality (± tol) until an energy-removing rule fires | ``test_invariants_along_any_input_sequence`` |
+| passivity ``H_c(k) + Σ_{j=1..k} P_out(j) dt ≤ H_c(0) + tol⁺(k)``, and ``≥ H_c(0) − tol⁻(k)`` until an energy-removing rule fires | ``test_invariants_along_any_input_sequence`` |
 | ``H_c ≥ −(one step's draw)``, ``σ = 0 ⇒ P_a = P_n = P_e = 0``, ``E_t ≤ E_t,max``, ``w2 ≥ 0``, ``β ∈ [0, β_max]`` (bypass; 1 for constant), ``α ∈ [0, 1]``, torques finite, within effort and rate limits | same |
 | determinism: same inputs → bit-identical torques and reports; ``state()``/``restore()`` replays exactly | ``test_replay_is_bit_identical`` |
 
@@ -93,6 +93,25 @@ def diag(value: Any, n: int) -> Array:
     return np.broadcast_to(np.asarray(value, dtype=float), (n,))
 
 
+def epsilons(variant: str, p: dict[str, Any], rows: Array, dq: Array) -> tuple[Array, Array]:
+    """``(tol⁺(k), tol⁻(k))``, the cumulative book residual bounds of
+    :func:`check_invariants` from report rows ``rows`` and joint velocities ``dq``."""
+    dt = p["dt"]
+    mass, damping = diag(p["virtual_mass"], 6), diag(p["virtual_damping"], 6)
+    k_ai, k_np = diag(p["task_position_gain"], 6), diag(p["nullspace_stiffness"], 7)
+    vd, pose, twist, jerr = (rows[:, i] for i in (VD, POSE_ERR, TWIST_ERR, JOINT_ERR))
+    dv, dx = np.diff(vd, axis=0), np.diff(pose, axis=0)
+    indefinite = dt * np.abs(quad(damping, dv, vd[1:]))
+    indefinite += np.abs(quad(k_ai, pose[1:], dx - twist[1:] * dt))
+    losses = 0.5 * quad(mass, dv, dv) + 0.5 * quad(k_ai, dx, dx)
+    if variant == "constant":
+        dqbar = np.diff(jerr, axis=0)
+        indefinite += np.abs(quad(k_np, jerr[1:], dqbar + dq[1:] * dt))
+        losses += 0.5 * quad(k_np, dqbar, dqbar)
+    up = np.concatenate([[0.0], np.cumsum(indefinite)])
+    return up, up + np.concatenate([[0.0], np.cumsum(losses)])
+
+
 def check_invariants(case: S.Case, variant: str, r: Run) -> None:
     """Asserts every invariant of spec §4, §5, §7 along one run (see the module docstring)."""
     p = case.params
@@ -164,18 +183,12 @@ def check_invariants(case: S.Case, variant: str, r: Run) -> None:
     #  - constant gain's null-space spring (V_n = ½q̄ᵀK_np q̄, books −dt dqᵀK_np q̄):
     #      ΔV_n + dt dq_jᵀK_np q̄_j = q̄_jᵀK_np(Δq̄ + dt dq_j) − ½Δq̄ᵀK_npΔq̄.
     # ε_j sums the magnitudes of these terms: O(dt²) per step along a smooth trajectory, so
-    # tol(k) shrinks in proportion to dt. Identical to the Rust suite's.
-    mass, damping = diag(p["virtual_mass"], 6), diag(p["virtual_damping"], 6)
-    k_ai, k_np = diag(p["task_position_gain"], 6), diag(p["nullspace_stiffness"], 7)
-    vd, pose, twist, jerr = (r.rows[:, i] for i in (VD, POSE_ERR, TWIST_ERR, JOINT_ERR))
-    dv = np.diff(vd, axis=0)
-    eps = 0.5 * quad(mass, dv, dv) + dt * np.abs(quad(damping, dv, vd[1:]))
-    dx = np.diff(pose, axis=0)
-    eps += np.abs(quad(k_ai, pose[1:], dx - twist[1:] * dt)) + 0.5 * quad(k_ai, dx, dx)
-    if variant == "constant":
-        dqbar = np.diff(jerr, axis=0)
-        eps += np.abs(quad(k_np, jerr[1:], dqbar + r.dq[1:] * dt)) + 0.5 * quad(k_np, dqbar, dqbar)
-    tolerance = np.concatenate([[0.0], np.cumsum(eps)])
+    # tol(k) shrinks in proportion to dt. The Rust suite uses that sum for both bounds; here the
+    # three quadratic terms −½ΔᵀKΔ, which can only lower H_c, are left out of the passivity
+    # (upper) bound, tol⁺ = Σ (the indefinite terms), and kept in the lossless (lower) one,
+    # tol⁻ = Σ (all of them). On a smooth run at 1 ms, tol⁺ ≈ 1e-3 of the energy flows.
+    tol_up, tol_down = epsilons(variant, p, r.rows, r.dq)
+    tolerance = tol_down
     # Rounding: 1e-9 of the energies moved so far (a bound on Rust's running scale).
     scale = (1 + abs(h0) + np.cumsum(dt * (np.abs(p_out) + np.linalg.norm(r.dq, axis=1)
                                            * np.linalg.norm(tau, axis=1)))
@@ -184,10 +197,10 @@ def check_invariants(case: S.Case, variant: str, r: Run) -> None:
     balance = h + work - h0
 
     # 1. Passivity: the controller never delivers more than it held (edge rules only remove).
-    bad = balance > tolerance + rounding
+    bad = balance > tol_up + rounding
     if bad.any():
         k = first(bad)
-        fail(k, f"passivity: H_c(k) + ΣP_out dt − H_c(0) = {balance[k]:e} > tol {tolerance[k]:e}"
+        fail(k, f"passivity: H_c(k) + ΣP_out dt − H_c(0) = {balance[k]:e} > tol {tol_up[k]:e}"
                 f" (+{rounding[k]:e})")  # fmt: skip
     # ... and the books are lossless until a rule that removes energy fires.
     removed = np.logical_or.accumulate((r.col("tank_full") != 0) | (r.col("beta_capped") != 0))
