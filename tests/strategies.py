@@ -53,7 +53,7 @@ PROFILE = os.environ.get("NSB_HYPOTHESIS_PROFILE", "default")
 EXAMPLES: dict[str, dict[str, int]] = {
     # ~20 s for both property modules together on the 2-core dev machine.
     "default": {"plant_free": 150, "replay": 60, "closed_loop": 16},
-    # ~6 min: for a change to the core or before a release.
+    # ~3.5 min: for a change to the core or before a release.
     "long": {"plant_free": 2000, "replay": 500, "closed_loop": 150},
 }
 """Examples per run of each property, per profile. Each plant-free example runs both variants
