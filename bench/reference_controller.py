@@ -16,10 +16,8 @@ Where the spec leaves a choice, this follows the choice that nsb's documentation
 * The sign of the cofactor vector ``z`` is kept continuous with the last good ``Z``.
 * Singular pose (``‖z‖ < manipulability_min`` or ``J M⁻¹ Jᵀ`` not positive definite): ``Z`` is
   the last good one, ``dZ = dN = 0``, ``μ = 0`` (no ``τμ``), the null-space torque is dropped,
-  and ``Λx = (J M⁻¹ Jᵀ + δ I)⁻¹`` with ``δ = 0.01``, as nullspace.rs documents it.
-  nsb's code actually damps with ``δ · max(1, |tr J M⁻¹ Jᵀ|)`` (``damped_inverse``; tr ≈ 176
-  1/kg at the Panda's stretched pose); ``singular_damping="trace"`` does that instead, so the
-  two agree through a singular pass as well (see tests/test_reference_controller.py).
+  and ``Λx = (J M⁻¹ Jᵀ + δ I)⁻¹`` with ``δ = 0.01 · max(1, tr J M⁻¹ Jᵀ)``, as nullspace.rs
+  documents it (tr ≈ 176 1/kg at the Panda's stretched pose).
 
 Usage::
 
@@ -141,7 +139,6 @@ class ReferenceController:
         urdf: str | Path | None = None,
         tcp: str = PANDA_TCP,
         variant: str = "bypass",
-        singular_damping: str = "documented",
         **params: Any,
     ) -> None:
         if urdf is None:
@@ -149,8 +146,6 @@ class ReferenceController:
 
             urdf = nsb.PANDA_URDF
         assert variant in ("bypass", "constant")
-        assert singular_damping in ("documented", "trace")
-        self.singular_damping = singular_damping
         self.variant = variant
         self.robot = PinocchioRobot(urdf, tcp)
         p = Params(**params)
@@ -189,9 +184,7 @@ class ReferenceController:
             Z = self.Z_prev if self.Z_prev is not None else (
                 z / norm_z if norm_z > 0 else np.eye(7)[6]
             )
-            delta = SINGULAR_DAMPING
-            if self.singular_damping == "trace":
-                delta *= max(abs(float(np.trace(A))), 1.0)
+            delta = SINGULAR_DAMPING * max(abs(float(np.trace(A))), 1.0)
             Lam_x = np.linalg.inv(A + delta * np.eye(6))
             Lam_n = float(Z @ M @ Z)
             N = (Z @ M) / Lam_n

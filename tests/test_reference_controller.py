@@ -172,11 +172,11 @@ STRETCHED = np.zeros(7)  # the arm straight up: J loses rank (‖z‖ = 0)
 BENT = np.array([0.2, -0.3, 0.1, -0.6, 0.1, 0.8, 0.3])
 
 
-def singular_pass(variant: str, singular_damping: str) -> tuple[float, int]:
+def singular_pass(variant: str) -> tuple[float, int]:
     """Moves BENT → STRETCHED → BENT (cosine blend, 1 s, observer estimate); returns the largest
     torque difference and the number of singular steps, checking flags and finiteness."""
     ours = nsb.Controller(variant=variant)
-    theirs = ref.ReferenceController(variant=variant, singular_damping=singular_damping)
+    theirs = ref.ReferenceController(variant=variant)
     n, max_dtau, n_singular = 1000, 0.0, 0
     for k in range(n):
         s = 0.5 * (1 + np.cos(2 * np.pi * k / n))
@@ -191,20 +191,11 @@ def singular_pass(variant: str, singular_damping: str) -> tuple[float, int]:
 
 
 @pytest.mark.parametrize("variant", ["bypass", "constant"])
-def test_singular_pass_matches_code(variant: str) -> None:
+def test_singular_pass(variant: str) -> None:
     """Through a singularity nsb freezes Z, drops τμ and the null-space torque, and damps Λx
-    with δ·max(1, |tr J M⁻¹ Jᵀ|): the reference with that damping agrees to 1e-8 N·m."""
-    max_dtau, n_singular = singular_pass(variant, "trace")
+    with δ = 0.01·max(1, tr J M⁻¹ Jᵀ) as nullspace.rs documents: the reference agrees to 1e-8 N·m."""
+    max_dtau, n_singular = singular_pass(variant)
     assert n_singular > 50
-    assert max_dtau <= 1e-8
-
-
-@pytest.mark.xfail(strict=True, reason="nullspace.rs documents Λx = (J M⁻¹ Jᵀ + δI)⁻¹ with "
-                   "δ = 0.01 (Λx ≤ 100 kg), but damped_inverse scales δ by max(1, |tr J M⁻¹ Jᵀ|) "
-                   "(≈176 at the stretched Panda): observer wrench differs while singular")
-@pytest.mark.parametrize("variant", ["bypass", "constant"])
-def test_singular_pass_matches_docs(variant: str) -> None:
-    max_dtau, _ = singular_pass(variant, "documented")
     assert max_dtau <= 1e-8
 
 

@@ -38,12 +38,15 @@ pub struct NullSpace {
     pub mu_nx: SMatrix<f64, 1, 6>,
     /// The pose counts as singular (spec §7): `‖z‖` below the threshold, or `J M⁻¹ Jᵀ` not
     /// positive definite. Then `Z` is the last good one, `dZ = dN = 0`, `μ = 0`, and `Λx` is
-    /// the damped inverse `(J M⁻¹ Jᵀ + δ I)⁻¹`, so every output stays finite.
+    /// the damped inverse `(J M⁻¹ Jᵀ + δ I)⁻¹` with `δ = 0.01 · max(1, tr J M⁻¹ Jᵀ)`, so every
+    /// output stays finite.
     pub singular: bool,
 }
 
-/// Damping `δ` of `Λx` at a singular pose, in the units of `J M⁻¹ Jᵀ` (1/kg): it bounds the
-/// task-space inertia by 1/δ = 100 kg, far above the Panda's, so it only acts where `Λx` blows up.
+/// Relative damping of `Λx` at a singular pose: `δ = 0.01 · max(1, tr J M⁻¹ Jᵀ)`, one percent
+/// of the task mobility's scale (so it means the same for any robot and mix of linear and
+/// angular rows), and never less than 0.01 1/kg. It acts only while singular, where the exact
+/// `Λx` blows up.
 const SINGULAR_DAMPING: f64 = 1e-2;
 
 /// `z_i = (−1)^i det(J with column i removed)` (spec §2). `J zᵀ = 0` because each `(J z)_r` is
@@ -161,7 +164,8 @@ impl NullSpace {
     }
 }
 
-/// `(A + δ I)⁻¹` for a symmetric positive semi-definite `A`; finite for any finite `A`.
+/// `(A + δ I)⁻¹` with `δ = SINGULAR_DAMPING · max(1, |tr A|)`, for a symmetric positive
+/// semi-definite `A`; finite for any finite `A` (zero if `A` is not finite).
 fn damped_inverse(a: &Mat6) -> Mat6 {
     let scale = a.trace().abs().max(1.0);
     let damped = a + Mat6::identity() * (SINGULAR_DAMPING * scale);
