@@ -10,7 +10,11 @@ to Null Space on Redundant Manipulators*, implemented in Rust (``nsb-core``) and
 - :data:`PANDA_URDF`: path of the Panda URDF installed with the package.
 - Errors: every error is an :class:`NsbError`; :class:`UrdfError` for models,
   :class:`ParameterError` and :class:`InputError` (both also ``ValueError``) for parameters and
-  arguments, :class:`NumericalError` (also ``ArithmeticError``) for overflow from extreme inputs.
+  arguments, :class:`NumericalError` (also ``ArithmeticError``) for overflow from extreme inputs,
+  :class:`LogError` (also ``OSError``) for log files.
+- :class:`Logger`: logs every step (state, command, report) to an MCAP file off the calling
+  thread (Foxglove-ready); :func:`read_log` reads such a file back into numpy arrays
+  (:class:`nsb.log.Log`), also after a crash.
 """
 
 from nsb._nsb import (
@@ -19,6 +23,8 @@ from nsb._nsb import (
     Controller,
     ControllerState,
     InputError,
+    LogError,
+    Logger,
     NsbError,
     NumericalError,
     ParameterError,
@@ -27,6 +33,9 @@ from nsb._nsb import (
     UrdfError,
     __version__,
 )
+# Pure Python (nsb.log, which needs the `mcap` package only when called). Not in __all__, which
+# lists exactly the extension's names (tests/test_stubs.py checks the two against each other).
+from nsb.log import read_log as read_log
 
 __all__ = [
     "PANDA_TCP",
@@ -34,6 +43,8 @@ __all__ = [
     "Controller",
     "ControllerState",
     "InputError",
+    "LogError",
+    "Logger",
     "NsbError",
     "NumericalError",
     "ParameterError",

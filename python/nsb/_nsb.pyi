@@ -2,6 +2,7 @@
 
 import os
 import pathlib
+from types import TracebackType
 from typing import ClassVar, Final, final
 
 import numpy as np
@@ -11,6 +12,8 @@ __all__ = [
     "Controller",
     "ControllerState",
     "InputError",
+    "LogError",
+    "Logger",
     "NsbError",
     "NumericalError",
     "PANDA_TCP",
@@ -56,6 +59,11 @@ class InputError(NsbError, ValueError):
 
 class NumericalError(NsbError, ArithmeticError):
     """A computation overflowed from finite but extreme inputs; no state was changed."""
+
+class LogError(NsbError, OSError):
+    """The MCAP logger could not create, write or finish its file (the message names the
+    file), or was used after ``finish``/``abort``; also a malformed log in :func:`nsb.read_log`.
+    """
 
 @final
 class Robot:
@@ -353,3 +361,68 @@ class Controller:
     @property
     def robot(self) -> Robot:
         """The robot this controller is for (a new :class:`Robot` with its own workspace)."""
+
+_LogStats = dict[str, int]
+"""Logger counters: ``pushed``, ``dropped``, ``written``, ``flushed``, ``chunks``."""
+
+@final
+class Logger:
+    """Writes one controller's steps to an MCAP file, off the calling thread.
+
+    ``Logger(path, controller, extra=None, *, queue_capacity=4096, chunk_size=65536,
+    flush_interval=0.25, compression="zstd", start_time_ns=0)`` creates ``path`` and writes the
+    header, the metadata record ``nsb`` (robot, TCP, variant, parameters as JSON, nsb version,
+    plus the ``extra`` str → str entries) and three JSON channels with JSON-Schema schemas:
+    ``/nsb/state`` ``{q, dq}``, ``/nsb/command`` ``{tau}`` and ``/nsb/controller`` (every field of
+    the :class:`Report`). Log time is the report's ``time`` in ns (plus ``start_time_ns``).
+
+    Call :meth:`push` after each :meth:`Controller.step`; call :meth:`finish` at the end (or use
+    ``with Logger(...) as log:``): without it the file is left as after a crash (completed chunks
+    only, no footer; :func:`nsb.read_log` still reads it). Errors raise :class:`LogError`.
+    """
+
+    def __new__(
+        cls,
+        path: str | os.PathLike[str],
+        controller: Controller,
+        extra: dict[str, str] | None = None,
+        *,
+        queue_capacity: int | None = None,
+        chunk_size: int | None = None,
+        flush_interval: float | None = None,
+        compression: str = "zstd",
+        start_time_ns: int = 0,
+    ) -> Logger: ...
+    def push(
+        self, source: Controller | Report, q: _Vector, dq: _Vector, *, block: bool = False
+    ) -> bool:
+        """Queues one step: ``source``'s last report (a :class:`Controller`'s, copied without
+        creating a :class:`Report`, or a :class:`Report`) with the measured ``q`` and ``dq``.
+
+        Never waits for the disk: returns ``False`` (a drop, counted) if the queue was full. With
+        ``block=True`` it waits for room instead (GIL released). Raises :class:`LogError` after
+        :meth:`finish` or :meth:`abort`.
+        """
+    def finish(self) -> _LogStats:
+        """Drains the queue, writes the last chunk, summary and footer, syncs the file, stops the
+        writer; returns the counters (again on a second call)."""
+    def abort(self) -> _LogStats:
+        """Stops the writer as a crash would (no footer; the open chunk and the queue are
+        discarded); returns the counters, ``flushed`` = the steps the file holds."""
+    @property
+    def stats(self) -> _LogStats:
+        """The counters now."""
+    @property
+    def path(self) -> pathlib.Path:
+        """The file being written."""
+    @property
+    def closed(self) -> bool:
+        """``True`` once :meth:`finish` or :meth:`abort` has been called."""
+    def __enter__(self) -> Logger: ...
+    def __exit__(
+        self,
+        _exc_type: type[BaseException] | None = None,
+        _exc_value: BaseException | None = None,
+        _traceback: TracebackType | None = None,
+    ) -> bool:
+        """Finishes the log (also when the block raised); never suppresses the exception."""

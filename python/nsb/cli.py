@@ -4,7 +4,10 @@ Subcommands:
 
 - ``nsb info [--urdf PATH --tcp LINK]``: summary of a robot model (default: the bundled Panda).
 - ``nsb experiment [--out DIR ...]``: the paper's experiment in simulation (both controllers),
-  writing the summary table, six plots and the raw recordings into ``DIR``.
+  writing the summary table, six plots and the raw recordings (``.mcap`` logs and ``.npz``)
+  into ``DIR``.
+- ``nsb plot RUN.mcap [RUN2.mcap ...] [--out DIR]``: redraws the plots that need only controller
+  signals (tank level, β, stored energy, joint error) from MCAP logs.
 """
 
 from __future__ import annotations
@@ -106,7 +109,8 @@ def _experiment(args: argparse.Namespace) -> int:
     )
     progress = None if args.quiet else _ProgressBar()
     start = time.perf_counter()
-    result = experiment.run(config, progress=progress)
+    # The logs go straight into --out (experiment.write then finds them in place).
+    result = experiment.run(config, progress=progress, log_dir=args.out)
     elapsed = time.perf_counter() - start
     paths = experiment.write(result, args.out, plots=not args.no_plots)
     print(experiment.format_table(result.summary))
@@ -115,8 +119,62 @@ def _experiment(args: argparse.Namespace) -> int:
     print(f"summary: {paths['summary.txt']} (.md, .json)")
     if pngs:
         print(f"figures: {', '.join(pngs)}")
-    raws = sorted(str(p) for name, p in paths.items() if name.endswith(".npz"))
+    raws = sorted(str(p) for name, p in paths.items() if name.endswith((".mcap", ".npz")))
     print(f"raw recordings: {', '.join(raws)}")
+    return 0
+
+
+def _contact_interval(metadata: dict[str, object]) -> tuple[float, float] | None:
+    """The contact interval of an experiment run, from its log's ``experiment_config``."""
+    import dataclasses
+    import json
+
+    from nsb import experiment
+
+    text = metadata.get("experiment_config")
+    if not isinstance(text, str):
+        return None
+    try:
+        doc = json.loads(text)
+        names = {f.name for f in dataclasses.fields(experiment.Config)}
+        config = experiment.Config(**{k: v for k, v in doc.items() if k in names})
+        return config.contact_interval
+    except (ValueError, TypeError):
+        return None
+
+
+def _plot(args: argparse.Namespace) -> int:
+    """Draws the controller plots of MCAP logs (nsb.read_log) into ``args.out``."""
+    from pathlib import Path
+
+    from nsb import plots
+
+    logs: dict[str, nsb.log.Log] = {}
+    for name in args.logs:
+        if not Path(name).is_file():
+            print(f"nsb plot: {name}: no such file", file=sys.stderr)
+            return 1
+        log = nsb.read_log(name)
+        if len(log) == 0:
+            print(f"nsb plot: {name}: no steps", file=sys.stderr)
+            return 1
+        key = log.variant or Path(name).stem
+        if key in logs:
+            key = f"{key} ({Path(name).name})"
+        logs[key] = log
+        state = "" if log.complete else " (no footer: read up to the last complete chunk)"
+        print(f"{name}: {len(log)} steps, {log.t[-1]:.3f} s, variant {log.variant or '?'}{state}")
+    first = next(iter(logs.values()))
+    interval = _contact_interval(first.metadata)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    for plot in plots.CONTROLLER_PLOTS:
+        fig = getattr(plots, plot)(logs, interval)
+        path = out / f"{plot}.png"
+        fig.savefig(path)
+        written.append(str(path))
+    print(f"figures: {', '.join(written)}")
     return 0
 
 
@@ -137,7 +195,7 @@ def _parser() -> argparse.ArgumentParser:
         description="The paper's experiment (Yun et al. §III) in MuJoCo: a simulated person "
         "pulls the Panda's TCP along two hexagons, once with the constant-gain controller and "
         "once with the bypass controller; writes summary.{txt,md,json}, six PNG plots and the "
-        "raw recordings (.npz) into --out, and prints the summary table.",
+        "raw recordings (.mcap logs and .npz) into --out, and prints the summary table.",
     )
     experiment.add_argument("--duration", type=float, default=30.0, help="length of each run, s (default: %(default)s)")
     experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
@@ -170,6 +228,17 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
+    plot = sub.add_parser(
+        "plot",
+        help="redraw the controller plots from MCAP logs",
+        description="Reads MCAP logs written by nsb.Logger (e.g. the constant.mcap and "
+        "bypass.mcap of `nsb experiment`; a crashed log is read up to its last complete chunk) "
+        "and draws the plots that need only controller signals: tank.png, beta.png, "
+        "stored_energy.png, joint_error.png.",
+    )
+    plot.add_argument("logs", nargs="+", metavar="RUN.mcap", help="MCAP log(s) to plot together")
+    plot.add_argument("--out", default=".", help="output folder (default: the current one)")
+    plot.set_defaults(func=_plot)
     return parser
 
 

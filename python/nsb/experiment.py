@@ -5,7 +5,17 @@ with a spring-damper, once against the constant-gain controller and once against
 controller, from ``q0`` at rest with the default parameters. :func:`run` does the runs,
 :func:`summarize` computes the figures of the spec's table, :func:`write` saves the table
 (``summary.txt``, ``summary.md``, ``summary.json``), the six plots (PNG) and each run's raw
-recording (``.npz`` by default; the writer is pluggable, see :data:`WRITERS`).
+recordings (the writers are pluggable, see :data:`WRITERS`; by default both):
+
+- ``<variant>.mcap``: the controller's log, written during the run by :class:`nsb.Logger` (one
+  push per step): ``/nsb/state``, ``/nsb/command``, ``/nsb/controller`` (every report field),
+  metadata with the parameters and this experiment's :class:`Config` (``experiment_config``).
+  It is what a real robot's control daemon logs, opens in Foxglove, and is read back with
+  :func:`nsb.read_log`; ``nsb plot`` redraws the controller plots from it.
+- ``<variant>.npz``: the whole co-simulation :class:`nsb.sim.Recording`, including what the
+  controller never sees: the person's wrench, ``τ_h``, power and work, the hand's target and the
+  contact flag (and the plant's TCP). The MCAP logger has only the controller's three topics, so
+  these stay in the ``.npz`` (:func:`read_npz`) rather than in a second, Python-written MCAP.
 
 Library code prints nothing; progress goes through a callback.
 """
@@ -14,6 +24,8 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -102,12 +114,24 @@ class Result:
     config: Config
     recordings: dict[str, Recording]
     summary: dict[str, Any] = field(default_factory=dict)
+    logs: dict[str, Path] = field(default_factory=dict)
+    """The MCAP log of each run (``<variant>.mcap``), if the runs were logged."""
+    _tmp: Any = field(default=None, repr=False, compare=False)
+    # The temporary directory holding ``logs`` when run() was given no log_dir (removed with
+    # the Result).
 
 
 def run_variant(
-    variant: str, config: Config | None = None, progress: Progress | None = None
+    variant: str,
+    config: Config | None = None,
+    progress: Progress | None = None,
+    log_path: str | Path | None = None,
 ) -> Recording:
-    """One run of the experiment with the controller ``variant``."""
+    """One run of the experiment with the controller ``variant``.
+
+    With ``log_path``, every step is logged there (MCAP, :class:`nsb.Logger`; no step dropped)
+    and the recording's ``meta["mcap"]`` names the file, ``meta["log"]`` has the counters.
+    """
     config = config or Config()
     robot = nsb.Robot()
     controller = nsb.Controller(robot, variant=variant, **config.params)
@@ -128,25 +152,60 @@ def run_variant(
         rotational_damping=config.hand_rotational_damping,
     )
     report = None if progress is None else (lambda done, total: progress(variant, done, total))
-    return simulate(
-        controller,
-        plant,
-        person,
-        duration=config.duration,
-        q0=q0,
-        progress=report,
-        meta={"variant": variant, "params": _jsonable(controller.params)},
-    )
+    meta: dict[str, Any] = {"variant": variant, "params": _jsonable(controller.params)}
+    if log_path is None:
+        return simulate(
+            controller, plant, person, duration=config.duration, q0=q0, progress=report, meta=meta
+        )
+    extra = {
+        "generator": "nsb.experiment",
+        "experiment_config": json.dumps(_jsonable(asdict(config))),
+    }
+    with nsb.Logger(log_path, controller, extra) as logger:
+        rec = simulate(
+            controller, plant, person, duration=config.duration, q0=q0, progress=report,
+            meta=meta, logger=logger,
+        )  # fmt: skip
+    stats = logger.stats
+    if stats["dropped"] or stats["flushed"] != len(rec):
+        raise nsb.LogError(f"{log_path}: {stats['flushed']} of {len(rec)} steps logged ({stats})")
+    rec.meta["mcap"] = str(log_path)
+    rec.meta["log"] = stats
+    return rec
 
 
-def run(config: Config | None = None, progress: Progress | None = None) -> Result:
-    """Runs every variant of ``config`` and summarizes them."""
+def run(
+    config: Config | None = None,
+    progress: Progress | None = None,
+    *,
+    log: bool = True,
+    log_dir: str | Path | None = None,
+) -> Result:
+    """Runs every variant of ``config`` and summarizes them.
+
+    With ``log`` (the default) each run is logged as ``<variant>.mcap`` into ``log_dir``
+    (created if needed), or, without one, into a temporary directory that lives as long as the
+    :class:`Result` (:func:`write` copies the logs into its output folder).
+    """
     config = config or Config()
     for v in config.variants:
         if v not in VARIANTS:
             raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
-    recordings = {v: run_variant(v, config, progress) for v in config.variants}
-    result = Result(config, recordings)
+    tmp = None
+    folder: Path | None = None
+    if log:
+        if log_dir is None:
+            tmp = tempfile.TemporaryDirectory(prefix="nsb-experiment-")
+            folder = Path(tmp.name)
+        else:
+            folder = Path(log_dir)
+            folder.mkdir(parents=True, exist_ok=True)
+    recordings = {
+        v: run_variant(v, config, progress, None if folder is None else folder / f"{v}.mcap")
+        for v in config.variants
+    }
+    logs = {v: Path(r.meta["mcap"]) for v, r in recordings.items() if "mcap" in r.meta}
+    result = Result(config, recordings, logs=logs, _tmp=tmp)
     result.summary = summarize(recordings, config.contact_interval)
     return result
 
@@ -370,23 +429,42 @@ def read_npz(path: str | Path) -> Recording:
         )
 
 
+def write_mcap(rec: Recording, stem: Path) -> Path:
+    """Puts the run's MCAP log (written during the run, ``rec.meta["mcap"]``) at
+    ``<stem>.mcap``; a copy unless it is already there. Raises ``ValueError`` for a run that was
+    not logged (``run(..., log=False)``)."""
+    source = rec.meta.get("mcap")
+    if not source:
+        raise ValueError("format 'mcap': this run was not logged (run it with log=True)")
+    path = stem.with_suffix(".mcap")
+    src = Path(source)
+    if not (path.exists() and path.resolve() == src.resolve()):
+        shutil.copyfile(src, path)
+    return path
+
+
 RecordingWriter = Callable[[Recording, Path], Path]
 """``writer(recording, stem) -> path written``; ``stem`` is the path without suffix."""
 
-WRITERS: dict[str, RecordingWriter] = {"npz": write_npz}
+WRITERS: dict[str, RecordingWriter] = {"mcap": write_mcap, "npz": write_npz}
 """Raw-recording writers by format name (add one to support another format)."""
+
+DEFAULT_FORMATS = ("mcap", "npz")
+"""What :func:`write` writes by default: the MCAP log (controller) and the ``.npz`` (everything,
+person included); ``"mcap"`` is left out for runs that were not logged."""
 
 
 def write(
     result: Result,
     out: str | Path,
     *,
-    formats: Sequence[str] = ("npz",),
+    formats: Sequence[str] | None = None,
     plots: bool = True,
 ) -> dict[str, Path]:
     """Writes the summary (txt, md, json), the plots and the raw recordings into ``out``.
 
-    Returns the written paths by name (``"summary.txt"``, ``"tank.png"``, ``"bypass.npz"``…).
+    ``formats`` names :data:`WRITERS` (default :data:`DEFAULT_FORMATS`). Returns the written
+    paths by name (``"summary.txt"``, ``"tank.png"``, ``"bypass.mcap"``, ``"bypass.npz"``…).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -398,6 +476,9 @@ def write(
     (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
     for name in ("summary.txt", "summary.md", "summary.json"):
         paths[name] = out / name
+    if formats is None:
+        logged = all("mcap" in r.meta for r in result.recordings.values())
+        formats = [f for f in DEFAULT_FORMATS if f != "mcap" or logged]
     for fmt in formats:
         try:
             writer = WRITERS[fmt]

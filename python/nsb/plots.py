@@ -4,14 +4,20 @@ Drawn with matplotlib's object API on the Agg canvas (no pyplot, no global backe
 tank level, β, stored energy ``T_adm + V_pi + V_n``, human work, ``‖q_d − q‖`` with
 ``β‖q_d − q‖``, and the TCP path against the hand's path in the x–y plane. The contact
 interval is shaded on the time plots.
+
+:func:`tank`, :func:`beta`, :func:`stored_energy` and :func:`joint_error` need only controller
+signals: they take anything shaped like a :class:`~nsb.sim.Recording` (:class:`Run`), e.g. the
+:class:`nsb.log.Log` of an MCAP file (``nsb plot``); ``interval=None`` shades nothing.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -25,6 +31,18 @@ WIDTHS = {"constant": 2.6, "bypass": 1.1}
 LABELS = {"constant": "constant gain (no bypass)", "bypass": "null-space bypass"}
 PLOTS = ("tank", "beta", "stored_energy", "human_work", "joint_error", "path")
 """The plot names; each is written as ``<name>.png``."""
+CONTROLLER_PLOTS = ("tank", "beta", "stored_energy", "joint_error")
+"""The plots drawn from controller signals alone (what an MCAP log holds)."""
+
+
+class Run(Protocol):
+    """What the controller plots read from a run: a :class:`~nsb.sim.Recording` or an
+    :class:`nsb.log.Log` (times ``t``, report fields by name, vector fields as ``(n, k)``)."""
+
+    @property
+    def t(self) -> npt.NDArray[Any]: ...
+    def __getitem__(self, name: str) -> npt.NDArray[Any]: ...
+    def vector(self, name: str) -> npt.NDArray[Any]: ...
 
 
 def _figure() -> tuple[Figure, Axes]:
@@ -33,13 +51,15 @@ def _figure() -> tuple[Figure, Axes]:
     return fig, fig.add_subplot()
 
 
-def _shade(ax: Axes, interval: tuple[float, float]) -> None:
+def _shade(ax: Axes, interval: tuple[float, float] | None) -> None:
+    if interval is None:
+        return
     ax.axvspan(*interval, color="0.85", alpha=0.6, lw=0, label="contact")
 
 
 def _time_plot(
-    recordings: Mapping[str, Recording],
-    interval: tuple[float, float],
+    recordings: Mapping[str, Run],
+    interval: tuple[float, float] | None,
     series: Mapping[str, np.ndarray],
     ylabel: str,
     title: str,
@@ -58,20 +78,20 @@ def _time_plot(
     return fig
 
 
-def tank(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+def tank(recordings: Mapping[str, Run], interval: tuple[float, float] | None) -> Figure:
     """Tank level ``E_t`` of each run (paper Fig. 4)."""
     s = {v: r["tank_energy"] for v, r in recordings.items()}
     return _time_plot(recordings, interval, s, "$E_t$ [J]", "Energy tank level")
 
 
-def beta(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+def beta(recordings: Mapping[str, Run], interval: tuple[float, float] | None) -> Figure:
     """β of the bypass run (paper Fig. 5); of every run if there is no bypass run."""
     runs = {v: r for v, r in recordings.items() if v == "bypass"} or dict(recordings)
     s = {v: r["beta"] for v, r in runs.items()}
     return _time_plot(runs, interval, s, "β", "Adaptive null-space gain β")
 
 
-def stored_energy(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+def stored_energy(recordings: Mapping[str, Run], interval: tuple[float, float] | None) -> Figure:
     """``T_adm + V_pi + V_n`` of each run (paper Fig. 6)."""
     s = {
         v: r["admittance_energy"] + r["task_potential"] + r["nullspace_potential"]
@@ -88,7 +108,7 @@ def human_work(recordings: Mapping[str, Recording], interval: tuple[float, float
     return _time_plot(recordings, interval, s, "work [J]", "Work done by the human on the robot")
 
 
-def joint_error(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> Figure:
+def joint_error(recordings: Mapping[str, Run], interval: tuple[float, float] | None) -> Figure:
     """``‖q_d − q‖`` of each run and ``β‖q_d − q‖`` of the bypass run (paper Fig. 8)."""
     fig, ax = _figure()
     _shade(ax, interval)

@@ -87,7 +87,7 @@ fn gain_to_py<'py>(py: Python<'py>, gain: &Gain) -> PyResult<Bound<'py, PyAny>> 
 /// joint torque (gravity compensation included) and keeps a :class:`Report` of every quantity.
 #[pyclass(module = "nsb._nsb", name = "Controller")]
 pub struct Controller {
-    inner: nsb_core::Controller,
+    pub(crate) inner: nsb_core::Controller,
 }
 
 #[pymethods]
@@ -346,7 +346,7 @@ impl ControllerState {
 /// :attr:`COLUMNS` / :meth:`Controller.report_row` a flat float row for recording.
 #[pyclass(module = "nsb._nsb", name = "Report", frozen)]
 pub struct Report {
-    inner: nsb_core::Report,
+    pub(crate) inner: nsb_core::Report,
 }
 
 /// Declares the report's fields once: the getters, `as_dict`, `COLUMNS` and the flattening

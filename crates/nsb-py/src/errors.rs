@@ -10,6 +10,7 @@
 //! | `Error::Parameter` | `nsb.ParameterError` | `NsbError`, `ValueError` |
 //! | `Error::Input` | `nsb.InputError` | `NsbError`, `ValueError` |
 //! | `Error::Numerical` | `nsb.NumericalError` | `NsbError`, `ArithmeticError` |
+//! | `Error::Log` | `nsb.LogError` | `NsbError`, `OSError` |
 //! | [`NsbPyError::Shape`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
 //! | [`NsbPyError::Type`] (binding) | `TypeError` | |
 //!
@@ -17,7 +18,7 @@
 //! `type(name, bases, dict)`, since a PyO3 exception macro takes a single base) and added to the
 //! module by [`register`].
 
-use pyo3::exceptions::{PyArithmeticError, PyException, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyArithmeticError, PyException, PyOSError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple, PyType};
@@ -90,6 +91,7 @@ fn core_to_pyerr(py: Python<'_>, e: &nsb_core::Error) -> PyErr {
         nsb_core::Error::Parameter { .. } => parameter_error(py),
         nsb_core::Error::Input { .. } => input_error(py),
         nsb_core::Error::Numerical { .. } => numerical_error(py),
+        nsb_core::Error::Log { .. } => log_error(py),
         // Any other (newer) core error is still an NsbError; give it its own class here when
         // the bindings expose what returns it.
         #[allow(unreachable_patterns)]
@@ -107,6 +109,7 @@ static URDF_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static PARAMETER_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static INPUT_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static NUMERICAL_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+static LOG_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 
 fn new_class<'py>(
     py: Python<'py>,
@@ -197,6 +200,22 @@ pub fn numerical_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
         .map(|c| c.bind(py))
 }
 
+/// `nsb.LogError(NsbError, OSError)`.
+pub fn log_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
+    LOG_ERROR
+        .get_or_try_init(py, || {
+            let bases = PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyOSError>()])?;
+            new_class(
+                py,
+                "LogError",
+                "The MCAP logger could not create, write or finish its file (the message names \
+                 the file), or was used after finish/abort. Also an OSError.",
+                bases,
+            )
+        })
+        .map(|c| c.bind(py))
+}
+
 /// Adds the exception classes to the module.
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -205,5 +224,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("ParameterError", parameter_error(py)?)?;
     m.add("InputError", input_error(py)?)?;
     m.add("NumericalError", numerical_error(py)?)?;
+    m.add("LogError", log_error(py)?)?;
     Ok(())
 }

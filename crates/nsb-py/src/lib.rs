@@ -8,6 +8,7 @@
 mod controller;
 mod convert;
 mod errors;
+mod log;
 mod robot;
 
 use pyo3::prelude::*;
@@ -22,6 +23,7 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::Controller>()?;
     m.add_class::<controller::Report>()?;
     m.add_class::<controller::ControllerState>()?;
+    m.add_class::<log::Logger>()?;
     m.add("PANDA_TCP", robot::PANDA_TCP)?;
     // The bundled URDF ships inside the package, next to this extension module.
     let file: String = match m.getattr("__file__") {

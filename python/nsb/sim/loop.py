@@ -9,7 +9,9 @@ Every timestep ``k`` (``t_k = k·dt``), in this order:
 
 The controller is anything with ``step(q, dq, out=...)`` returning the joint torque; if it also
 has ``report_row(out=...)`` (as :class:`nsb.Controller` does), its whole report is recorded each
-step, with column names from ``columns`` (default :data:`nsb.Report.COLUMNS`).
+step, with column names from ``columns`` (default :data:`nsb.Report.COLUMNS`). With a
+``logger`` (an :class:`nsb.Logger`), step 3 also pushes the step (``q_k``, ``dq_k`` and the
+controller's report) into the logger's MCAP file, waiting for room rather than dropping.
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ class SupportsStep(Protocol):
     """The controller interface the loop needs."""
 
     def step(self, q: Array, dq: Array, wrench: Any = None, out: Array | None = None) -> Array: ...
+
+
+class SupportsLogPush(Protocol):
+    """The logger interface the loop needs (:meth:`nsb.Logger.push`)."""
+
+    def push(self, source: Any, q: Array, dq: Array, *, block: bool = False) -> bool: ...
 
 
 @dataclass
@@ -117,13 +125,16 @@ def simulate(
     progress: Progress | None = None,
     progress_every: int = 500,
     meta: dict[str, Any] | None = None,
+    logger: SupportsLogPush | None = None,
 ) -> Recording:
     """Runs ``controller`` against ``plant`` (and ``person``) for ``duration`` seconds.
 
     The plant starts at ``(q0, dq0)`` (default at rest). With ``reset_controller`` the
     controller's ``reset(q0)`` is called first, if it has one. The person, if any, holds the
     initial TCP orientation. The controller's ``dt`` (if it has one) must equal the plant's
-    timestep. Returns the :class:`Recording`.
+    timestep. With ``logger``, every step is pushed with ``logger.push(controller, q_k, dq_k,
+    block=True)`` (no step is dropped; the caller finishes the logger). Returns the
+    :class:`Recording`.
     """
     dt = plant.dt
     c_dt = getattr(controller, "dt", None)
@@ -157,6 +168,7 @@ def simulate(
     tau_total = np.zeros(dof)
     q, dq = plant.q, plant.dq  # refreshed in place by the plant
     step = controller.step
+    log_push = None if logger is None else logger.push
     every = max(1, int(progress_every))
     for k in range(n):
         if person is not None:
@@ -171,6 +183,8 @@ def simulate(
         step(q, dq, out=tau_c)
         if report_row is not None:
             report_row(out=report[k])
+        if log_push is not None:
+            log_push(controller, q, dq, block=True)
         q_rec[k] = q
         dq_rec[k] = dq
         tau_rec[k] = tau_c
