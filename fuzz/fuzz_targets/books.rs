@@ -59,7 +59,11 @@ fuzz_target!(|input: Input| {
                 assert_eq!(update.w1_zero, w1 == 0.0);
                 if w1 > 0.0 && !update.capped && budget >= 0.0 {
                     let expected = (budget / w1).sqrt();
-                    assert!((update.beta - expected).abs() <= 1e-12 * expected.max(1e-300), "β = {} vs {expected}", update.beta);
+                    assert!(
+                        (update.beta - expected).abs() <= 1e-12 * expected.max(1e-300),
+                        "β = {} vs {expected}",
+                        update.beta
+                    );
                 }
             }
         }

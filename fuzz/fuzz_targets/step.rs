@@ -14,11 +14,11 @@ use std::sync::OnceLock;
 use arbitrary::Arbitrary;
 use common::{Num, PANDA_URDF};
 use libfuzzer_sys::fuzz_target;
+use nalgebra::{Matrix3, Vector3};
 use nsb_core::model::{Model, VecN, DOF};
 use nsb_core::nullspace::RowN;
 use nsb_core::params::{Gain, Params};
 use nsb_core::{so3, Controller, ControllerState, Variant};
-use nalgebra::{Matrix3, Vector3};
 
 fn model() -> &'static Model {
     static MODEL: OnceLock<Model> = OnceLock::new();
@@ -64,8 +64,14 @@ impl FuzzParams {
         e.apply(&mut p.task_position_gain);
         f.apply(&mut p.nullspace_stiffness);
         g.apply(&mut p.nullspace_damping);
-        let fields: [&mut f64; 6] =
-            [&mut p.tank_initial, &mut p.tank_max, &mut p.beta_max, &mut p.dt, &mut p.torque_rate_max, &mut p.manipulability_min];
+        let fields: [&mut f64; 6] = [
+            &mut p.tank_initial,
+            &mut p.tank_max,
+            &mut p.beta_max,
+            &mut p.dt,
+            &mut p.torque_rate_max,
+            &mut p.manipulability_min,
+        ];
         for (field, value) in fields.into_iter().zip(&self.scalars) {
             if let Some(v) = value {
                 *field = v.get();
@@ -278,7 +284,12 @@ fuzz_target!(|input: Input| {
                 assert!(report.budget >= 0.0, "w2 = {}", report.budget);
                 let started_below = !before.started || before.books.tank_energy <= params.tank_max;
                 if started_below {
-                    assert!(report.tank_energy <= params.tank_max, "E_t = {} > {}", report.tank_energy, params.tank_max);
+                    assert!(
+                        report.tank_energy <= params.tank_max,
+                        "E_t = {} > {}",
+                        report.tank_energy,
+                        params.tank_max
+                    );
                 }
                 if report.tank_empty {
                     assert!(report.power_task == 0.0 && report.power_nullspace == 0.0 && report.power_external == 0.0);

@@ -62,9 +62,8 @@ fn diagonal(n: usize) -> impl Strategy<Value = Gain> {
 /// `K_a,i` with an isotropic rotational block: the books are exact (to first order in dt) only
 /// for that shape (see `Params::task_position_gain`), and the tolerance below is O(dt).
 fn task_stiffness() -> impl Strategy<Value = Gain> {
-    (proptest::collection::vec(decades(-1.0, 2.0), 3), decades(-1.0, 2.0)).prop_map(|(linear, angular)| {
-        Gain::Diagonal(vec![linear[0], linear[1], linear[2], angular, angular, angular])
-    })
+    (proptest::collection::vec(decades(-1.0, 2.0), 3), decades(-1.0, 2.0))
+        .prop_map(|(linear, angular)| Gain::Diagonal(vec![linear[0], linear[1], linear[2], angular, angular, angular]))
 }
 
 fn params() -> impl Strategy<Value = Params> {
@@ -74,8 +73,8 @@ fn params() -> impl Strategy<Value = Params> {
         (decades(-2.0, 2.0), decades(-3.0, 0.0)),
         (0.5f64..=10.0, decades(-3.60206, -2.39794), prop_oneof![3 => Just(1000.0), 1 => decades(2.0, 4.0)]),
     )
-        .prop_map(
-            |((mass, damping, observer, kap, kai, knp, knd), (tank_max, fraction), (beta_max, dt, rate))| Params {
+        .prop_map(|((mass, damping, observer, kap, kai, knp, knd), (tank_max, fraction), (beta_max, dt, rate))| {
+            Params {
                 virtual_mass: mass,
                 virtual_damping: damping,
                 observer_gain: observer,
@@ -89,8 +88,8 @@ fn params() -> impl Strategy<Value = Params> {
                 dt, // 0.25 ms … 4 ms
                 torque_rate_max: rate,
                 ..Params::default()
-            },
-        )
+            }
+        })
 }
 
 /// Where a run starts: strictly inside the joint limits.
@@ -113,9 +112,16 @@ fn start() -> impl Strategy<Value = Start> {
 enum Motion {
     Still,
     /// `dq_i = a_i ω_i cos(ω_i t + φ_i)`.
-    Smooth { amplitude: f64, seed: u64 },
+    Smooth {
+        amplitude: f64,
+        seed: u64,
+    },
     /// A new random `dq` every `hold` steps (jerky).
-    Jerky { amplitude: f64, hold: usize, seed: u64 },
+    Jerky {
+        amplitude: f64,
+        hold: usize,
+        seed: u64,
+    },
 }
 
 fn motion() -> impl Strategy<Value = Motion> {
@@ -165,8 +171,13 @@ struct Case {
 }
 
 fn case() -> impl Strategy<Value = Case> {
-    (params(), start(), motion(), push(), 2usize..400)
-        .prop_map(|(params, start, motion, push, steps)| Case { params, start, motion, push, steps })
+    (params(), start(), motion(), push(), 2usize..400).prop_map(|(params, start, motion, push, steps)| Case {
+        params,
+        start,
+        motion,
+        push,
+        steps,
+    })
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -200,8 +211,9 @@ impl<'a> Inputs<'a> {
             Motion::Still => 0,
         };
         let mut motion_rng = Rng(seed);
-        let motion_coefficients =
-            std::array::from_fn(|_| [motion_rng.range(0.2, 1.0), motion_rng.range(0.5, 30.0), motion_rng.range(0.0, 6.3)]);
+        let motion_coefficients = std::array::from_fn(|_| {
+            [motion_rng.range(0.2, 1.0), motion_rng.range(0.5, 30.0), motion_rng.range(0.0, 6.3)]
+        });
         let push_seed = match case.push {
             Push::Observed => 1,
             Push::Smooth { seed, .. }
@@ -395,8 +407,8 @@ fn check_invariants(case: &Case, variant: Variant, steps: &[Step], reports: &[Re
         }
 
         // One step's draw on the tank: dt (P_a + P_n + P_e + P_clip).
-        let draw = dt
-            * (report.power_task + report.power_nullspace + report.power_external + report.power_clipping).max(0.0);
+        let draw =
+            dt * (report.power_task + report.power_nullspace + report.power_external + report.power_clipping).max(0.0);
         largest_draw = largest_draw.max(draw);
         removed |= report.tank_full || report.beta_capped;
         rounding_scale += dt * (report.power_out.abs() + dq.norm() * report.torque.norm());
