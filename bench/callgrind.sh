@@ -108,3 +108,30 @@ assert total and len(counts) == 1, f"kernels called unequally often: {kernels}"
 n = counts.pop()
 print(f"compute_all_terms (criterion bench, {n} iterations): {total // n} instructions per call")
 PY
+
+# From Python (optional: PY_CG=0 to skip): the same difference for the loops of
+# bench/pinocchio_bench.py, run under callgrind as `--count-loop NAME --calls N` with a pool of
+# N+K states in both runs (identical setup, so it cancels): instructions per call including
+# the interpreter, the bindings and, for Pinocchio, boost::python/eigenpy conversions.
+# Slow (each run loads Python, numpy, nsb, Pinocchio and MuJoCo under valgrind).
+PY="${PY:-$PWD/.venv/bin/python}"
+if [ "${PY_CG:-1}" != 0 ] && "$PY" -c 'import pinocchio, mujoco, nsb' 2>/dev/null; then
+    py_ir() {  # py_ir <loop> <calls> <pool>
+        valgrind --tool=callgrind --callgrind-out-file="$WORK/py.out" \
+            "$PY" bench/pinocchio_bench.py --count-loop "$1" --calls "$2" --states "$3" \
+            > "$WORK/py.log" 2>&1
+        awk '/^(summary|totals):/ { print $2; exit }' "$WORK/py.out"
+    }
+    echo
+    echo "from Python (bench/pinocchio_bench.py loops), instructions per call = (Ir(N+K) − Ir(N)) / K"
+    PN=100
+    for spec in "nsb all_terms (Python):1000" "pin terms (computeAllTerms path):1000" \
+        "pin terms (lean path):1000" "nsb step bypass (Python):1000" \
+        "nsb step bypass (Python, out=):1000" "numpy+pin step bypass:100" "mujoco mj_step:1000"; do
+        name=${spec%:*}
+        PK=${spec##*:}
+        a=$(py_ir "$name" "$PN" $((PN + PK)))
+        b=$(py_ir "$name" $((PN + PK)) $((PN + PK)))
+        printf '%-36s %12s\n' "$name" $(((b - a) / PK))
+    done
+fi

@@ -51,22 +51,36 @@ from reference_controller import ReferenceController  # noqa: E402
 DT = 1e-3
 
 
-def per_call_ns(loop: Callable[[], int | tuple[int, int]], repeats: int) -> tuple[float, float]:
-    """Runs ``loop`` ``repeats`` times after one warm-up; returns (median, min) of the per-call
-    time in ns. ``loop`` makes some calls and returns how many, or ``(calls, ns)`` when it
-    times itself (to leave a setup out of the timed region)."""
-    loop()
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter_ns()
-        got = loop()
-        elapsed = time.perf_counter_ns() - t0
-        if isinstance(got, tuple):
-            n, elapsed = got
-        else:
-            n = got
-        samples.append(elapsed / n)
-    return statistics.median(samples), min(samples)
+Loop = Callable[[], tuple[int, Callable[[], None]]]
+"""A benchmark: returns ``(calls, run)``; ``run()`` makes ``calls`` calls. The setup before
+returning (a fresh controller, say) is not timed."""
+
+
+def measure(loops: dict[str, Loop], repeats: dict[str, int]) -> dict[str, dict[str, float]]:
+    """Runs the benchmarks round-robin (repeat r of every benchmark, then repeat r + 1), so
+    that a burst of load from other processes spreads over all of them instead of spoiling
+    one. Each sample is a ``perf_counter_ns`` (wall) and a ``thread_time_ns`` (CPU time of this
+    thread: robust to being descheduled) loop; per-call time = loop time / calls. Returns
+    median and min of both per benchmark, in ns."""
+    wall: dict[str, list[float]] = {k: [] for k in loops}
+    cpu: dict[str, list[float]] = {k: [] for k in loops}
+    for name, loop in loops.items():  # warm-up
+        loop()[1]()
+    for r in range(max(repeats.values())):
+        for name, loop in loops.items():
+            if r >= repeats[name]:
+                continue
+            n, run = loop()
+            c0, t0 = time.thread_time_ns(), time.perf_counter_ns()
+            run()
+            t1, c1 = time.perf_counter_ns(), time.thread_time_ns()
+            wall[name].append((t1 - t0) / n)
+            cpu[name].append((c1 - c0) / n)
+    return {
+        k: {"median": statistics.median(wall[k]), "min": min(wall[k]),
+            "cpu_median": statistics.median(cpu[k]), "samples": len(wall[k])}
+        for k in loops
+    }
 
 
 def random_states(robot: nsb.Robot, n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -147,10 +161,14 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=500)
     ap.add_argument("--rust", choices=["run", "read", "skip"], default="read")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--count-loop", metavar="NAME",
+                    help="run only the loop NAME (a row of the table) once over the first "
+                    "--calls of the --states states, untimed: for bench/callgrind.sh")
+    ap.add_argument("--calls", type=int, default=0)
     args = ap.parse_args()
     R = args.repeats
 
-    rust, rust_note = rust_medians(args.rust)
+    rust, rust_note = rust_medians("skip" if args.count_loop else args.rust)
     load_start = os.getloadavg()
 
     robot = nsb.Robot()
@@ -163,35 +181,37 @@ def main() -> None:
     fid = pmodel.getFrameId(nsb.PANDA_TCP)
     LWA = pin.LOCAL_WORLD_ALIGNED
 
-    def nsb_terms() -> int:
-        f = robot.all_terms
-        for q, dq in states:
-            f(q, dq)
-        return len(states)
+    def nsb_terms() -> tuple[int, Callable[[], None]]:
+        def run() -> None:
+            f = robot.all_terms
+            for q, dq in states:
+                f(q, dq)
+        return len(states), run
 
-    def pin_terms() -> int:
-        for q, dq in states:
-            pin.computeAllTerms(pmodel, pdata, q, dq)
-            C = pin.computeCoriolisMatrix(pmodel, pdata, q, dq)
-            pin.computeJointJacobiansTimeVariation(pmodel, pdata, q, dq)
-            M, g = pdata.M, pdata.g
-            J = pin.getFrameJacobian(pmodel, pdata, fid, LWA)
-            dJ = pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA)
-        del C, M, g, J, dJ
-        return len(states)
+    def pin_terms() -> tuple[int, Callable[[], None]]:
+        def run() -> None:
+            for q, dq in states:
+                pin.computeAllTerms(pmodel, pdata, q, dq)
+                pin.computeCoriolisMatrix(pmodel, pdata, q, dq)
+                pin.computeJointJacobiansTimeVariation(pmodel, pdata, q, dq)
+                pdata.M, pdata.g  # noqa: B018 (the terms, as a user reads them)
+                pin.getFrameJacobian(pmodel, pdata, fid, LWA)
+                pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA)
+        return len(states), run
 
-    def pin_terms_lean() -> int:
-        for q, dq in states:
-            M = pin.crba(pmodel, pdata, q)
-            C = pin.computeCoriolisMatrix(pmodel, pdata, q, dq)
-            g = pin.computeGeneralizedGravity(pmodel, pdata, q)
-            pin.computeJointJacobiansTimeVariation(pmodel, pdata, q, dq)
-            J = pin.getFrameJacobian(pmodel, pdata, fid, LWA)
-            dJ = pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA)
-        del C, M, g, J, dJ
-        return len(states)
+    def pin_terms_lean() -> tuple[int, Callable[[], None]]:
+        def run() -> None:
+            for q, dq in states:
+                pin.crba(pmodel, pdata, q)
+                pin.computeCoriolisMatrix(pmodel, pdata, q, dq)
+                pin.computeGeneralizedGravity(pmodel, pdata, q)
+                pin.computeJointJacobiansTimeVariation(pmodel, pdata, q, dq)
+                pin.getFrameJacobian(pmodel, pdata, fid, LWA)
+                pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA)
+        return len(states), run
 
     # Sanity: both sides compute the same terms on these states.
+    # (Before the --count-loop cut, so that runs with different --calls do the same setup.)
     for q, dq in states[:20]:
         ours = robot.all_terms(q, dq)
         pin.computeAllTerms(pmodel, pdata, q, dq)
@@ -203,45 +223,55 @@ def main() -> None:
         for a, b in zip(ours, theirs):
             assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
 
+    if args.count_loop:
+        assert 0 < args.calls <= args.states
+        states, traj = states[: args.calls], traj[: args.calls]
+
     def controller_loop(make: Callable[[], Any], inputs: list[Any],
-                        use_out: bool = False) -> Callable[[], tuple[int, int]]:
-        """A new controller per repeat (built outside the timed region), so that every repeat
+                        use_out: bool = False) -> Loop:
+        """A new controller per sample (built outside the timed region), so that every sample
         sees the same inputs and edge rules."""
         out = np.empty(7)
 
-        def loop() -> tuple[int, int]:
+        def loop() -> tuple[int, Callable[[], None]]:
             step = make().step
-            if use_out:
-                t0 = time.perf_counter_ns()
-                for q, dq in inputs:
-                    step(q, dq, None, out)
-            else:
-                t0 = time.perf_counter_ns()
-                for q, dq in inputs:
-                    step(q, dq)
-            return len(inputs), time.perf_counter_ns() - t0
+
+            def run() -> None:
+                if use_out:
+                    for q, dq in inputs:
+                        step(q, dq, None, out)
+                else:
+                    for q, dq in inputs:
+                        step(q, dq)
+
+            return len(inputs), run
 
         return loop
 
-    ref_traj = traj[: max(50, len(traj) // 5)]  # the reference step is slow
+    # The reference step is slow: a tenth of the trajectory per sample.
+    ref_traj = traj if args.count_loop else traj[: max(50, len(traj) // 10)]
 
     mj_model, mj_data = mujoco_panda()
     q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
-    n_mj = 2000
+    n_mj = len(states)
 
-    def mj_loop() -> int:
+    def mj_loop() -> tuple[int, Callable[[], None]]:
         mj_data.qpos[:] = q0
         mj_data.qvel[:] = 0.0
         mujoco.mj_forward(mj_model, mj_data)
-        step = mujoco.mj_step
-        for _ in range(n_mj):
-            step(mj_model, mj_data)
-        return n_mj
 
-    res: dict[str, tuple[float, float]] = {}
-    res["nsb all_terms (Python)"] = per_call_ns(nsb_terms, R)
-    res["pin terms (computeAllTerms path)"] = per_call_ns(pin_terms, R)
-    res["pin terms (lean path)"] = per_call_ns(pin_terms_lean, R)
+        def run() -> None:
+            step = mujoco.mj_step
+            for _ in range(n_mj):
+                step(mj_model, mj_data)
+
+        return n_mj, run
+
+    loops: dict[str, Loop] = {
+        "nsb all_terms (Python)": nsb_terms,
+        "pin terms (computeAllTerms path)": pin_terms,
+        "pin terms (lean path)": pin_terms_lean,
+    }
     for variant in ("bypass", "constant"):
         def make(v: str = variant) -> Any:
             return nsb.Controller(variant=v)
@@ -249,14 +279,15 @@ def main() -> None:
         def make_ref(v: str = variant) -> Any:
             return ReferenceController(variant=v)
 
-        res[f"nsb step {variant} (Python)"] = per_call_ns(controller_loop(make, traj), R)
-        res[f"nsb step {variant} (Python, out=)"] = per_call_ns(
-            controller_loop(make, traj, use_out=True), R
-        )
-        res[f"numpy+pin step {variant}"] = per_call_ns(
-            controller_loop(make_ref, ref_traj), max(5, R // 3)
-        )
-    res["mujoco mj_step"] = per_call_ns(mj_loop, R)
+        loops[f"nsb step {variant} (Python)"] = controller_loop(make, traj)
+        loops[f"nsb step {variant} (Python, out=)"] = controller_loop(make, traj, use_out=True)
+        loops[f"numpy+pin step {variant}"] = controller_loop(make_ref, ref_traj)
+    loops["mujoco mj_step"] = mj_loop
+    if args.count_loop:
+        loops[args.count_loop]()[1]()
+        return
+    reps = {k: (max(5, R // 3) if k.startswith("numpy") else R) for k in loops}
+    res = measure(loops, reps)
     load_end = os.getloadavg()
 
     def us(ns: float) -> str:
@@ -270,11 +301,11 @@ def main() -> None:
         f"{R} repeats, {len(states)} states/steps per repeat",
         f"Rust side: {rust_note}",
         "",
-        "| what | median µs/call | min µs/call |",
-        "|---|---:|---:|",
+        "| what | median µs/call (wall) | min µs/call (wall) | median µs/call (CPU) |",
+        "|---|---:|---:|---:|",
     ]
-    for k, (med, mn) in res.items():
-        lines.append(f"| {k} | {us(med)} | {us(mn)} |")
+    for k, v in res.items():
+        lines.append(f"| {k} | {us(v['median'])} | {us(v['min'])} | {us(v['cpu_median'])} |")
     rust_rows = {
         "compute_all_terms": "Rust compute_all_terms (criterion)",
         "step_bypass": "Rust Controller::step bypass (criterion)",
@@ -282,41 +313,40 @@ def main() -> None:
     }
     for k, label in rust_rows.items():
         if k in rust:
-            lines.append(f"| {label} | {us(rust[k])} | |")
-    t = {k: v[0] for k, v in res.items()}
+            lines.append(f"| {label} | {us(rust[k])} | | |")
+    t = {k: v["median"] for k, v in res.items()}
+    c = {k: v["cpu_median"] for k, v in res.items()}
+
+    def ratio(num: str, den: str, fmt: str = ".3f") -> str:
+        return f"{t[num] / t[den]:{fmt}} | {c[num] / c[den]:{fmt}}"
+
     lines += [
         "",
-        "| ratio (medians) | value |",
-        "|---|---:|",
-        f"| nsb all_terms / pin terms (computeAllTerms path) | "
-        f"{t['nsb all_terms (Python)'] / t['pin terms (computeAllTerms path)']:.3f} |",
-        f"| nsb all_terms / pin terms (lean path) | "
-        f"{t['nsb all_terms (Python)'] / t['pin terms (lean path)']:.3f} |",
+        "| ratio of medians | wall | CPU |",
+        "|---|---:|---:|",
+        "| nsb all_terms / pin terms (computeAllTerms path) | "
+        + ratio("nsb all_terms (Python)", "pin terms (computeAllTerms path)") + " |",
+        "| nsb all_terms / pin terms (lean path) | "
+        + ratio("nsb all_terms (Python)", "pin terms (lean path)") + " |",
     ]
     for variant in ("bypass", "constant"):
-        a = t[f"numpy+pin step {variant}"]
-        lines.append(
-            f"| numpy+pin step / nsb step, {variant} | {a / t[f'nsb step {variant} (Python)']:.1f}× |"
-        )
-        lines.append(
-            f"| numpy+pin step / nsb step out=, {variant} | "
-            f"{a / t[f'nsb step {variant} (Python, out=)']:.1f}× |"
-        )
+        lines.append(f"| numpy+pin step / nsb step, {variant} | "
+                     + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python)", ".0f")
+                     + " |")
+        lines.append(f"| numpy+pin step / nsb step out=, {variant} | "
+                     + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python, out=)",
+                             ".0f") + " |")
+    lines.append("| nsb step bypass / mj_step | " + ratio("nsb step bypass (Python)", "mujoco mj_step", ".2f") + " |")
     if "compute_all_terms" in rust:
-        lines.append(
-            f"| nsb all_terms Python / Rust (binding overhead) | "
-            f"{t['nsb all_terms (Python)'] / rust['compute_all_terms']:.2f} |"
-        )
+        lines.append(f"| nsb all_terms from Python / Rust compute_all_terms (criterion) | "
+                     f"{t['nsb all_terms (Python)'] / rust['compute_all_terms']:.2f} | |")
     if "step_bypass" in rust:
-        lines.append(
-            f"| nsb step Python / Rust, bypass | "
-            f"{t['nsb step bypass (Python)'] / rust['step_bypass']:.2f} |"
-        )
-    lines.append(f"| nsb step bypass / mj_step | {t['nsb step bypass (Python)'] / t['mujoco mj_step']:.2f} |")
+        lines.append(f"| nsb step from Python / Rust step (criterion), bypass | "
+                     f"{t['nsb step bypass (Python)'] / rust['step_bypass']:.2f} | |")
     print("\n".join(lines))
     if args.json:
         args.json.write_text(json.dumps(
-            {"python_ns": {k: {"median": v[0], "min": v[1]} for k, v in res.items()},
+            {"python_ns": res,
              "rust_ns": rust, "rust_note": rust_note,
              "load_start": load_start, "load_end": load_end}, indent=2))
 
