@@ -6,6 +6,12 @@
 //! into the ring with [`LogProducer::push`]; `finish` / `abort` call the writer handle's
 //! `finish` / `abort_without_finish` with the GIL released. Errors go through
 //! [`crate::errors`] (`Error::Log` is `nsb.LogError`, also an `OSError`).
+//!
+//! No panic crosses the FFI: the core logger returns errors rather than panicking (a panic of
+//! its writer thread comes back from `join` as an `Error::Log`), and pyo3 turns any panic in a
+//! method into a Python `PanicException`. Dropping a `Logger` that was not finished (garbage
+//! collection) aborts it, as the core's handle does: the file keeps its completed chunks; the
+//! join needs no GIL, since the writer thread never touches Python.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
