@@ -133,7 +133,10 @@ def rust_medians(mode: str) -> tuple[dict[str, float], str]:
     if mode == "run":
         cmd = ["cargo", "bench", "-p", "nsb-core", "--bench", "dynamics", "--bench",
                "controller", "--", "--warm-up-time", "1", "--measurement-time", "3"]
-        subprocess.run(cmd, cwd=REPO, check=True, stdout=subprocess.DEVNULL)
+        done = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True)
+        if done.returncode != 0:
+            sys.exit(f"cargo bench failed:\n{done.stderr}")
         note = "criterion medians, measured now by `" + " ".join(cmd) + "`"
     else:
         note = "criterion medians read from an earlier `cargo bench` run"
