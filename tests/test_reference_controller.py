@@ -23,9 +23,9 @@ import numpy.typing as npt
 import pytest
 from conftest import REPO
 
-import nsb
+import pinocchio as pin  # in the test extra: a missing install must fail, not skip
 
-pin = pytest.importorskip("pinocchio")
+import nsb
 
 Array = npt.NDArray[np.float64]
 
