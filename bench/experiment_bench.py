@@ -1,4 +1,5 @@
-"""Wall time of the whole experiment: both runs (2 × 30 s simulated at 1 kHz), no output files.
+"""Wall time of the whole experiment: both runs (2 × 30 s simulated at 1 kHz), with and without
+the MCAP logs (no other output files), alternating so that machine load hits both alike.
 
 Usage: ``.venv/bin/python bench/experiment_bench.py [--repeat N] [--duration S]``. Prints each
 repetition and the median; the target is < 10 s for the default experiment. Run it from outside
@@ -22,19 +23,22 @@ def main() -> int:
     from nsb import experiment
 
     config = experiment.Config(duration=args.duration)
-    times = []
-    for i in range(args.repeat):
-        start = time.perf_counter()
-        experiment.run(config)
-        times.append(time.perf_counter() - start)
-        print(f"run {i + 1}/{args.repeat}: {times[-1]:.3f} s", flush=True)
     steps = 2 * round(args.duration / 0.001)
-    median = statistics.median(times)
-    print(
-        f"experiment (2 × {args.duration:g} s simulated, {steps} steps): median {median:.3f} s, "
-        f"min {min(times):.3f} s, max {max(times):.3f} s over {args.repeat} runs; "
-        f"{1e6 * median / steps:.1f} µs per step; real-time factor {2 * args.duration / median:.1f}×"
-    )
+    times: dict[bool, list[float]] = {False: [], True: []}
+    for i in range(args.repeat):
+        for log in (False, True):
+            start = time.perf_counter()
+            experiment.run(config, log=log)
+            times[log].append(time.perf_counter() - start)
+            print(f"run {i + 1}/{args.repeat}, MCAP logs {'on ' if log else 'off'}: {times[log][-1]:.3f} s", flush=True)
+    for log in (False, True):
+        median = statistics.median(times[log])
+        print(
+            f"experiment (2 × {args.duration:g} s simulated, {steps} steps), MCAP logs {'on ' if log else 'off'}: "
+            f"median {median:.3f} s, min {min(times[log]):.3f} s, max {max(times[log]):.3f} s over "
+            f"{args.repeat} runs; {1e6 * median / steps:.1f} µs per step; real-time factor "
+            f"{2 * args.duration / median:.1f}×"
+        )
     return 0
 
 
