@@ -23,4 +23,20 @@ cd "$ROOT/tests"
 echo "== mypy stubtest nsb._nsb"
 cd /tmp
 "$ROOT/.venv/bin/python" -m mypy.stubtest nsb._nsb
+
+echo "== daemon: 10 s at 1 kHz on the simulated Panda, MCAP log read back"
+cd "$ROOT"
+DAEMON_LOG=$(mktemp -d)/daemon.mcap
+cargo run --release -q -p nsb-core --example daemon -- \
+    --config crates/nsb-core/examples/daemon.toml --duration 10 --log "$DAEMON_LOG"
+"$ROOT/.venv/bin/python" - "$DAEMON_LOG" <<'PY'
+import sys
+import nsb
+log = nsb.read_log(sys.argv[1])
+assert log.complete and len(log.t) == 10000, (log.complete, len(log.t))
+print(f"daemon log: {len(log.t)} steps, tank {log.tank_energy[-1]:.3f} J, beta {log.beta[-1]:.3f}")
+PY
+
+echo "== fuzz: every cargo-fuzz target, ${NSB_FUZZ_SECONDS:-15} s each (skips if the toolchain cannot build them)"
+bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}"
 echo "test.sh: all passed"
