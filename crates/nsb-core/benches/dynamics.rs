@@ -11,8 +11,8 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, Criterion};
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 use nsb_core::dynamics::{
-    compute_all_terms, coriolis_matrix, crba, forward_kinematics, generalized_gravity, rnea,
-    tcp_jacobian, tcp_jacobian_dot, velocity_kinematics,
+    compute_all_terms, coriolis_matrix, crba, forward_kinematics, generalized_gravity, rnea, tcp_jacobian,
+    tcp_jacobian_dot, velocity_kinematics,
 };
 use nsb_core::model::{Data, Inertia, Joint, Model, VecN, DOF};
 
@@ -80,16 +80,12 @@ fn bench(c: &mut Criterion) {
     let ddq = VecN::from_column_slice(&[1.2, 2.3, -0.8, 0.5, 3.1, -2.2, 1.7]);
 
     let mut group = c.benchmark_group("dynamics");
-    group.bench_function("forward_kinematics", |b| {
-        b.iter(|| forward_kinematics(&model, &mut data, black_box(&q)))
-    });
+    group.bench_function("forward_kinematics", |b| b.iter(|| forward_kinematics(&model, &mut data, black_box(&q))));
     group.bench_function("velocity_kinematics", |b| {
         forward_kinematics(&model, &mut data, &q);
         b.iter(|| velocity_kinematics(&model, &mut data, black_box(&dq)))
     });
-    group.bench_function("tcp_jacobian", |b| {
-        b.iter(|| *tcp_jacobian(&model, &mut data, black_box(&q)))
-    });
+    group.bench_function("tcp_jacobian", |b| b.iter(|| *tcp_jacobian(&model, &mut data, black_box(&q))));
     group.bench_function("tcp_jacobian_dot", |b| {
         b.iter(|| *tcp_jacobian_dot(&model, &mut data, black_box(&q), black_box(&dq)))
     });
@@ -97,9 +93,7 @@ fn bench(c: &mut Criterion) {
     group.bench_function("coriolis_matrix", |b| {
         b.iter(|| *coriolis_matrix(&model, &mut data, black_box(&q), black_box(&dq)))
     });
-    group.bench_function("generalized_gravity", |b| {
-        b.iter(|| *generalized_gravity(&model, &mut data, black_box(&q)))
-    });
+    group.bench_function("generalized_gravity", |b| b.iter(|| *generalized_gravity(&model, &mut data, black_box(&q))));
     group.bench_function("rnea", |b| {
         b.iter(|| *rnea(&model, &mut data, black_box(&q), black_box(&dq), black_box(&ddq)))
     });

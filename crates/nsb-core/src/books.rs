@@ -162,10 +162,9 @@ impl Books {
                 dt * (-exchange + alpha * powers.dissipation()),
                 dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation()),
             ),
-            Variant::ConstantGain => (
-                dt * (-exchange + powers.admittance_dissipation - powers.pi_spring + powers.nullspace_spring),
-                0.0,
-            ),
+            Variant::ConstantGain => {
+                (dt * (-exchange + powers.admittance_dissipation - powers.pi_spring + powers.nullspace_spring), 0.0)
+            }
         };
         tank_delta -= dt * powers.clipping;
 

@@ -232,11 +232,8 @@ impl Controller {
         let data = &self.data;
         let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
 
-        let mut state = if self.state.started {
-            self.state
-        } else {
-            ControllerState::started_at(data, gains, params, &q)
-        };
+        let mut state =
+            if self.state.started { self.state } else { ControllerState::started_at(data, gains, params, &q) };
 
         // 2. Momentum observer (eq. 25) and the external wrench.
         let external_torque = if state.observer_started {
@@ -287,8 +284,7 @@ impl Controller {
         let modulated_error_rate = dq * -beta;
 
         // 7. Forces (eq. 9, 10).
-        let task_force =
-            gains.task_position_gain * pose_error + gains.task_velocity_gain * twist_error * psi;
+        let task_force = gains.task_position_gain * pose_error + gains.task_velocity_gain * twist_error * psi;
         let nullspace_force =
             gains.nullspace_stiffness * modulated_error + gains.nullspace_damping * modulated_error_rate * psi;
 
@@ -464,7 +460,12 @@ impl Report {
             self.manipulability,
         ];
         scalars.iter().all(|v| v.is_finite())
-            && self.external_wrench.iter().chain(self.pose_error.iter()).chain(self.twist_error.iter()).all(|v| v.is_finite())
+            && self
+                .external_wrench
+                .iter()
+                .chain(self.pose_error.iter())
+                .chain(self.twist_error.iter())
+                .all(|v| v.is_finite())
             && self.external_torque.iter().chain(self.joint_error.iter()).all(|v| v.is_finite())
     }
 }

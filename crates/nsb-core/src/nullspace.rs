@@ -138,20 +138,7 @@ impl NullSpace {
         let mu_xn: Vec6 = lambda_x * (minv_jt.transpose() * c_zt - dj_zt);
         let mu_nx = (z * data.coriolis - n_dot * lambda_n) * j_pinv_m;
 
-        NullSpace {
-            manipulability,
-            z,
-            z_dot,
-            n,
-            n_dot,
-            lambda_n,
-            lambda_x,
-            minv_jt,
-            j_pinv_m,
-            mu_xn,
-            mu_nx,
-            singular,
-        }
+        NullSpace { manipulability, z, z_dot, n, n_dot, lambda_n, lambda_x, minv_jt, j_pinv_m, mu_xn, mu_nx, singular }
     }
 
     /// The decoupling torque `τμ = Jeᵀ [[0, μxn], [μnx, 0]] Je dq` (eq. 6), whose power
@@ -159,8 +146,7 @@ impl NullSpace {
     pub fn decoupling_torque(&self, jacobian: &Mat6N, dq: &VecN) -> VecN {
         let task_velocity: Vec6 = jacobian * dq;
         let nullspace_velocity = (self.n * dq)[0];
-        jacobian.transpose() * (self.mu_xn * nullspace_velocity)
-            + self.n.transpose() * (self.mu_nx * task_velocity)[0]
+        jacobian.transpose() * (self.mu_xn * nullspace_velocity) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
     }
 }
 

@@ -209,12 +209,7 @@ impl Params {
                 ParamValue::Vector(v) if v.len() == DOF => self.q_desired.copy_from_slice(&v),
                 _ => return Err(Error::parameter(name, format!("must be a sequence of {DOF} numbers"))),
             },
-            _ => {
-                return Err(Error::parameter(
-                    name,
-                    format!("unknown parameter; known: {}", PARAM_NAMES.join(", ")),
-                ))
-            }
+            _ => return Err(Error::parameter(name, format!("unknown parameter; known: {}", PARAM_NAMES.join(", ")))),
         }
         Ok(())
     }

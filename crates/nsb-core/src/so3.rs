@@ -79,7 +79,18 @@ mod tests {
         let axes = [Vector3::new(1.0, 2.0, -0.5), Vector3::new(-0.3, 0.1, 0.9), Vector3::x()];
         for axis in axes {
             let axis = axis.normalize();
-            for &theta in &[0.0, 1e-10, 1e-6, 0.1, 1.0, 2.5, 3.0, std::f64::consts::PI - 1e-3, std::f64::consts::PI - 1e-6, std::f64::consts::PI - 1e-9] {
+            for &theta in &[
+                0.0,
+                1e-10,
+                1e-6,
+                0.1,
+                1.0,
+                2.5,
+                3.0,
+                std::f64::consts::PI - 1e-3,
+                std::f64::consts::PI - 1e-6,
+                std::f64::consts::PI - 1e-9,
+            ] {
                 let omega = axis * theta;
                 let back = log(&exp(&omega));
                 assert!((back - omega).norm() <= 1e-8 * (1.0 + theta), "θ = {theta}: {back} vs {omega}");

@@ -63,8 +63,8 @@ pub fn model_from_urdf_str(urdf: &str, tcp: &str) -> Result<Model, Error> {
     if urdf.trim().is_empty() {
         return Err(Error::urdf("document", "is empty"));
     }
-    let robot = urdf_rs::read_from_string(urdf)
-        .map_err(|e| Error::urdf("document", format!("is not a valid URDF: {e}")))?;
+    let robot =
+        urdf_rs::read_from_string(urdf).map_err(|e| Error::urdf("document", format!("is not a valid URDF: {e}")))?;
     let presence = scan_presence(urdf);
     build(&robot, tcp, &presence)
 }
@@ -120,10 +120,7 @@ fn rpy_rotation(rpy: &[f64; 3]) -> UnitQuaternion<f64> {
 fn pose(origin: &urdf_rs::Pose, element: &str, what: &str) -> Result<Isometry3<f64>, Error> {
     let (xyz, rpy) = (&origin.xyz.0, &origin.rpy.0);
     if xyz.iter().chain(rpy.iter()).any(|v| !v.is_finite()) {
-        return Err(Error::urdf(
-            element,
-            format!("{what} origin xyz {xyz:?} rpy {rpy:?} is not finite"),
-        ));
+        return Err(Error::urdf(element, format!("{what} origin xyz {xyz:?} rpy {rpy:?} is not finite")));
     }
     Ok(Isometry3::from_parts(Translation3::new(xyz[0], xyz[1], xyz[2]), rpy_rotation(rpy)))
 }
@@ -145,10 +142,7 @@ fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia, Error> {
     let i = &inertial.inertia;
     let values = [i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz];
     if values.iter().any(|v| !v.is_finite()) {
-        return Err(Error::urdf(
-            el,
-            format!("inertia (ixx ixy ixz iyy iyz izz) = {values:?} is not finite"),
-        ));
+        return Err(Error::urdf(el, format!("inertia (ixx ixy ixz iyy iyz izz) = {values:?} is not finite")));
     }
     let tensor = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
     check_inertia_tensor(&tensor, &el)?;
@@ -200,10 +194,7 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3
         ref t => {
             return Err(Error::urdf(
                 el,
-                format!(
-                    "is {}: the joints between the root and the TCP must be revolute or fixed",
-                    type_name(t)
-                ),
+                format!("is {}: the joints between the root and the TCP must be revolute or fixed", type_name(t)),
             ))
         }
     }
@@ -219,8 +210,7 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3
     if !has_limit {
         return Err(Error::urdf(el, "has no <limit> element (revolute joints need limits)"));
     }
-    let numbers =
-        [("lower", l.lower), ("upper", l.upper), ("velocity", l.velocity), ("effort", l.effort)];
+    let numbers = [("lower", l.lower), ("upper", l.upper), ("velocity", l.velocity), ("effort", l.effort)];
     for (what, v) in numbers {
         if !v.is_finite() {
             return Err(Error::urdf(el, format!("limit {what} = {v} is not finite (missing?)")));
@@ -229,10 +219,7 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3
     if l.lower >= l.upper {
         return Err(Error::urdf(
             el,
-            format!(
-                "limit lower = {} must be < upper = {} (are lower/upper missing?)",
-                l.lower, l.upper
-            ),
+            format!("limit lower = {} must be < upper = {} (are lower/upper missing?)", l.lower, l.upper),
         ));
     }
     if !is_positive(l.velocity) {
@@ -318,9 +305,7 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
         if !reached.contains(link.name.as_str()) {
             return Err(Error::urdf(
                 link_el(&link.name),
-                format!(
-                    "is not connected to the root link '{root}' (a second tree or a kinematic loop)"
-                ),
+                format!("is not connected to the root link '{root}' (a second tree or a kinematic loop)"),
             ));
         }
     }
@@ -347,8 +332,7 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
         let has_limit = presence.limit.contains(j.name.as_str()) || !limit_is_default(&j.limit);
         axes.push(check_chain_joint(j, has_limit)?);
     }
-    let chain_index: HashMap<&str, usize> =
-        movable.iter().enumerate().map(|(k, j)| (j.name.as_str(), k)).collect();
+    let chain_index: HashMap<&str, usize> = movable.iter().enumerate().map(|(k, j)| (j.name.as_str(), k)).collect();
     for j in &robot.joints {
         if !is_fixed(j) && !chain_index.contains_key(j.name.as_str()) {
             return Err(Error::urdf(
@@ -367,14 +351,12 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
     let mut bodies: [Inertia; DOF] = [Inertia::zero(); DOF];
     let mut tcp_placement: Option<Isometry3<f64>> = None;
     // (link, body it belongs to (None = base), its placement in that body's frame)
-    let mut stack: Vec<(&str, Option<usize>, Isometry3<f64>)> =
-        vec![(root, None, Isometry3::identity())];
+    let mut stack: Vec<(&str, Option<usize>, Isometry3<f64>)> = vec![(root, None, Isometry3::identity())];
     while let Some((name, body, in_body)) = stack.pop() {
         let Some(link) = links.get(name) else {
             return Err(Error::urdf(link_el(name), "does not exist"));
         };
-        let has_inertial =
-            presence.inertial.contains(name) || !inertial_is_all_zero(&link.inertial);
+        let has_inertial = presence.inertial.contains(name) || !inertial_is_all_zero(&link.inertial);
         if has_inertial {
             let inertia = link_inertia(link)?;
             if let Some(b) = body.and_then(|b| bodies.get_mut(b)) {
@@ -439,9 +421,8 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
             effort_limit: j.limit.effort,
         });
     }
-    let joints: [Joint; DOF] = joints
-        .try_into()
-        .map_err(|_| Error::urdf(link_el(tcp), "internal: wrong number of chain joints"))?;
+    let joints: [Joint; DOF] =
+        joints.try_into().map_err(|_| Error::urdf(link_el(tcp), "internal: wrong number of chain joints"))?;
     Ok(Model {
         name: robot.name.clone(),
         joints,
@@ -473,8 +454,7 @@ fn scan_presence(text: &str) -> Presence {
         rest = from;
         let skips = [("<!--", "-->"), ("<![CDATA[", "]]>"), ("<?", "?>"), ("<!", ">")];
         if let Some(after) = skips.iter().find_map(|(open_s, close_s)| {
-            rest.strip_prefix(open_s)
-                .map(|r| r.find(close_s).and_then(|e| r.get(e + close_s.len()..)))
+            rest.strip_prefix(open_s).map(|r| r.find(close_s).and_then(|e| r.get(e + close_s.len()..)))
         }) {
             match after {
                 Some(r) => {

@@ -4,8 +4,8 @@
 //! while it counts.
 
 use nsb_core::dynamics::{
-    compute_all_terms, coriolis_matrix, crba, forward_kinematics, generalized_gravity, rnea,
-    tcp_jacobian, tcp_jacobian_dot, velocity_kinematics,
+    compute_all_terms, coriolis_matrix, crba, forward_kinematics, generalized_gravity, rnea, tcp_jacobian,
+    tcp_jacobian_dot, velocity_kinematics,
 };
 use nsb_core::model::{Data, Model, VecN};
 
@@ -51,11 +51,7 @@ fn dynamics_functions_do_not_allocate() {
         }
         let count = common::allocations() - before;
         assert!(sink.is_finite());
-        assert_eq!(
-            count, 0,
-            "{count} allocations in {N} evaluations of the dynamics ({})",
-            model.name
-        );
+        assert_eq!(count, 0, "{count} allocations in {N} evaluations of the dynamics ({})", model.name);
     }
     // The counter does count: one allocation is seen.
     let before = common::allocations();

@@ -151,7 +151,17 @@ fn books_residual(variant: Variant, dt: f64, duration: f64) -> (f64, bool) {
         let report = *controller.step_with_wrench(q.as_slice(), dq.as_slice(), smooth_wrench(t).as_slice()).unwrap();
         let f = report.tank_full || report.budget_empty || report.beta_capped || report.singular || report.tank_empty;
         if f && !fired && std::env::var("NSB_DEBUG").is_ok() {
-            eprintln!("k={k} full={} budget={} cap={} sing={} empty={} beta={} w2={} E={}", report.tank_full, report.budget_empty, report.beta_capped, report.singular, report.tank_empty, report.beta, report.budget, report.tank_energy);
+            eprintln!(
+                "k={k} full={} budget={} cap={} sing={} empty={} beta={} w2={} E={}",
+                report.tank_full,
+                report.budget_empty,
+                report.beta_capped,
+                report.singular,
+                report.tank_empty,
+                report.beta,
+                report.budget,
+                report.tank_energy
+            );
         }
         fired |= f;
         if k == 0 {
@@ -173,7 +183,10 @@ fn books_balance_and_converge_with_dt() {
         assert!(coarse < 0.05, "{variant:?}: residual {coarse} J at dt = 2 ms");
         let ratio = coarse / fine;
         eprintln!("{variant:?}: books residual {coarse:.3e} J at dt = 2 ms, {fine:.3e} J at 1 ms");
-        assert!((1.6..2.5).contains(&ratio), "{variant:?}: halving dt changed the residual by {ratio} ({coarse} → {fine})");
+        assert!(
+            (1.6..2.5).contains(&ratio),
+            "{variant:?}: halving dt changed the residual by {ratio} ({coarse} → {fine})"
+        );
     }
 }
 
@@ -202,7 +215,10 @@ fn bad_input_is_an_error_and_leaves_the_state_unchanged() {
         assert_eq!(err, Error::Input { argument: "dq", index: Some(1), kind: InputErrorKind::NonFinite });
 
         let err = controller.step(&Q0[..6], &[0.0; 7]).unwrap_err();
-        assert_eq!(err, Error::Input { argument: "q", index: None, kind: InputErrorKind::WrongLength { expected: 7, got: 6 } });
+        assert_eq!(
+            err,
+            Error::Input { argument: "q", index: None, kind: InputErrorKind::WrongLength { expected: 7, got: 6 } }
+        );
 
         let err = controller.step_with_wrench(&Q0, &[0.0; 7], &[0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0]).unwrap_err();
         assert_eq!(err, Error::Input { argument: "wrench", index: Some(2), kind: InputErrorKind::NonFinite });
@@ -326,7 +342,8 @@ fn w1_zero_keeps_beta_and_stays_finite() {
 
 #[test]
 fn alpha_stays_in_the_unit_interval() {
-    for &(beta, tank) in &[(0.0, 0.0), (0.0, 5.0), (1.0, 0.0), (1.0, -3.0), (0.0, -3.0), (4.0, 20.0), (1e-300, 1e-300)] {
+    for &(beta, tank) in &[(0.0, 0.0), (0.0, 5.0), (1.0, 0.0), (1.0, -3.0), (0.0, -3.0), (4.0, 20.0), (1e-300, 1e-300)]
+    {
         let alpha = books::tank_share(beta, tank, 20.0);
         assert!((0.0..=1.0).contains(&alpha), "α({beta}, {tank}) = {alpha}");
     }
@@ -345,7 +362,8 @@ fn empty_tank_stops_the_admittance_and_the_torques() {
     for k in 0..3000 {
         let t = k as f64 * 1e-3;
         let (q, dq) = trajectory(&VecN::from_column_slice(&Q0), t);
-        let report = *controller.step_with_wrench(q.as_slice(), dq.as_slice(), &[20.0, 0.0, 0.0, 0.0, 0.0, 0.0]).unwrap();
+        let report =
+            *controller.step_with_wrench(q.as_slice(), dq.as_slice(), &[20.0, 0.0, 0.0, 0.0, 0.0, 0.0]).unwrap();
         if report.tank_empty {
             empty_seen = true;
             assert_eq!(report.sigma, 0.0);
@@ -422,7 +440,9 @@ fn parameters_are_validated_by_name() {
     bad(Params { beta_max: -1.0, ..Params::default() }, "beta_max");
 
     let mut params = Params::default();
-    assert!(matches!(params.set("no_such_gain", ParamValue::Scalar(1.0)), Err(Error::Parameter { name, .. }) if name == "no_such_gain"));
+    assert!(
+        matches!(params.set("no_such_gain", ParamValue::Scalar(1.0)), Err(Error::Parameter { name, .. }) if name == "no_such_gain")
+    );
     params.set("nullspace_stiffness", ParamValue::Vector(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])).unwrap();
     assert!(params.resolve().is_ok());
 }

@@ -8,8 +8,8 @@
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 use nsb_core::dynamics::{
-    compute_all_terms, coriolis_matrix, crba, forward_kinematics, generalized_gravity, rnea,
-    tcp_jacobian, tcp_jacobian_dot, velocity_kinematics,
+    compute_all_terms, coriolis_matrix, crba, forward_kinematics, generalized_gravity, rnea, tcp_jacobian,
+    tcp_jacobian_dot, velocity_kinematics,
 };
 use nsb_core::model::{Data, Inertia, Joint, Mat6N, MatN, Model, VecN, DOF};
 
@@ -40,11 +40,7 @@ impl Rng {
         lo + (hi - lo) * self.unit()
     }
     fn vector(&mut self, half: f64) -> Vector3<f64> {
-        Vector3::new(
-            self.uniform(-half, half),
-            self.uniform(-half, half),
-            self.uniform(-half, half),
-        )
+        Vector3::new(self.uniform(-half, half), self.uniform(-half, half), self.uniform(-half, half))
     }
     fn rotation(&mut self) -> UnitQuaternion<f64> {
         UnitQuaternion::from_scaled_axis(self.vector(std::f64::consts::PI))
@@ -169,12 +165,7 @@ fn assert_close<const R: usize, const C: usize>(
 ) -> f64 {
     let scale = max_abs(want).max(floor);
     let err = max_abs(&(got - want)) / scale;
-    assert!(
-        err <= tol,
-        "{} on {}: relative error {err:e} > {tol:e}\ngot {got}\nwant {want}",
-        what,
-        model.name
-    );
+    assert!(err <= tol, "{} on {}: relative error {err:e} > {tol:e}\ngot {got}\nwant {want}", what, model.name);
     err
 }
 
@@ -233,16 +224,8 @@ fn forward_kinematics_matches_homogeneous_matrices() {
             let o: Vector3<f64> = t.fixed_view::<3, 1>(0, 3).into();
             let b = &model.bodies[i];
             worst = worst.max(assert_close("origin", model, &data.origins[i], &o, 1e-12, 1.0));
-            worst = worst.max(assert_close(
-                "axis",
-                model,
-                &data.axes[i],
-                &(r * j.axis.into_inner()),
-                1e-12,
-                1.0,
-            ));
-            worst =
-                worst.max(assert_close("com", model, &data.coms[i], &(o + r * b.com), 1e-12, 1.0));
+            worst = worst.max(assert_close("axis", model, &data.axes[i], &(r * j.axis.into_inner()), 1e-12, 1.0));
+            worst = worst.max(assert_close("com", model, &data.coms[i], &(o + r * b.com), 1e-12, 1.0));
             let iw = r * b.rotational * r.transpose();
             worst = worst.max(assert_close("inertia", model, &data.inertias[i], &iw, 1e-12, 1e-3));
             let placement = data.joint_placements[i].to_homogeneous();
@@ -287,8 +270,7 @@ fn jacobian_dot_matches_finite_differences_of_the_jacobian() {
     let mut worst: f64 = 0.0;
     for_all_states(|model, data, q, dq, _| {
         let dj = *tcp_jacobian_dot(model, data, q, dq);
-        let fd = (jacobian(model, data, &(q + dq * H)) - jacobian(model, data, &(q - dq * H)))
-            / (2.0 * H);
+        let fd = (jacobian(model, data, &(q + dq * H)) - jacobian(model, data, &(q - dq * H))) / (2.0 * H);
         worst = worst.max(assert_close("dJ", model, &dj, &fd, FD_TOL, 1.0));
     });
     eprintln!("dJ vs FD: worst relative error {worst:e}");
@@ -310,10 +292,8 @@ fn velocity_kinematics_matches_finite_differences() {
             let rr = r1[i].rotation.to_rotation_matrix().into_inner()
                 * r0[i].rotation.to_rotation_matrix().into_inner().transpose();
             let w = log(&rr) / (2.0 * H);
-            worst =
-                worst.max(assert_close("v_o", model, &data.origin_velocities[i], &v, FD_TOL, 1.0));
-            worst =
-                worst.max(assert_close("ω", model, &data.angular_velocities[i], &w, FD_TOL, 1.0));
+            worst = worst.max(assert_close("v_o", model, &data.origin_velocities[i], &v, FD_TOL, 1.0));
+            worst = worst.max(assert_close("ω", model, &data.angular_velocities[i], &w, FD_TOL, 1.0));
         }
     });
     eprintln!("velocity pass vs FD: worst relative error {worst:e}");
@@ -373,9 +353,7 @@ fn mass_matrix_derivative_is_c_plus_c_transpose() {
     let mut worst: f64 = 0.0;
     for_all_states(|model, data, q, dq, _| {
         let c = *coriolis_matrix(model, data, q, dq);
-        let dm = (mass_matrix(model, data, &(q + dq * H))
-            - mass_matrix(model, data, &(q - dq * H)))
-            / (2.0 * H);
+        let dm = (mass_matrix(model, data, &(q + dq * H)) - mass_matrix(model, data, &(q - dq * H))) / (2.0 * H);
         worst = worst.max(assert_close("C + Cᵀ", model, &(c + c.transpose()), &dm, FD_TOL, 1e-2));
     });
     eprintln!("dM/dt vs C + Cᵀ: worst relative error {worst:e}");
@@ -388,9 +366,8 @@ fn coriolis_matrix_matches_christoffel_symbols_of_the_mass_matrix() {
     for_all_states(|model, data, q, dq, _| {
         let c = *coriolis_matrix(model, data, q, dq);
         let dm: Vec<MatN> = (0..DOF).map(|k| mass_matrix_partial(model, data, q, k)).collect();
-        let oracle = MatN::from_fn(|i, j| {
-            (0..DOF).map(|k| 0.5 * (dm[k][(i, j)] + dm[j][(i, k)] - dm[i][(j, k)]) * dq[k]).sum()
-        });
+        let oracle =
+            MatN::from_fn(|i, j| (0..DOF).map(|k| 0.5 * (dm[k][(i, j)] + dm[j][(i, k)] - dm[i][(j, k)]) * dq[k]).sum());
         worst = worst.max(assert_close("C", model, &c, &oracle, FD_TOL, 1e-2));
     });
     eprintln!("C vs Christoffel symbols: worst relative error {worst:e}");
@@ -407,8 +384,7 @@ fn coriolis_matrix_is_symmetric_in_its_velocity_arguments() {
         let cy = *coriolis_matrix(model, data, q, &y);
         let cxy = *coriolis_matrix(model, data, q, &(x * 2.0 - y * 3.0));
         worst = worst.max(assert_close("C(x)y", model, &(cx * y), &(cy * x), 1e-12, 1e-2));
-        worst =
-            worst.max(assert_close("C linear", model, &cxy, &(cx * 2.0 - cy * 3.0), 1e-12, 1e-2));
+        worst = worst.max(assert_close("C linear", model, &cxy, &(cx * 2.0 - cy * 3.0), 1e-12, 1e-2));
     });
     eprintln!("C(x)y = C(y)x: worst relative error {worst:e}");
 }
@@ -455,8 +431,7 @@ fn rnea_matches_mass_coriolis_and_gravity() {
         for k in 0..DOF {
             let tau = *rnea(model, data, q, &zero, &unit(k));
             let col: VecN = m.column(k).into();
-            worst =
-                worst.max(assert_close("RNEA(q,0,e_k) − g", model, &(tau - g), &col, 1e-11, 1e-2));
+            worst = worst.max(assert_close("RNEA(q,0,e_k) − g", model, &(tau - g), &col, 1e-11, 1e-2));
         }
     });
     eprintln!("RNEA vs M, C, g: worst relative error {worst:e}");
@@ -472,14 +447,9 @@ fn rnea_matches_lagrange_equations() {
     for_all_states(|model, data, q, dq, _| {
         let g = *generalized_gravity(model, data, q);
         let tau = *rnea(model, data, q, dq, &zero);
-        let dm = (mass_matrix(model, data, &(q + dq * H))
-            - mass_matrix(model, data, &(q - dq * H)))
-            / (2.0 * H);
-        let dt = VecN::from_fn(|k, _| {
-            0.5 * (dq.transpose() * mass_matrix_partial(model, data, q, k) * dq)[(0, 0)]
-        });
-        worst =
-            worst.max(assert_close("Lagrange", model, &(tau - g), &(dm * dq - dt), FD_TOL, 1.0));
+        let dm = (mass_matrix(model, data, &(q + dq * H)) - mass_matrix(model, data, &(q - dq * H))) / (2.0 * H);
+        let dt = VecN::from_fn(|k, _| 0.5 * (dq.transpose() * mass_matrix_partial(model, data, q, k) * dq)[(0, 0)]);
+        worst = worst.max(assert_close("Lagrange", model, &(tau - g), &(dm * dq - dt), FD_TOL, 1.0));
     });
     eprintln!("RNEA vs Lagrange: worst relative error {worst:e}");
 }

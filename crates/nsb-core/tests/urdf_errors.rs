@@ -183,8 +183,7 @@ fn merged_body_matches_hand_computation() {
         mass: 0.735522,
         com: Vector3::new(1.0517e-02, -4.252e-03, 6.1597e-02),
         rotational: Matrix3::new(
-            0.012516, -0.000428, -0.001196, -0.000428, 0.010027, -0.000741, -0.001196, -0.000741,
-            0.004815,
+            0.012516, -0.000428, -0.001196, -0.000428, 0.010027, -0.000741, -0.001196, -0.000741, 0.004815,
         ),
     };
     let hand_frame = origin(0.0, 0.0, 0.107, 0.0, 0.0, -std::f64::consts::FRAC_PI_4);
@@ -193,11 +192,8 @@ fn merged_body_matches_hand_computation() {
         com: Vector3::new(-0.01, 0.0, 0.03),
         rotational: diag(0.001, 0.0025, 0.0017),
     };
-    let finger = nsb_core::model::Inertia {
-        mass: 0.015,
-        com: Vector3::zeros(),
-        rotational: diag(2.375e-6, 2.375e-6, 7.5e-7),
-    };
+    let finger =
+        nsb_core::model::Inertia { mass: 0.015, com: Vector3::zeros(), rotational: diag(2.375e-6, 2.375e-6, 7.5e-7) };
     let finger_frame = hand_frame * origin(0.0, 0.0, 0.0584, 0.0, 0.0, 0.0);
     let expected = link7
         .combined(&hand.transformed(&hand_frame))
@@ -285,8 +281,7 @@ fn triangle_inequality_violated_but_positive_definite() {
 
 #[test]
 fn nan_in_inertial_origin() {
-    let bad =
-        edit(PANDA, r#"xyz="-0.003141 -0.02872 0.003495""#, r#"xyz="-0.003141 NaN 0.003495""#);
+    let bad = edit(PANDA, r#"xyz="-0.003141 -0.02872 0.003495""#, r#"xyz="-0.003141 NaN 0.003495""#);
     expect_err(&bad, PANDA_TCP, "link 'panda_link2'");
 }
 
@@ -309,35 +304,21 @@ fn nan_in_joint_origin() {
 
 #[test]
 fn zero_axis() {
-    let bad = edit_after(
-        PANDA,
-        r#"name="panda_joint5""#,
-        r#"<axis xyz="0 0 1"/>"#,
-        r#"<axis xyz="0 0 0"/>"#,
-    );
+    let bad = edit_after(PANDA, r#"name="panda_joint5""#, r#"<axis xyz="0 0 1"/>"#, r#"<axis xyz="0 0 0"/>"#);
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint5'");
     assert!(reason.contains("axis"), "{reason}");
 }
 
 #[test]
 fn axis_is_normalised() {
-    let scaled = edit_after(
-        PANDA,
-        r#"name="panda_joint5""#,
-        r#"<axis xyz="0 0 1"/>"#,
-        r#"<axis xyz="0 0 2"/>"#,
-    );
+    let scaled = edit_after(PANDA, r#"name="panda_joint5""#, r#"<axis xyz="0 0 1"/>"#, r#"<axis xyz="0 0 2"/>"#);
     let m = model_from_urdf_str(&scaled, PANDA_TCP).unwrap();
     assert_eq!(m.joints[4].axis.into_inner(), Vector3::z());
 }
 
 #[test]
 fn missing_limit() {
-    let bad = edit(
-        PANDA,
-        r#"<limit effort="87.0" lower="-1.7628" upper="1.7628" velocity="2.175"/>"#,
-        "",
-    );
+    let bad = edit(PANDA, r#"<limit effort="87.0" lower="-1.7628" upper="1.7628" velocity="2.175"/>"#, "");
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint2'");
     assert!(reason.contains("<limit>"), "{reason}");
 }
@@ -354,8 +335,7 @@ fn missing_lower_and_upper() {
 
 #[test]
 fn lower_above_upper() {
-    let bad =
-        edit(PANDA, r#"lower="-3.0718" upper="-0.0698""#, r#"lower="-0.0698" upper="-3.0718""#);
+    let bad = edit(PANDA, r#"lower="-3.0718" upper="-0.0698""#, r#"lower="-0.0698" upper="-3.0718""#);
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint4'");
     assert!(reason.contains("lower"), "{reason}");
 }
@@ -451,11 +431,7 @@ fn unknown_link_in_joint() {
 
 #[test]
 fn duplicate_names() {
-    let bad = edit(
-        PANDA,
-        r#"<link name="panda_link8"/>"#,
-        r#"<link name="panda_link8"/><link name="panda_link8"/>"#,
-    );
+    let bad = edit(PANDA, r#"<link name="panda_link8"/>"#, r#"<link name="panda_link8"/><link name="panda_link8"/>"#);
     expect_err(&bad, PANDA_TCP, "link 'panda_link8'");
 }
 
@@ -485,12 +461,7 @@ fn commented_out_inertial_does_not_count() {
 
 #[test]
 fn not_xml() {
-    for text in [
-        "this is not XML",
-        "<robot name=\"x\"><link name=\"a\">",
-        "\u{0}\u{1}\u{2}garbage",
-        "{\"robot\": 1}",
-    ] {
+    for text in ["this is not XML", "<robot name=\"x\"><link name=\"a\">", "\u{0}\u{1}\u{2}garbage", "{\"robot\": 1}"] {
         expect_err(text, PANDA_TCP, "document");
     }
 }
@@ -507,10 +478,7 @@ fn unreadable_or_non_utf8_file() {
     std::fs::write(&path, [0xff, 0xfe, 0x00, 0x80, b'<']).unwrap();
     let result = model_from_urdf_file(&path, PANDA_TCP);
     let _ = std::fs::remove_file(&path);
-    assert!(
-        matches!(result, Err(Error::Urdf { ref element, .. }) if element == "document"),
-        "{result:?}"
-    );
+    assert!(matches!(result, Err(Error::Urdf { ref element, .. }) if element == "document"), "{result:?}");
     let missing = model_from_urdf_file("/nonexistent/panda.urdf", PANDA_TCP);
     assert!(matches!(missing, Err(Error::Urdf { ref element, .. }) if element == "document"));
 }

@@ -18,11 +18,10 @@ fn parse_variant(variant: &str) -> NsbResult<Variant> {
     match variant {
         "bypass" => Ok(Variant::Bypass),
         "constant" | "constant_gain" => Ok(Variant::ConstantGain),
-        other => Err(nsb_core::Error::parameter(
-            "variant",
-            format!("must be \"bypass\" or \"constant\", got {other:?}"),
-        )
-        .into()),
+        other => {
+            Err(nsb_core::Error::parameter("variant", format!("must be \"bypass\" or \"constant\", got {other:?}"))
+                .into())
+        }
     }
 }
 
@@ -271,12 +270,9 @@ fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -
     // `out` is for writing straight into a caller's buffer (e.g. MuJoCo's `qfrc_applied`); a
     // strided view is almost always a slicing mistake, so it is refused rather than filled.
     if !array.is_c_contiguous() {
-        return Err(nsb_core::Error::Input {
-            argument,
-            index: None,
-            kind: nsb_core::InputErrorKind::NotContiguous,
-        }
-        .into());
+        return Err(
+            nsb_core::Error::Input { argument, index: None, kind: nsb_core::InputErrorKind::NotContiguous }.into()
+        );
     }
     Ok(array)
 }
@@ -466,4 +462,3 @@ report_fields! {
         tcp_position[3]: "``p``, the TCP position, shape (3,).",
     }
 }
-

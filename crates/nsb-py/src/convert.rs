@@ -18,10 +18,7 @@ use nsb_core::error::check_finite;
 use nsb_core::{Error, InputErrorKind};
 
 /// Reads a length-`N` vector argument named `argument`.
-pub fn vector<const N: usize>(
-    obj: &Bound<'_, PyAny>,
-    argument: &'static str,
-) -> NsbResult<SVector<f64, N>> {
+pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbResult<SVector<f64, N>> {
     // Fast path: a float64 ndarray (any strides).
     if let Ok(array) = obj.cast::<PyArray1<f64>>() {
         if let Ok(readonly) = array.try_readonly() {
@@ -73,10 +70,7 @@ fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
 }
 
 /// A new `(N,)` float64 array.
-pub fn to_array1<'py, const N: usize>(
-    py: Python<'py>,
-    v: &SVector<f64, N>,
-) -> Bound<'py, PyArray1<f64>> {
+pub fn to_array1<'py, const N: usize>(py: Python<'py>, v: &SVector<f64, N>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_slice(py, v.as_slice())
 }
 

@@ -71,9 +71,8 @@ impl From<NsbPyError> for PyErr {
                 "argument `{argument}`: expected a 1-D sequence or array of real numbers, got {got}"
             )),
             NsbPyError::Shape { argument, expected, shape } => Python::attach(|py| {
-                let message = format!(
-                    "argument `{argument}` has shape {shape:?}, expected a 1-D array of length {expected}"
-                );
+                let message =
+                    format!("argument `{argument}` has shape {shape:?}, expected a 1-D array of length {expected}");
                 match input_error(py) {
                     Ok(class) => PyErr::from_type(class.clone(), message),
                     Err(_) => PyValueError::new_err(message),
@@ -111,12 +110,7 @@ static INPUT_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static NUMERICAL_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 static LOG_ERROR: PyOnceLock<Py<PyType>> = PyOnceLock::new();
 
-fn new_class<'py>(
-    py: Python<'py>,
-    name: &str,
-    doc: &str,
-    bases: Bound<'py, PyTuple>,
-) -> PyResult<Py<PyType>> {
+fn new_class<'py>(py: Python<'py>, name: &str, doc: &str, bases: Bound<'py, PyTuple>) -> PyResult<Py<PyType>> {
     let dict = PyDict::new(py);
     dict.set_item("__doc__", doc)?;
     dict.set_item("__module__", "nsb._nsb")?;
@@ -187,8 +181,7 @@ pub fn input_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
 pub fn numerical_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
     NUMERICAL_ERROR
         .get_or_try_init(py, || {
-            let bases =
-                PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyArithmeticError>()])?;
+            let bases = PyTuple::new(py, [nsb_error(py)?.clone(), py.get_type::<PyArithmeticError>()])?;
             new_class(
                 py,
                 "NumericalError",

@@ -21,9 +21,7 @@ use std::time::Duration;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use nsb_core::log::{
-    LogCompression, LogMetadata, LogOptions, LogProducer, LogStats, LogWriterHandle,
-};
+use nsb_core::log::{LogCompression, LogMetadata, LogOptions, LogProducer, LogStats, LogWriterHandle};
 use nsb_core::DOF;
 
 use crate::controller::{Controller, Report};
@@ -56,10 +54,7 @@ pub struct Logger {
 }
 
 fn closed_error(path: &std::path::Path) -> NsbPyError {
-    nsb_core::Error::Log {
-        reason: format!("{}: the logger is finished or aborted", path.display()),
-    }
-    .into()
+    nsb_core::Error::Log { reason: format!("{}: the logger is finished or aborted", path.display()) }.into()
 }
 
 fn stats_dict<'py>(py: Python<'py>, stats: &LogStats) -> PyResult<Bound<'py, PyDict>> {
@@ -88,11 +83,9 @@ fn parse_compression(name: &str) -> NsbResult<LogCompression> {
 fn positive_duration(name: &str, seconds: f64) -> NsbResult<Duration> {
     match Duration::try_from_secs_f64(seconds) {
         Ok(d) if !d.is_zero() => Ok(d),
-        _ => Err(nsb_core::Error::parameter(
-            name,
-            format!("must be a positive number of seconds, got {seconds}"),
-        )
-        .into()),
+        _ => {
+            Err(nsb_core::Error::parameter(name, format!("must be a positive number of seconds, got {seconds}")).into())
+        }
     }
 }
 
@@ -120,11 +113,8 @@ impl Logger {
         compression: &str,
         start_time_ns: u64,
     ) -> NsbResult<Self> {
-        let mut options = LogOptions {
-            compression: parse_compression(compression)?,
-            start_time_ns,
-            ..LogOptions::default()
-        };
+        let mut options =
+            LogOptions { compression: parse_compression(compression)?, start_time_ns, ..LogOptions::default() };
         if let Some(n) = queue_capacity {
             if n == 0 {
                 return Err(nsb_core::Error::parameter("queue_capacity", "must be > 0").into());
@@ -142,14 +132,8 @@ impl Logger {
         }
         let mut metadata = LogMetadata::from_controller(&controller.inner);
         metadata.extra = extra.unwrap_or_default();
-        let (producer, writer) =
-            nsb_core::log::Logger::start_with_options(&path, metadata, options)?;
-        Ok(Logger {
-            producer: Mutex::new(Some(producer)),
-            writer: Some(writer),
-            final_stats: None,
-            path,
-        })
+        let (producer, writer) = nsb_core::log::Logger::start_with_options(&path, metadata, options)?;
+        Ok(Logger { producer: Mutex::new(Some(producer)), writer: Some(writer), final_stats: None, path })
     }
 
     /// Queues one step: ``source``'s last report (an :class:`Controller`, whose
@@ -173,14 +157,10 @@ impl Logger {
         } else if let Ok(report) = source.cast::<Report>() {
             report.get().inner
         } else {
-            let got = source
-                .get_type()
-                .name()
-                .map(|n| n.to_string())
-                .unwrap_or_default();
-            return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(
-                format!("argument `source`: expected an nsb.Controller or nsb.Report, got {got}"),
-            )));
+            let got = source.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+            return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+                "argument `source`: expected an nsb.Controller or nsb.Report, got {got}"
+            ))));
         };
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
@@ -259,15 +239,8 @@ impl Logger {
     }
 
     fn __repr__(&self) -> String {
-        let state = if self.writer.is_some() {
-            "open"
-        } else {
-            "closed"
-        };
-        format!(
-            "Logger(path={:?}, {state})",
-            self.path.display().to_string()
-        )
+        let state = if self.writer.is_some() { "open" } else { "closed" };
+        format!("Logger(path={:?}, {state})", self.path.display().to_string())
     }
 }
 
@@ -276,11 +249,7 @@ impl Logger {
         let Some(writer) = self.writer.take() else {
             return Ok(self.final_stats.unwrap_or_default());
         };
-        let producer = self
-            .producer
-            .get_mut()
-            .unwrap_or_else(|poisoned| poisoned.into_inner())
-            .take();
+        let producer = self.producer.get_mut().unwrap_or_else(|poisoned| poisoned.into_inner()).take();
         let result = py.detach(move || match how {
             Stop::Finish => writer.finish(),
             Stop::Abort => writer.abort_without_finish(),

@@ -145,11 +145,7 @@ impl Robot {
     }
 
     /// Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite.
-    fn mass_matrix<'py>(
-        &mut self,
-        py: Python<'py>,
-        q: &Bound<'py, PyAny>,
-    ) -> NsbResult<Bound<'py, PyArray2<f64>>> {
+    fn mass_matrix<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;
         Ok(to_array2(py, dynamics::crba(&self.model, &mut self.data, &q)))
     }
@@ -168,21 +164,13 @@ impl Robot {
     }
 
     /// Gravity torque ``g(q)``, N·m, shape (7,).
-    fn gravity<'py>(
-        &mut self,
-        py: Python<'py>,
-        q: &Bound<'py, PyAny>,
-    ) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+    fn gravity<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray1<f64>>> {
         let q = q_arg(q, "q")?;
         Ok(to_array1(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q)))
     }
 
     /// TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes.
-    fn jacobian<'py>(
-        &mut self,
-        py: Python<'py>,
-        q: &Bound<'py, PyAny>,
-    ) -> NsbResult<Bound<'py, PyArray2<f64>>> {
+    fn jacobian<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;
         Ok(to_array2(py, dynamics::tcp_jacobian(&self.model, &mut self.data, &q)))
     }

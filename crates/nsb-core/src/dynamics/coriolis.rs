@@ -91,9 +91,7 @@ pub(crate) fn fill_coriolis(model: &Model, data: &mut Data) {
             let v = if i <= j {
                 data.axes[i].dot(&wa) + s.spatial_axes[i].dot(&wl)
             } else {
-                s.momentum_angular[i].dot(&da_j)
-                    + s.momentum_linear[i].dot(&ds_j)
-                    + s.coriolis_r[i].dot(&a_j)
+                s.momentum_angular[i].dot(&da_j) + s.momentum_linear[i].dot(&ds_j) + s.coriolis_r[i].dot(&a_j)
             };
             data.coriolis[(i, j)] = v;
         }

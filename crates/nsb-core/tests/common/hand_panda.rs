@@ -15,21 +15,10 @@ pub fn iso(xyz: [f64; 3], rot: UnitQuaternion<f64>) -> Isometry3<f64> {
 
 pub fn inertia(mass: f64, com: [f64; 3], i: [f64; 6]) -> Inertia {
     let [ixx, ixy, ixz, iyy, iyz, izz] = i;
-    Inertia {
-        mass,
-        com: Vector3::from(com),
-        rotational: Matrix3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz),
-    }
+    Inertia { mass, com: Vector3::from(com), rotational: Matrix3::new(ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz) }
 }
 
-pub fn joint(
-    name: &str,
-    placement: Isometry3<f64>,
-    lower: f64,
-    upper: f64,
-    vel: f64,
-    eff: f64,
-) -> Joint {
+pub fn joint(name: &str, placement: Isometry3<f64>, lower: f64, upper: f64, vel: f64, eff: f64) -> Joint {
     Joint {
         name: name.into(),
         link: name.replace("joint", "link"),
@@ -49,47 +38,12 @@ pub fn panda_by_hand() -> Model {
     let z = UnitQuaternion::identity();
     let joints = [
         joint("panda_joint1", iso([0.0, 0.0, 0.333], z), -2.8973, 2.8973, 2.175, 87.0),
-        joint(
-            "panda_joint2",
-            iso([0.0, 0.0, 0.0], rpy(-H, 0.0, 0.0)),
-            -1.7628,
-            1.7628,
-            2.175,
-            87.0,
-        ),
-        joint(
-            "panda_joint3",
-            iso([0.0, -0.316, 0.0], rpy(H, 0.0, 0.0)),
-            -2.8973,
-            2.8973,
-            2.175,
-            87.0,
-        ),
-        joint(
-            "panda_joint4",
-            iso([0.0825, 0.0, 0.0], rpy(H, 0.0, 0.0)),
-            -3.0718,
-            -0.0698,
-            2.175,
-            87.0,
-        ),
-        joint(
-            "panda_joint5",
-            iso([-0.0825, 0.384, 0.0], rpy(-H, 0.0, 0.0)),
-            -2.8973,
-            2.8973,
-            2.61,
-            12.0,
-        ),
+        joint("panda_joint2", iso([0.0, 0.0, 0.0], rpy(-H, 0.0, 0.0)), -1.7628, 1.7628, 2.175, 87.0),
+        joint("panda_joint3", iso([0.0, -0.316, 0.0], rpy(H, 0.0, 0.0)), -2.8973, 2.8973, 2.175, 87.0),
+        joint("panda_joint4", iso([0.0825, 0.0, 0.0], rpy(H, 0.0, 0.0)), -3.0718, -0.0698, 2.175, 87.0),
+        joint("panda_joint5", iso([-0.0825, 0.384, 0.0], rpy(-H, 0.0, 0.0)), -2.8973, 2.8973, 2.61, 12.0),
         joint("panda_joint6", iso([0.0, 0.0, 0.0], rpy(H, 0.0, 0.0)), -0.0175, 3.7525, 2.61, 12.0),
-        joint(
-            "panda_joint7",
-            iso([0.088, 0.0, 0.0], rpy(H, 0.0, 0.0)),
-            -2.8973,
-            2.8973,
-            2.61,
-            12.0,
-        ),
+        joint("panda_joint7", iso([0.088, 0.0, 0.0], rpy(H, 0.0, 0.0)), -2.8973, 2.8973, 2.61, 12.0),
     ];
     let link7 = inertia(
         0.735522,
@@ -98,22 +52,15 @@ pub fn panda_by_hand() -> Model {
     );
     let hand_in_7 = iso([0.0, 0.0, 0.107], rpy(0.0, 0.0, -std::f64::consts::FRAC_PI_4));
     let hand = inertia(0.73, [-0.01, 0.0, 0.03], [0.001, 0.0, 0.0, 0.0025, 0.0, 0.0017]);
-    let finger = inertia(
-        0.015,
-        [0.0, 0.0, 0.0],
-        [2.3749999999999997e-06, 0.0, 0.0, 2.3749999999999997e-06, 0.0, 7.5e-07],
-    );
+    let finger =
+        inertia(0.015, [0.0, 0.0, 0.0], [2.3749999999999997e-06, 0.0, 0.0, 2.3749999999999997e-06, 0.0, 7.5e-07]);
     let finger_in_7 = hand_in_7 * iso([0.0, 0.0, 0.0584], z);
     let body7 = link7
         .combined(&hand.transformed(&hand_in_7))
         .combined(&finger.transformed(&finger_in_7))
         .combined(&finger.transformed(&finger_in_7));
     let bodies = [
-        inertia(
-            4.970684,
-            [0.003875, 0.002081, -0.04762],
-            [0.70337, -0.000139, 0.006772, 0.70661, 0.019169, 0.009117],
-        ),
+        inertia(4.970684, [0.003875, 0.002081, -0.04762], [0.70337, -0.000139, 0.006772, 0.70661, 0.019169, 0.009117]),
         inertia(
             0.646926,
             [-0.003141, -0.02872, 0.003495],
@@ -150,4 +97,3 @@ pub fn panda_by_hand() -> Model {
         gravity: Vector3::new(0.0, 0.0, -9.81),
     }
 }
-
