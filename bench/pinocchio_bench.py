@@ -42,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 import nsb
+from nsb.sim.plant import compile_urdf
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -101,17 +102,8 @@ def trajectory(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 def mujoco_panda() -> tuple[Any, Any]:
-    spec = mujoco.MjSpec.from_file(str(nsb.PANDA_URDF))
-    spec.compiler.fusestatic = False
-    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
-    spec.compiler.balanceinertia = False
-    spec.compiler.boundmass = 0.0
-    spec.compiler.boundinertia = 0.0
-    spec.option.gravity = [0.0, 0.0, -9.81]
-    spec.option.timestep = DT
-    site = spec.body(nsb.PANDA_TCP).add_site()
-    site.name = "nsb_tcp"
-    model = spec.compile()
+    # The co-simulation's plant model (fusestatic off, URDF inertials), stepped with Euler.
+    model = compile_urdf(timestep=DT, integrator="Euler", site="nsb_tcp")
     return model, mujoco.MjData(model)
 
 

@@ -20,6 +20,7 @@ import pytest
 from conftest import XARM7_TCP, XARM7_URDF
 
 import nsb
+from nsb.sim.plant import compile_urdf
 
 N_STATES = 200
 RTOL = 1e-9
@@ -75,18 +76,9 @@ class Mj:
 
 def mujoco_model(urdf: Path, tcp: str, joint_names: list[str]) -> Mj:
     """Compiles ``urdf`` with MuJoCo so that it matches nsb's rigid-body model exactly."""
-    spec = mujoco.MjSpec.from_file(str(urdf))
-    # Keep every URDF link as a body (fusing static bodies drops the TCP frame and, in some
-    # MuJoCo versions, merges rotated inertias wrongly), and use the URDF's inertials only.
-    spec.compiler.fusestatic = False
-    spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
-    spec.compiler.balanceinertia = False
-    spec.compiler.boundmass = 0.0
-    spec.compiler.boundinertia = 0.0
-    spec.option.gravity = [0.0, 0.0, -9.81]
-    site = spec.body(tcp).add_site()
-    site.name = "nsb_tcp"
-    model = spec.compile()
+    # The co-simulation's own compile settings (fusestatic off, URDF inertials only, TCP site):
+    # this test is what shows they reproduce nsb's rigid-body model.
+    model = compile_urdf(urdf, tcp, site="nsb_tcp")
     assert model.ngeom == 0, "MuJoCo would add geom inertia"
     assert model.nv == 7 and model.nq == 7
     assert np.all(model.dof_damping == 0.0)
