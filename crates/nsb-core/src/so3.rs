@@ -4,7 +4,8 @@
 use nalgebra::{Matrix3, Vector3};
 
 /// The skew-symmetric matrix `[v]×` with `[v]× w = v × w`.
-#[inline]
+// Always inlined: the Coriolis matrix calls it in its inner loop.
+#[inline(always)]
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
 }

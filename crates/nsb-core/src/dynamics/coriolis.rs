@@ -33,15 +33,10 @@
 use nalgebra::{Matrix3, Vector3};
 
 use crate::model::{Data, MatN, Model, VecN, DOF};
+use crate::so3::skew;
 
 use super::crba::composite_inertias;
 use super::kinematics::{forward_kinematics, velocity_kinematics};
-
-/// `[v]×`, the cross-product matrix.
-#[inline(always)]
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
 
 /// Fills `data.coriolis`; needs [`forward_kinematics`], [`velocity_kinematics`] and
 /// [`composite_inertias`] at the same state.
