@@ -30,7 +30,7 @@
 //! so `C` needs the suffix sums of two 3×3 matrices per body on top of the CRBA's composites.
 //! For `i > j`, `C_ij = F_i · Ṡ_j + (Ψ̄_iᵀ S_i) · S_j` reuses the CRBA momenta `F_i = Φ̄_i S_i`.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Matrix3;
 
 use crate::model::{Data, MatN, Model, VecN, DOF};
 use crate::so3::skew;
