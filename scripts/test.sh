@@ -24,6 +24,9 @@ echo "== mypy stubtest nsb._nsb"
 cd /tmp
 "$ROOT/.venv/bin/python" -m mypy.stubtest nsb._nsb
 
+echo "== mypy --strict python/nsb (the package's own code, typed against the stubs)"
+"$ROOT/.venv/bin/python" -m mypy --strict --ignore-missing-imports --no-incremental "$ROOT/python/nsb"
+
 echo "== daemon: 10 s at 1 kHz on the simulated Panda, MCAP log read back"
 cd "$ROOT"
 DAEMON_LOG=$(mktemp -d)/daemon.mcap

@@ -220,7 +220,8 @@ def stored_energy(rec: Recording) -> Array:
 
 def joint_error_norm(rec: Recording) -> Array:
     """``‖q_d − q‖₂`` per step, rad."""
-    return np.linalg.norm(rec.vector("joint_error"), axis=1)
+    norm: Array = np.linalg.norm(rec.vector("joint_error"), axis=1)
+    return norm
 
 
 def largest_drop(x: Array, t: Array | None = None) -> tuple[float, float, float]:

@@ -40,9 +40,17 @@ class Run(Protocol):
     :class:`nsb.log.Log` (times ``t``, report fields by name, vector fields as ``(n, k)``)."""
 
     @property
-    def t(self) -> npt.NDArray[Any]: ...
-    def __getitem__(self, name: str) -> npt.NDArray[Any]: ...
-    def vector(self, name: str) -> npt.NDArray[Any]: ...
+    def t(self) -> npt.NDArray[Any]:
+        """Time of each step, s."""
+        ...
+
+    def __getitem__(self, name: str) -> npt.NDArray[Any]:
+        """A scalar report field by name, shape ``(n,)``."""
+        ...
+
+    def vector(self, name: str) -> npt.NDArray[Any]:
+        """A vector report field by name, shape ``(n, k)``."""
+        ...
 
 
 def _figure() -> tuple[Figure, Axes]:

@@ -35,13 +35,17 @@ Progress = Callable[[int, int], None]
 class SupportsStep(Protocol):
     """The controller interface the loop needs."""
 
-    def step(self, q: Array, dq: Array, wrench: Any = None, out: Array | None = None) -> Array: ...
+    def step(self, q: Array, dq: Array, wrench: Any = None, out: Array | None = None) -> Array:
+        """One control step at ``(q, dq)``; writes the joint torque into ``out`` and returns it."""
+        ...
 
 
 class SupportsLogPush(Protocol):
     """The logger interface the loop needs (:meth:`nsb.Logger.push`)."""
 
-    def push(self, source: Any, q: Array, dq: Array, *, block: bool = False) -> bool: ...
+    def push(self, source: Any, q: Array, dq: Array, *, block: bool = False) -> bool:
+        """Logs the step of ``source`` (a controller) at ``(q, dq)``; False if it was dropped."""
+        ...
 
 
 @dataclass
@@ -96,7 +100,8 @@ class Recording:
         if name in self.columns:
             return self.column(name)
         if name in self.ARRAYS:
-            return getattr(self, name)
+            array: Array = getattr(self, name)
+            return array
         return self.vector(name)
 
     def __len__(self) -> int:
