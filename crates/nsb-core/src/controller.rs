@@ -131,6 +131,8 @@ pub struct Report {
 #[derive(Debug, Clone)]
 pub struct Controller {
     model: Model,
+    /// The model's effort limits, read once here rather than rebuilt every step.
+    effort_limits: VecN,
     data: Data,
     params: Params,
     gains: Gains,
@@ -145,7 +147,8 @@ impl Controller {
         let gains = params.resolve()?;
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
-        Ok(Controller { model, data, params, gains, variant, state, report: Report::default() })
+        let effort_limits = model.effort_limits();
+        Ok(Controller { model, effort_limits, data, params, gains, variant, state, report: Report::default() })
     }
 
     /// The robot model.
@@ -300,23 +303,20 @@ impl Controller {
 
         // 9. Limits.
         let mut torque = unclipped;
-        let clipped = limits::clip_torque(
-            &mut torque,
-            &state.previous_torque,
-            params.torque_rate_max * dt,
-            &self.model.effort_limits(),
-        );
+        let clipped =
+            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * dt, &self.effort_limits);
 
-        // 10. Energy books (§5).
+        // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
+        let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
+        let pi_dissipation = psi * twist_error.dot(&(gains.task_velocity_gain * twist_error));
         let powers = Powers {
             task: tcp_twist.dot(&(task_force * sigma)),
             nullspace: dq.dot(&nullspace_torque),
             external: state.admittance.twist.dot(&(external_wrench * sigma)),
-            bypass: twist_error.dot(&(gains.task_position_gain * pose_error))
-                + psi * twist_error.dot(&(gains.task_velocity_gain * twist_error)),
+            bypass: pi_spring + pi_dissipation,
             admittance_dissipation: state.admittance.twist.dot(&(gains.virtual_damping * state.admittance.twist)),
-            pi_dissipation: psi * twist_error.dot(&(gains.task_velocity_gain * twist_error)),
-            pi_spring: twist_error.dot(&(gains.task_position_gain * pose_error)),
+            pi_dissipation,
+            pi_spring,
             nullspace_spring: beta * dq.dot(&(gains.nullspace_stiffness * modulated_error)),
             clipping: dq.dot(&(torque - unclipped)),
         };
