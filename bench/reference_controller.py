@@ -1,6 +1,6 @@
 """An independent numpy + Pinocchio implementation of the nsb controller (spec §2–§5).
 
-Written from ``/work/shared/spec/controller.md`` as a user without nsb would write it: the
+Written from ``docs/spec/controller.md`` as a user without nsb would write it: the
 robot terms come from Pinocchio (``pin``), everything else is plain numpy, following the
 spec's formulas literally (explicit inverses where the formula has one). It serves two
 purposes: an oracle for nsb's torques and reports (``tests/test_reference_controller.py``),

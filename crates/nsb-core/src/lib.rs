@@ -2,7 +2,7 @@
 //!
 //! The controller of Yun et al., *Adaptive Passivation of Admittance Controllers by Bypassing
 //! Power to Null Space on Redundant Manipulators*, for 7-DOF arms such as the Franka Emika Panda.
-//! The algorithm is defined precisely in `shared/spec/controller.md`; each module below is named
+//! The algorithm is defined precisely in `docs/spec/controller.md` of the repository; each module below is named
 //! after the part of that page it implements, so a reader finds each equation in one file.
 //!
 //! The crate follows Pinocchio's split: an immutable [`Model`] built once (from a URDF, with the
