@@ -5,7 +5,6 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-MATURIN_VERSION=1.16.0
 PY=.venv/bin/python
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 
@@ -13,13 +12,13 @@ if [ ! -x "$PY" ] || ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10)
     rm -rf .venv
     python3 -m venv .venv
 fi
-"$PY" -m pip install --quiet --disable-pip-version-check --no-input "maturin==$MATURIN_VERSION"
+"$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt maturin
 
 # Build the wheel ourselves (cargo's incremental target dir makes rebuilds quick), then install it
 # with the pinned test extras. --force-reinstall --no-deps refreshes nsb even at an equal version.
 rm -rf dist/wheels
 "$PY" -m maturin build --release --quiet --interpreter "$PY" --out dist/wheels
 WHEEL=$(ls dist/wheels/nsb-*.whl)
-"$PY" -m pip install --quiet --disable-pip-version-check --no-input "${WHEEL}[test]"
+"$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt "${WHEEL}[test]"
 "$PY" -m pip install --quiet --disable-pip-version-check --no-input --force-reinstall --no-deps "$WHEEL"
 echo "setup: installed $(basename "$WHEEL") into .venv"
