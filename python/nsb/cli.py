@@ -8,6 +8,9 @@ Subcommands:
   into ``DIR``.
 - ``nsb plot RUN.mcap [RUN2.mcap ...] [--out DIR]``: redraws the plots that need only controller
   signals (tank level, β, stored energy, joint error) from MCAP logs.
+
+``experiment`` and ``plot`` need the ``sim`` extra; without it they say so in one line (which
+``pip install`` to run) and exit with status 2. The progress bar is drawn on a terminal only.
 """
 
 from __future__ import annotations
@@ -107,7 +110,8 @@ def _experiment(args: argparse.Namespace) -> int:
         params=dict(args.param),
         variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
     )
-    progress = None if args.quiet else _ProgressBar()
+    # Progress frames (\r-redrawn) only on a terminal: in a pipe or a CI log they would pile up.
+    progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
     # The logs go straight into --out (experiment.write then finds them in place).
     result = experiment.run(config, progress=progress, log_dir=args.out)
@@ -242,14 +246,44 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+EXTRAS = {"mujoco": "sim", "matplotlib": "sim", "mcap": "sim"}
+"""The optional modules the commands import, and the extra of ``pyproject.toml`` that installs each."""
+
+NEEDS = {"experiment": ("mujoco", "matplotlib", "mcap"), "plot": ("matplotlib", "mcap")}
+"""The optional modules each command needs (checked before it starts, so a long run does not fail at
+its end)."""
+
+
+def _missing_extra(command: str, modules: Sequence[str]) -> int:
+    """Says in one line which extra installs ``modules``; returns the exit status 2."""
+    extras = sorted({EXTRAS.get(m, "sim") for m in modules})
+    install = " ".join(f"'nsb[{extra}]'" for extra in extras)
+    print(
+        f"nsb {command}: needs {', '.join(modules)} (not installed): pip install {install}",
+        file=sys.stderr,
+    )
+    return 2
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nsb`` command; returns the exit status."""
+    import importlib.util
+
     args = _parser().parse_args(argv)
+    missing = [m for m in NEEDS.get(args.command, ()) if importlib.util.find_spec(m) is None]
+    if missing:
+        return _missing_extra(args.command, missing)
     try:
         status: int = args.func(args)
     except nsb.NsbError as error:
         print(f"nsb {args.command}: {error}", file=sys.stderr)
         return 1
+    except ModuleNotFoundError as error:
+        # An optional module imported by a command that NEEDS does not list yet.
+        module = (error.name or "").partition(".")[0]
+        if module not in EXTRAS:
+            raise
+        return _missing_extra(args.command, [module])
     return status
 
 
