@@ -65,7 +65,7 @@ def measure(loops: dict[str, Loop], repeats: dict[str, int]) -> dict[str, dict[s
     median and min of both per benchmark, in ns."""
     wall: dict[str, list[float]] = {k: [] for k in loops}
     cpu: dict[str, list[float]] = {k: [] for k in loops}
-    for name, loop in loops.items():  # warm-up
+    for loop in loops.values():  # warm-up
         loop()[1]()
     for r in range(max(repeats.values())):
         for name, loop in loops.items():

@@ -52,7 +52,10 @@ def main() -> None:
         new_array = statistics.median(new_array_times)
         rows.append((variant, rust, python, new_array))
 
-    print(f"{'variant':10} {'Rust step':>12} {'Python step(out=)':>19} {'Python step()':>15} {'overhead':>10} {'ratio':>7}")
+    print(
+        f"{'variant':10} {'Rust step':>12} {'Python step(out=)':>19} {'Python step()':>15} "
+        f"{'overhead':>10} {'ratio':>7}"
+    )
     for variant, rust, python, new_array in rows:
         print(
             f"{variant:10} {rust * 1e6:10.2f} µs {python * 1e6:17.2f} µs {new_array * 1e6:13.2f} µs "

@@ -354,8 +354,9 @@ def hands() -> st.SearchStrategy[Hand]:
 class AppliedWrench:
     """A random wrench applied at the TCP (``τ_h = Jᵀ w``), shaped by a :class:`Push`; for the
     ``pump`` kind its signs follow the TCP twist ``J dq`` (adversarial: it always does positive
-    work); the moments are further scaled by ``moment_scale``. Duck-types :class:`nsb.sim.Person` for :func:`nsb.sim.simulate`: ``start``, ``act``,
-    ``wrench``, ``hand_position``; in contact from ``t_on`` to ``t_off``."""
+    work); the moments are further scaled by ``moment_scale``. Duck-types :class:`nsb.sim.Person`
+    for :func:`nsb.sim.simulate`: ``start``, ``act``, ``wrench``, ``hand_position``; in contact
+    from ``t_on`` to ``t_off``."""
 
     def __init__(self, push: Push, dt: float, t_on: float = 0.0, t_off: float = math.inf,
                  moment_scale: float = 1.0) -> None:  # fmt: skip

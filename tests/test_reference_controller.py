@@ -20,10 +20,9 @@ from types import ModuleType
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin  # noqa: F401  (in the test extra: a missing install must fail, not skip)
 import pytest
 from conftest import REPO
-
-import pinocchio as pin  # in the test extra: a missing install must fail, not skip
 
 import nsb
 

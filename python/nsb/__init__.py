@@ -33,6 +33,7 @@ from nsb._nsb import (
     UrdfError,
     __version__,
 )
+
 # Pure Python (nsb.log, which needs the `mcap` package only when called). Not in __all__, which
 # lists exactly the extension's names (tests/test_stubs.py checks the two against each other).
 from nsb.log import read_log as read_log
