@@ -1,6 +1,9 @@
 #!/usr/bin/env bash
 # Creates .venv (python3 -m venv) and installs the package, built as a wheel by maturin from this
 # tree, with its test extras (non-editable: tests run against the installed package).
+# The wheel is the release wheel: manylinux2014 (glibc >= 2.17), linked by zig (the ziglang
+# package, pinned in constraints.txt), so the tests run on what users install.
+# Also installs clippy (rustup) if missing, for scripts/test.sh.
 # Idempotent: rerunning rebuilds the extension incrementally and reinstalls it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -12,12 +15,17 @@ if [ ! -x "$PY" ] || ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10)
     rm -rf .venv
     python3 -m venv .venv
 fi
-"$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt maturin
+"$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt maturin ziglang
+if ! cargo clippy --version >/dev/null 2>&1; then
+    rustup component add clippy
+fi
 
 # Build the wheel ourselves (cargo's incremental target dir makes rebuilds quick), then install it
 # with the pinned test extras. --force-reinstall --no-deps refreshes nsb even at an equal version.
 rm -rf dist/wheels
-"$PY" -m maturin build --release --quiet --interpreter "$PY" --out dist/wheels
+# --zig needs `python -m ziglang` of the venv: .venv/bin first on PATH.
+PATH="$PWD/.venv/bin:$PATH" "$PY" -m maturin build --release --quiet --zig --compatibility manylinux2014 \
+    --interpreter "$PY" --out dist/wheels
 WHEEL=$(ls dist/wheels/nsb-*.whl)
 "$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt "${WHEEL}[test]"
 "$PY" -m pip install --quiet --disable-pip-version-check --no-input --force-reinstall --no-deps "$WHEEL"

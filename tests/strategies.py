@@ -23,8 +23,8 @@ Profiles (``NSB_HYPOTHESIS_PROFILE``, default ``default``): see :data:`EXAMPLES`
 uses ``derandomize=False`` and one persistent example database, ``tests/.hypothesis/examples``
 (gitignored by ``.hypothesis/``; the same place whatever the working directory): hypothesis keeps
 every shrunk counterexample there and replays it first on the next run, so a failure found by
-the long profile is retried by the default one. Found bugs also get a plain test in
-``tests/regressions/``.
+the long profile is retried by the default one. A bug found also gets a plain test, named
+``test_regression_<what>``, in the test file of the property that found it.
 """
 
 from __future__ import annotations

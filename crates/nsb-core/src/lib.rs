@@ -1,7 +1,8 @@
-//! # nsb-core — null-space bypass
+// The crate README (its example is compiled and run as a doctest), then the crate's structure.
+#![doc = include_str!("../README.md")]
 //!
-//! The controller of Yun et al., *Adaptive Passivation of Admittance Controllers by Bypassing
-//! Power to Null Space on Redundant Manipulators*, for 7-DOF arms such as the Franka Emika Panda.
+//! ## Structure
+//!
 //! The algorithm is defined precisely in `docs/spec/controller.md` of the repository; each module below is named
 //! after the part of that page it implements, so a reader finds each equation in one file.
 //!
