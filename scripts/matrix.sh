@@ -53,7 +53,7 @@ PY
 
 bash scripts/setup.sh >&2
 PY=$ROOT/.venv/bin/python
-"$PY" -m pip install --quiet -c constraints.txt auditwheel uv
+"$PY" -m pip install --quiet -c constraints.txt uv
 UV=$ROOT/.venv/bin/uv
 
 OUT=$ROOT/dist/matrix

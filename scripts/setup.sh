@@ -2,7 +2,8 @@
 # Creates .venv (python3 -m venv) and installs the package, built as a wheel by maturin from this
 # tree, with its test extras (non-editable: tests run against the installed package).
 # The wheel is the release wheel: manylinux2014 (glibc >= 2.17), linked by zig (the ziglang
-# package, pinned in constraints.txt), so the tests run on what users install.
+# package, pinned in constraints.txt), so the tests run on what users install; auditwheel checks
+# its tag in scripts/test.sh.
 # Also installs clippy (rustup) if missing, for scripts/test.sh.
 # Idempotent: rerunning rebuilds the extension incrementally and reinstalls it.
 set -euo pipefail
@@ -15,7 +16,7 @@ if [ ! -x "$PY" ] || ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 10)
     rm -rf .venv
     python3 -m venv .venv
 fi
-"$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt maturin ziglang
+"$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt maturin ziglang auditwheel
 if ! cargo clippy --version >/dev/null 2>&1; then
     rustup component add clippy
 fi

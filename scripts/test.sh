@@ -42,4 +42,20 @@ PY
 
 echo "== fuzz: every cargo-fuzz target, ${NSB_FUZZ_SECONDS:-15} s each (skips if the toolchain cannot build them)"
 bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}"
+
+echo "== the installed wheel is manylinux2014 (auditwheel show)"
+AUDIT=$("$ROOT/.venv/bin/auditwheel" show dist/wheels/nsb-*.whl)
+echo "$AUDIT"
+grep -q 'platform tag: "manylinux_2_17_x86_64"' <<<"$AUDIT"
+
+# Style and docs last, so that a finding there never hides a test result above.
+echo "== ruff check, ruff format --check (configured in pyproject.toml)"
+"$ROOT/.venv/bin/ruff" check "$ROOT"
+"$ROOT/.venv/bin/ruff" format --check "$ROOT"
+
+echo "== cargo clippy --workspace --all-targets -- -D warnings"
+cargo clippy --workspace --all-targets -- -D warnings
+
+echo "== cargo doc --workspace --no-deps, warnings denied"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
 echo "test.sh: all passed"

@@ -390,7 +390,7 @@ fn check_invariants(case: &Case, variant: Variant, steps: &[Step], reports: &[Re
         if report.tank_energy > params.tank_max {
             return Err(at(format!("E_t = {} > E_t,max = {}", report.tank_energy, params.tank_max)));
         }
-        if !(report.budget >= 0.0) {
+        if report.budget.is_nan() || report.budget < 0.0 {
             return Err(at(format!("w2 = {}", report.budget)));
         }
         // σ = 0 ⇒ no task, null-space or external power.
