@@ -56,6 +56,7 @@ echo "== ruff check, ruff format --check (configured in pyproject.toml)"
 echo "== cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
 
-echo "== cargo doc --workspace --no-deps, warnings denied"
-RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
+echo "== cargo doc --no-deps, warnings denied (nsb-py, which has no public API, with its private items)"
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p nsb-core
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p nsb-py --document-private-items
 echo "test.sh: all passed"

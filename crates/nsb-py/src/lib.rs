@@ -5,6 +5,10 @@
 //! exceptions in one place ([`errors`]). One module per exposed class: [`robot`] (and, next to
 //! it, `controller`), registered in [`_nsb`] below.
 
+// A cdylib with no public Rust API: its docs are for readers of the bindings and are built with
+// `cargo doc -p nsb-py --document-private-items` (scripts/test.sh), where these links resolve.
+#![allow(rustdoc::private_intra_doc_links)]
+
 mod controller;
 mod convert;
 mod errors;
