@@ -2,6 +2,7 @@
 
 import os
 import pathlib
+from collections.abc import Mapping
 from types import TracebackType
 from typing import ClassVar, Final, final
 
@@ -80,12 +81,29 @@ class Robot:
         """The Franka Emika Panda bundled with the package."""
 
     @staticmethod
-    def from_urdf(path: str | os.PathLike[str], tcp: str) -> Robot:
-        """Loads a robot from a URDF file; ``tcp`` names the TCP link. Raises :class:`UrdfError`."""
+    def from_urdf(
+        path: str | os.PathLike[str],
+        tcp: str,
+        *,
+        base: str | None = None,
+        locked: Mapping[str, float] | None = None,
+        gravity: _Vector | None = None,
+    ) -> Robot:
+        """Loads a robot from a URDF file; ``tcp`` names the TCP link, ``base`` the base link
+        (default: the root), ``locked`` locks joints ``{name: value}`` (those off the chain at 0
+        unless named), ``gravity`` is in the base frame. Raises :class:`UrdfError`."""
 
     @staticmethod
-    def from_urdf_string(urdf: str, tcp: str) -> Robot:
-        """Loads a robot from URDF text; ``tcp`` names the TCP link. Raises :class:`UrdfError`."""
+    def from_urdf_string(
+        urdf: str,
+        tcp: str,
+        *,
+        base: str | None = None,
+        locked: Mapping[str, float] | None = None,
+        gravity: _Vector | None = None,
+    ) -> Robot:
+        """Loads a robot from URDF text; the other arguments are those of :meth:`from_urdf`.
+        Raises :class:`UrdfError`."""
 
     @property
     def name(self) -> str:
@@ -102,6 +120,14 @@ class Robot:
     @property
     def tcp(self) -> str:
         """The TCP frame's (link's) name."""
+
+    @property
+    def base(self) -> str:
+        """The link whose frame is the base (world) frame of the model."""
+
+    @property
+    def locked_joints(self) -> dict[str, float]:
+        """The movable joints locked at load time, ``{name: value}`` (rad or m), in URDF order."""
 
     @property
     def lower_limits(self) -> _F64Array:

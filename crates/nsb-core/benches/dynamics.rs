@@ -57,6 +57,8 @@ fn fallback_panda() -> Model {
         tcp_name: "panda_hand_tcp".into(),
         tcp_placement: Isometry3::translation(0.0, 0.0, 0.2104),
         gravity: Vector3::new(0.0, 0.0, -9.81),
+        base: "panda_link0".into(),
+        locked: Vec::new(),
     }
 }
 

@@ -6,8 +6,9 @@
 //!
 //! Frames: joint `i`'s frame is the frame of the link it moves (after fixed joints were merged),
 //! at `q_i = 0` placed by `Joint::placement` relative to joint `i-1`'s frame (joint 0's relative
-//! to the URDF root link, which is the world). The joint rotates about `Joint::axis`, a unit
-//! vector in its own frame.
+//! to the model's base link, which is the world: the URDF root, or the link chosen as base with
+//! [`crate::urdf::ModelBuilder::base`]). The joint rotates about `Joint::axis`, a unit vector in
+//! its own frame.
 
 use nalgebra::{Isometry3, Matrix3, SMatrix, SVector, Unit, Vector3};
 
@@ -84,9 +85,9 @@ pub struct Joint {
     pub placement: Isometry3<f64>,
     /// Rotation axis, unit, in this joint's frame.
     pub axis: Unit<Vector3<f64>>,
-    /// Lower position limit, rad.
+    /// Lower position limit, rad; `-inf` for a continuous joint.
     pub lower: f64,
-    /// Upper position limit, rad (> `lower`).
+    /// Upper position limit, rad (> `lower`); `+inf` for a continuous joint.
     pub upper: f64,
     /// Velocity limit, rad/s (> 0).
     pub velocity_limit: f64,
@@ -110,8 +111,14 @@ pub struct Model {
     pub tcp_name: String,
     /// Placement of the TCP frame in the last joint's frame.
     pub tcp_placement: Isometry3<f64>,
-    /// Gravity acceleration in the world frame, m/s² (default `[0, 0, -9.81]`).
+    /// Gravity acceleration in the world (base) frame, m/s² (default `[0, 0, -9.81]`).
     pub gravity: Vector3<f64>,
+    /// The URDF link whose frame is the world frame of this model (the URDF root by default).
+    pub base: String,
+    /// The movable URDF joints below the base that are not chain joints, each locked at its value
+    /// (rad or m) when the model was built, in document order (mimic joints at the value they take
+    /// from their leader). Their links are merged into the bodies they hang from.
+    pub locked: Vec<(String, f64)>,
 }
 
 /// Standard gravity used by default, m/s² (MuJoCo's default too).

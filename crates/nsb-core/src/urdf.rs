@@ -1,49 +1,79 @@
 //! URDF loading and validation (feature `urdf`, spec §1 and §7).
 //!
-//! [`model_from_urdf_str`] parses a URDF with `urdf-rs`, picks the kinematic chain from the root
-//! link to a named TCP link, and reduces the tree to the [`Model`] of [`DOF`] revolute joints:
+//! [`ModelBuilder`] parses a URDF with `urdf-rs`, picks the kinematic chain from a base link (the
+//! URDF root by default) to a named TCP link, locks every other movable joint, and reduces the
+//! tree to the [`Model`] of [`DOF`] revolute joints, as Pinocchio's `buildReducedModel` does with
+//! the same locked values. [`model_from_urdf_str`] and [`model_from_urdf_file`] are the builder
+//! with its defaults.
 //!
-//! - **Fixed joints are merged.** Placements of fixed joints between two movable joints are folded
-//!   into the next movable joint's [`Joint::placement`] (or into [`Model::tcp_placement`] after
-//!   the last one). The inertia of every link rigidly attached to a moving link — anywhere in the
-//!   tree: on the chain, on side branches such as fixed fingers, or beyond the TCP — is added
-//!   (parallel-axis theorem) to the body of its nearest movable ancestor joint. The root link and
-//!   the links fixed to it are the fixed base; their inertia is validated but otherwise unused.
-//! - **Massless frames.** A link without an `<inertial>` element is a pure frame with no mass. A
-//!   link *with* an `<inertial>` must have mass > 0: write a frame as a bare `<link name="..."/>`,
-//!   not as mass 0. (urdf-rs reports a missing `<inertial>` as an all-zero one, so presence is
-//!   read from the document itself; an `<inertial>` whose every value is 0 but which the scan did
-//!   not see is taken as absent.)
-//! - **No locking.** Every movable joint must be one of the [`DOF`] chain joints: a movable joint
-//!   off the root→TCP chain (e.g. a prismatic finger) is an error naming it; nsb does not freeze
-//!   joints silently. Make such joints `fixed` in the URDF instead.
-//! - **Revolute only.** Chain joints must be `revolute` with a `<limit>`. `continuous` joints are
-//!   rejected (they have no position limits), as are prismatic, floating and planar ones.
+//! - **The chain** is the movable joints on the path from the base to the TCP, less the joints
+//!   named in [`ModelBuilder::lock`]; it must have exactly [`DOF`] joints, each `revolute` (with a
+//!   `<limit lower upper>`) or `continuous` (position limits ±∞). A longer path (a torso lift, a
+//!   second arm's shoulder) is an error listing the path's movable joints and saying how many to
+//!   lock; a prismatic joint on the path must be locked.
+//! - **Locked joints.** Every other movable (revolute, continuous or prismatic) joint below the
+//!   base is locked, at the value given in `lock`, or at 0 if not named (fingers, a head, the
+//!   other arm). Its links still count: their inertia is added to the body they hang from at the
+//!   locked position. A locked joint with `<mimic joint multiplier offset>` takes
+//!   `multiplier · leader + offset` from its locked leader (it may be named in `lock` only with
+//!   that value). A mimic joint in the chain is refused by name (nsb's chain has independent
+//!   joints), as is a locked joint whose leader is a chain joint. A named joint that does not
+//!   exist, is fixed, lies outside the base's subtree, or is given a value outside its limits is
+//!   an error. Planar and floating joints below the base cannot be locked to one value: errors.
+//! - **The base.** Links above the base (and side branches off the path above it) are ignored.
+//!   The base link and the links fixed to it, or hanging from it through locked joints, are the
+//!   fixed base; their inertia is checked for finite, bounded numbers but otherwise unused.
+//! - **Fixed joints are merged.** Placements of fixed (and locked) joints between two chain joints
+//!   are folded into the next chain joint's [`Joint::placement`] (or into
+//!   [`Model::tcp_placement`] after the last one). The inertia of every link rigidly attached to a
+//!   moving link — anywhere in the tree: on the chain, on side branches such as fingers, or beyond
+//!   the TCP — is added (parallel-axis theorem) to the body of its nearest chain joint.
+//! - **Massless frames.** A link without an `<inertial>`, or with mass 0 and an all-zero inertia
+//!   tensor (as published URDFs write frames), is a pure frame. Whether the result can move is
+//!   judged on the model itself: the joint-space inertia `M(q)` must have a Cholesky factor (taken
+//!   from the tip, pivots above `1e-12 ·` its largest diagonal entry) at [`SINGULARITY_POSES`]
+//!   poses; otherwise the error names the link of the joint whose pivot vanished (a body with no
+//!   inertia about its axis, and nothing beyond it).
+//! - **Ignored**: `<visual>`, `<collision>` (and their `package://` meshes), `<transmission>`,
+//!   `<gazebo>` and unknown tags.
 //!
-//! Validation (urdf-rs checks almost none of this): every number used is finite; every
-//! `<inertial>` mass is positive; inertia tensors (symmetric by construction) are positive
-//! definite and their principal moments satisfy the triangle inequality `λ1 + λ2 ≥ λ3` up to
-//! `1e-9·trace`; chain joint axes are non-zero (they are normalised); limits are present with
-//! `lower < upper`, `velocity > 0` and `effort > 0`; names of links and joints are unique, every
-//! joint connects existing links, each link has at most one parent joint, and all links form one
-//! tree; the TCP link exists; the chain has exactly [`DOF`] revolute joints; every moving body
-//! ends up with mass > 0. Inertias of the fixed base are validated like the others.
+//! Validation (urdf-rs checks almost none of this): every number used is finite and inside the
+//! bounds below; every `<inertial>` mass is ≥ 0; inertia tensors (symmetric by construction) of a
+//! positive mass on a moving body are positive semi-definite (a zero tensor is a point mass) and
+//! their principal moments satisfy the triangle inequality `λ1 + λ2 ≥ λ3`, both up to
+//! `1e-9·trace` (inertias of the fixed base never enter the dynamics: only finiteness and bounds
+//! are checked there, since published files carry impossible ones, e.g. the PR2's head sensor
+//! mount); chain and locked joint axes are non-zero (they
+//! are normalised); chain limits have `lower < upper` (revolute), `velocity > 0` and `effort > 0`;
+//! names of links and joints are unique, every joint connects existing links, each link has at
+//! most one parent joint, and all links form one tree with one root (several roots are an error
+//! naming them); the base and TCP links exist and the base is an ancestor of the TCP.
+//!
+//! **Bounds on finite numbers** (issue 12, item 13: finite but absurd values such as an origin of
+//! `1e300` m or a mass of `1e300` kg overflow the dynamics into NaN). Every URDF number nsb reads
+//! must satisfy: lengths (joint origins, centres of mass, prismatic locked values) at most
+//! [`MAX_LENGTH`] m per component; angles (`rpy`, revolute locked values) at most [`MAX_ANGLE`]
+//! rad; masses at most [`MAX_MASS`] kg; inertia entries at most [`MAX_INERTIA`] kg·m²; gravity
+//! components at most [`MAX_GRAVITY`] m/s². These are orders of magnitude beyond any real arm
+//! and far below where `M`, `C` or `g` could overflow.
 //!
 //! Every failure is an [`Error::Urdf`] whose `element` is `link '<name>'` or `joint '<name>'`
-//! (or `document` when the text is empty or not a parsable URDF). Loading never panics.
+//! (or `document` when the text is empty or not a parsable URDF, `gravity` for a bad gravity
+//! vector). Loading never panics.
 //!
 //! Conventions: a URDF `origin` is the translation `xyz` and the rotation
 //! `R = Rz(yaw)·Ry(pitch)·Rx(roll)` (fixed axes X, Y, Z); a joint's frame is its child link's
 //! frame; an inertial's `rpy` rotates the tensor into the link frame, `I_link = R I Rᵀ`, with the
-//! centre of mass at `xyz`. Gravity is `[0, 0, -STANDARD_GRAVITY]`.
+//! centre of mass at `xyz`. Gravity is `[0, 0, -STANDARD_GRAVITY]` in the base frame unless
+//! [`ModelBuilder::gravity`] says otherwise.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::Path;
 
 use nalgebra::{Isometry3, Matrix3, SymmetricEigen, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::error::Error;
-use crate::model::{Inertia, Joint, Model, DOF, STANDARD_GRAVITY};
+use crate::model::{Data, Inertia, Joint, MatN, Model, VecN, DOF, STANDARD_GRAVITY};
 
 /// The TCP frame of the bundled Panda (`assets/panda/panda.urdf`): `panda_hand` + 0.1034 m
 /// along its z axis, between the fingertips.
@@ -52,31 +82,109 @@ pub const PANDA_TCP: &str = "panda_hand_tcp";
 /// Relative tolerance (times the trace) of the inertia triangle-inequality check.
 const TRIANGLE_TOLERANCE: f64 = 1e-9;
 
-/// A joint axis with a norm at or below this is rejected as zero.
+/// A joint axis whose largest component is at or below this is rejected as zero.
 const MIN_AXIS_NORM: f64 = 1e-12;
 
-/// Loads a model from URDF text, taking the chain from the root link to the link named `tcp`.
+/// Largest accepted length, m: any component of an `origin` `xyz` (joint or inertial) and a
+/// prismatic joint's locked value.
+pub const MAX_LENGTH: f64 = 1e3;
+/// Largest accepted angle, rad: any `rpy` component and a revolute joint's locked value.
+pub const MAX_ANGLE: f64 = 1e3;
+/// Largest accepted link mass, kg.
+pub const MAX_MASS: f64 = 1e5;
+/// Largest accepted inertia tensor entry, kg·m².
+pub const MAX_INERTIA: f64 = 1e6;
+/// Largest accepted gravity component, m/s².
+pub const MAX_GRAVITY: f64 = 1e3;
+
+/// How many poses `M(q)`'s Cholesky factor is checked at when a model is built (`q = 0` and
+/// pseudo-random poses inside the limits, `[-π, π]` for continuous joints).
+pub const SINGULARITY_POSES: usize = 4;
+/// A Cholesky pivot at or below this times `M`'s largest diagonal entry counts as zero.
+const SINGULAR_PIVOT: f64 = 1e-12;
+
+/// Builds a [`Model`] from a URDF: the chain from a base link to a TCP link, the other movable
+/// joints locked (see the [module documentation](self)).
+///
+/// ```no_run
+/// # fn main() -> Result<(), nsb_core::Error> {
+/// use nsb_core::urdf::ModelBuilder;
+/// let model = ModelBuilder::new("panda_hand")
+///     .lock("panda_finger_joint1", 0.04) // panda_finger_joint2 mimics it
+///     .build_file("panda_description/urdf/panda.urdf")?;
+/// # Ok(()) }
+/// ```
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelBuilder {
+    tcp: String,
+    base: Option<String>,
+    locked: BTreeMap<String, f64>,
+    gravity: Option<Vector3<f64>>,
+}
+
+impl ModelBuilder {
+    /// A builder for the chain ending at the link `tcp` (the TCP frame is that link's frame).
+    pub fn new(tcp: &str) -> Self {
+        ModelBuilder { tcp: tcp.to_owned(), base: None, locked: BTreeMap::new(), gravity: None }
+    }
+
+    /// The link whose frame is the model's base (world) frame; default: the URDF root. Links
+    /// above it are ignored.
+    pub fn base(mut self, link: &str) -> Self {
+        self.base = Some(link.to_owned());
+        self
+    }
+
+    /// Locks the movable joint `joint` at `value` (rad, or m for a prismatic joint). Joints off
+    /// the base→TCP path are locked at 0 unless named; joints on it must be named to be locked.
+    /// A second call for the same joint replaces the value.
+    pub fn lock(mut self, joint: &str, value: f64) -> Self {
+        self.locked.insert(joint.to_owned(), value);
+        self
+    }
+
+    /// Gravity acceleration in the base frame, m/s² (default `[0, 0, -9.81]`).
+    pub fn gravity(mut self, gravity: Vector3<f64>) -> Self {
+        self.gravity = Some(gravity);
+        self
+    }
+
+    /// Builds the model from URDF text.
+    pub fn build_str(&self, urdf: &str) -> Result<Model, Error> {
+        if urdf.trim().is_empty() {
+            return Err(Error::urdf("document", "is empty"));
+        }
+        let robot = urdf_rs::read_from_string(urdf)
+            .map_err(|e| Error::urdf("document", format!("is not a valid URDF: {e}")))?;
+        let presence = scan_presence(urdf);
+        build(&robot, self, &presence)
+    }
+
+    /// Builds the model from a URDF file. An unreadable file (or one that is not UTF-8) is an
+    /// `Error::Urdf` with element `document`.
+    pub fn build_file(&self, path: impl AsRef<Path>) -> Result<Model, Error> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| Error::urdf("document", format!("cannot read {}: {e}", path.display())))?;
+        self.build_str(&text)
+    }
+}
+
+/// Loads a model from URDF text, taking the chain from the root link to the link named `tcp`
+/// (every movable joint off that chain locked at 0): `ModelBuilder::new(tcp).build_str(urdf)`.
 ///
 /// See the [module documentation](self) for what is merged and validated. Errors name the
 /// offending link or joint.
 pub fn model_from_urdf_str(urdf: &str, tcp: &str) -> Result<Model, Error> {
-    if urdf.trim().is_empty() {
-        return Err(Error::urdf("document", "is empty"));
-    }
-    let robot =
-        urdf_rs::read_from_string(urdf).map_err(|e| Error::urdf("document", format!("is not a valid URDF: {e}")))?;
-    let presence = scan_presence(urdf);
-    build(&robot, tcp, &presence)
+    ModelBuilder::new(tcp).build_str(urdf)
 }
 
-/// Loads a model from a URDF file, taking the chain from the root link to the link named `tcp`.
+/// Loads a model from a URDF file, taking the chain from the root link to the link named `tcp`:
+/// `ModelBuilder::new(tcp).build_file(path)`.
 ///
 /// An unreadable file (or one that is not UTF-8) is an `Error::Urdf` with element `document`.
 pub fn model_from_urdf_file(path: impl AsRef<Path>, tcp: &str) -> Result<Model, Error> {
-    let path = path.as_ref();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| Error::urdf("document", format!("cannot read {}: {e}", path.display())))?;
-    model_from_urdf_str(&text, tcp)
+    ModelBuilder::new(tcp).build_file(path)
 }
 
 /// `x > 0`, false for NaN.
@@ -108,6 +216,14 @@ fn is_fixed(j: &urdf_rs::Joint) -> bool {
     j.joint_type == urdf_rs::JointType::Fixed
 }
 
+/// Whether a joint has one degree of freedom that a single value can lock.
+fn is_lockable(j: &urdf_rs::Joint) -> bool {
+    matches!(
+        j.joint_type,
+        urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous | urdf_rs::JointType::Prismatic
+    )
+}
+
 /// `R = Rz(yaw)·Ry(pitch)·Rx(roll)`.
 fn rpy_rotation(rpy: &[f64; 3]) -> UnitQuaternion<f64> {
     let [roll, pitch, yaw] = *rpy;
@@ -116,43 +232,76 @@ fn rpy_rotation(rpy: &[f64; 3]) -> UnitQuaternion<f64> {
         * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll)
 }
 
-/// The pose of a URDF `<origin>`, after checking it is finite.
+/// The pose of a URDF `<origin>`, after checking it is finite and within [`MAX_LENGTH`] and
+/// [`MAX_ANGLE`].
 fn pose(origin: &urdf_rs::Pose, element: &str, what: &str) -> Result<Isometry3<f64>, Error> {
     let (xyz, rpy) = (&origin.xyz.0, &origin.rpy.0);
     if xyz.iter().chain(rpy.iter()).any(|v| !v.is_finite()) {
         return Err(Error::urdf(element, format!("{what} origin xyz {xyz:?} rpy {rpy:?} is not finite")));
     }
+    if xyz.iter().any(|v| v.abs() > MAX_LENGTH) {
+        return Err(Error::urdf(
+            element,
+            format!("{what} origin xyz {xyz:?} is beyond ±{MAX_LENGTH:e} m (not a robot's dimension)"),
+        ));
+    }
+    if rpy.iter().any(|v| v.abs() > MAX_ANGLE) {
+        return Err(Error::urdf(element, format!("{what} origin rpy {rpy:?} is beyond ±{MAX_ANGLE:e} rad")));
+    }
     Ok(Isometry3::from_parts(Translation3::new(xyz[0], xyz[1], xyz[2]), rpy_rotation(rpy)))
 }
 
-/// The validated inertia of a link with an `<inertial>`, in the link frame.
-fn link_inertia(link: &urdf_rs::Link) -> Result<Inertia, Error> {
+/// The validated inertia of a link with an `<inertial>`, in the link frame; `None` for a
+/// massless frame (mass 0 and an all-zero tensor).
+///
+/// With `physical`, the tensor of a positive mass must be one a rigid body can have (see
+/// [`check_inertia_tensor`]); without (links of the fixed base, which never enter the
+/// dynamics), only finiteness and the bounds are checked.
+fn link_inertia(link: &urdf_rs::Link, physical: bool) -> Result<Option<Inertia>, Error> {
     let el = link_el(&link.name);
     let inertial = &link.inertial;
     let mass = inertial.mass.value;
-    if !mass.is_finite() || mass <= 0.0 {
-        return Err(Error::urdf(
-            el,
-            format!(
-                "mass {mass} must be finite and > 0 (write a massless frame as a link without \
-                 <inertial>)"
-            ),
-        ));
-    }
     let i = &inertial.inertia;
     let values = [i.ixx, i.ixy, i.ixz, i.iyy, i.iyz, i.izz];
     if values.iter().any(|v| !v.is_finite()) {
         return Err(Error::urdf(el, format!("inertia (ixx ixy ixz iyy iyz izz) = {values:?} is not finite")));
     }
+    if !mass.is_finite() || mass < 0.0 {
+        return Err(Error::urdf(el, format!("mass {mass} must be finite and ≥ 0")));
+    }
+    if mass > MAX_MASS {
+        return Err(Error::urdf(el, format!("mass {mass:e} kg is beyond {MAX_MASS:e} kg (not a robot link)")));
+    }
+    if values.iter().any(|v| v.abs() > MAX_INERTIA) {
+        return Err(Error::urdf(
+            el,
+            format!("inertia (ixx ixy ixz iyy iyz izz) = {values:?} has an entry beyond {MAX_INERTIA:e} kg·m²"),
+        ));
+    }
+    if mass == 0.0 {
+        if values.iter().all(|v| *v == 0.0) {
+            return Ok(None);
+        }
+        return Err(Error::urdf(
+            el,
+            format!(
+                "mass 0 with a non-zero inertia {values:?}: no rigid body has these (a massless frame \
+                 has mass 0 and a zero inertia, or no <inertial>)"
+            ),
+        ));
+    }
     let tensor = Matrix3::new(i.ixx, i.ixy, i.ixz, i.ixy, i.iyy, i.iyz, i.ixz, i.iyz, i.izz);
-    check_inertia_tensor(&tensor, &el)?;
+    if physical {
+        check_inertia_tensor(&tensor, &el)?;
+    }
     let origin = pose(&inertial.origin, &el, "inertial")?;
     let r = origin.rotation.to_rotation_matrix();
     let r = r.matrix();
-    Ok(Inertia { mass, com: origin.translation.vector, rotational: r * tensor * r.transpose() })
+    Ok(Some(Inertia { mass, com: origin.translation.vector, rotational: r * tensor * r.transpose() }))
 }
 
-/// Positive definiteness and the triangle inequality on the principal moments.
+/// Positive semi-definiteness and the triangle inequality on the principal moments, both up to
+/// `1e-9·trace`. A zero tensor (a point mass, common in published URDFs) passes.
 fn check_inertia_tensor(tensor: &Matrix3<f64>, element: &str) -> Result<(), Error> {
     let Some(eigen) = SymmetricEigen::try_new(*tensor, f64::EPSILON, 10_000) else {
         return Err(Error::urdf(element, "inertia eigen-decomposition did not converge"));
@@ -160,13 +309,13 @@ fn check_inertia_tensor(tensor: &Matrix3<f64>, element: &str) -> Result<(), Erro
     let mut moments = [eigen.eigenvalues[0], eigen.eigenvalues[1], eigen.eigenvalues[2]];
     moments.sort_by(f64::total_cmp);
     let [l1, l2, l3] = moments;
-    if !is_positive(l1) {
+    let trace = l1.abs() + l2.abs() + l3.abs();
+    if l1 < -TRIANGLE_TOLERANCE * trace {
         return Err(Error::urdf(
             element,
-            format!("inertia is not positive definite (principal moments {l1:e}, {l2:e}, {l3:e})"),
+            format!("inertia is not positive semi-definite (principal moments {l1:e}, {l2:e}, {l3:e})"),
         ));
     }
-    let trace = l1 + l2 + l3;
     if l1 + l2 < l3 - TRIANGLE_TOLERANCE * trace {
         return Err(Error::urdf(
             element,
@@ -179,44 +328,71 @@ fn check_inertia_tensor(tensor: &Matrix3<f64>, element: &str) -> Result<(), Erro
     Ok(())
 }
 
-/// Checks a chain joint's type, axis and limits; returns its unit axis.
-fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3<f64>>, Error> {
+/// A joint's unit axis (finite, non-zero; normalised without overflow).
+fn joint_axis(j: &urdf_rs::Joint) -> Result<Unit<Vector3<f64>>, Error> {
+    let a = &j.axis.xyz.0;
+    let axis = Vector3::new(a[0], a[1], a[2]);
+    if axis.iter().any(|v| !v.is_finite()) {
+        return Err(Error::urdf(joint_el(&j.name), format!("axis {a:?} is not finite")));
+    }
+    let largest = axis.amax();
+    if largest <= MIN_AXIS_NORM {
+        return Err(Error::urdf(joint_el(&j.name), format!("axis {a:?} is zero")));
+    }
+    Ok(Unit::new_normalize(axis / largest))
+}
+
+/// Checks a chain joint's type, axis and limits; returns its unit axis and position limits
+/// (±∞ for a continuous joint).
+fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<(Unit<Vector3<f64>>, f64, f64), Error> {
     let el = joint_el(&j.name);
-    match j.joint_type {
-        urdf_rs::JointType::Revolute => {}
-        urdf_rs::JointType::Continuous => {
+    let continuous = match j.joint_type {
+        urdf_rs::JointType::Revolute => false,
+        urdf_rs::JointType::Continuous => true,
+        urdf_rs::JointType::Prismatic => {
             return Err(Error::urdf(
                 el,
-                "is continuous: continuous joints have no position limits; nsb needs revolute \
-                 joints with <limit lower upper>",
+                "is prismatic, on the path from the base to the TCP: nsb's chain is revolute; \
+                 lock it (locked={name: value}) or choose another base",
             ))
         }
         ref t => {
             return Err(Error::urdf(
                 el,
-                format!("is {}: the joints between the root and the TCP must be revolute or fixed", type_name(t)),
+                format!(
+                    "is {}: the joints between the base and the TCP must be revolute, continuous \
+                     or fixed",
+                    type_name(t)
+                ),
             ))
         }
-    }
-    let a = &j.axis.xyz.0;
-    let axis = Vector3::new(a[0], a[1], a[2]);
-    if axis.iter().any(|v| !v.is_finite()) {
-        return Err(Error::urdf(el, format!("axis {a:?} is not finite")));
-    }
-    let Some(axis) = Unit::try_new(axis, MIN_AXIS_NORM) else {
-        return Err(Error::urdf(el, format!("axis {a:?} is zero")));
     };
+    if let Some(m) = &j.mimic {
+        return Err(Error::urdf(
+            el,
+            format!(
+                "mimics joint '{}': a chain joint must move independently (nsb has no coupled \
+                 joints); lock it, with its leader, or remove the <mimic>",
+                m.joint
+            ),
+        ));
+    }
+    let axis = joint_axis(j)?;
     let l = &j.limit;
     if !has_limit {
-        return Err(Error::urdf(el, "has no <limit> element (revolute joints need limits)"));
+        let what = if continuous { "continuous" } else { "revolute" };
+        return Err(Error::urdf(el, format!("has no <limit> element ({what} chain joints need effort and velocity limits)")));
     }
-    let numbers = [("lower", l.lower), ("upper", l.upper), ("velocity", l.velocity), ("effort", l.effort)];
+    let mut numbers = vec![("velocity", l.velocity), ("effort", l.effort)];
+    if !continuous {
+        numbers.extend([("lower", l.lower), ("upper", l.upper)]);
+    }
     for (what, v) in numbers {
         if !v.is_finite() {
             return Err(Error::urdf(el, format!("limit {what} = {v} is not finite (missing?)")));
         }
     }
-    if l.lower >= l.upper {
+    if !continuous && l.lower >= l.upper {
         return Err(Error::urdf(
             el,
             format!("limit lower = {} must be < upper = {} (are lower/upper missing?)", l.lower, l.upper),
@@ -228,7 +404,8 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<Unit<Vector3
     if !is_positive(l.effort) {
         return Err(Error::urdf(el, format!("limit effort = {} must be > 0 (missing?)", l.effort)));
     }
-    Ok(axis)
+    let (lower, upper) = if continuous { (f64::NEG_INFINITY, f64::INFINITY) } else { (l.lower, l.upper) };
+    Ok((axis, lower, upper))
 }
 
 fn inertial_is_all_zero(i: &urdf_rs::Inertial) -> bool {
@@ -242,7 +419,43 @@ fn limit_is_default(l: &urdf_rs::JointLimit) -> bool {
     *l == urdf_rs::JointLimit::default()
 }
 
-fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model, Error> {
+/// The motion of a locked joint at `value`: a rotation about its axis, or a translation along it.
+fn locked_motion(j: &urdf_rs::Joint, value: f64) -> Result<Isometry3<f64>, Error> {
+    let axis = joint_axis(j)?;
+    Ok(match j.joint_type {
+        urdf_rs::JointType::Prismatic => Isometry3::translation(axis.x * value, axis.y * value, axis.z * value),
+        _ => Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&axis, value)),
+    })
+}
+
+/// Checks a locked value given for joint `j` (finite, bounded, inside the URDF limits if any).
+fn check_locked_value(j: &urdf_rs::Joint, value: f64, has_limit: bool) -> Result<(), Error> {
+    let el = joint_el(&j.name);
+    let prismatic = j.joint_type == urdf_rs::JointType::Prismatic;
+    let (bound, unit) = if prismatic { (MAX_LENGTH, "m") } else { (MAX_ANGLE, "rad") };
+    if !value.is_finite() || value.abs() > bound {
+        return Err(Error::urdf(el, format!("locked value {value} must be finite and within ±{bound:e} {unit}")));
+    }
+    let l = &j.limit;
+    let limited = j.joint_type != urdf_rs::JointType::Continuous && has_limit && l.lower < l.upper;
+    if limited && !(l.lower..=l.upper).contains(&value) {
+        return Err(Error::urdf(
+            el,
+            format!("locked value {value} {unit} is outside its limits [{}, {}]", l.lower, l.upper),
+        ));
+    }
+    Ok(())
+}
+
+/// The path's movable joints for an error message: `name (type), ...`.
+fn describe(joints: &[&urdf_rs::Joint]) -> String {
+    let names: Vec<String> =
+        joints.iter().map(|j| format!("'{}' ({})", j.name, type_name(&j.joint_type))).collect();
+    names.join(", ")
+}
+
+fn build(robot: &urdf_rs::Robot, options: &ModelBuilder, presence: &Presence) -> Result<Model, Error> {
+    let tcp = options.tcp.as_str();
     // --- Names and tree structure.
     let mut links: HashMap<&str, &urdf_rs::Link> = HashMap::new();
     for link in &robot.links {
@@ -250,13 +463,13 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
             return Err(Error::urdf(link_el(&link.name), "is defined more than once"));
         }
     }
-    let mut joint_names: HashSet<&str> = HashSet::new();
+    let mut joints_by_name: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
     // child link -> its parent joint; parent link -> its child joints (document order).
     let mut parent_joint: HashMap<&str, &urdf_rs::Joint> = HashMap::new();
     let mut child_joints: HashMap<&str, Vec<&urdf_rs::Joint>> = HashMap::new();
     for j in &robot.joints {
         let el = joint_el(&j.name);
-        if !joint_names.insert(j.name.as_str()) {
+        if joints_by_name.insert(j.name.as_str(), j).is_some() {
             return Err(Error::urdf(el, "is defined more than once"));
         }
         for (role, name) in [("parent", &j.parent.link), ("child", &j.child.link)] {
@@ -275,92 +488,180 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
         }
         child_joints.entry(j.parent.link.as_str()).or_default().push(j);
     }
-
-    // --- The chain: walk from the TCP up to the root.
-    if !links.contains_key(tcp) {
-        return Err(Error::urdf(link_el(tcp), "TCP link not found in the URDF"));
-    }
-    let mut chain: Vec<&urdf_rs::Joint> = Vec::new(); // TCP to root for now
-    let mut root = tcp;
-    while let Some(j) = parent_joint.get(root) {
-        if chain.len() > robot.joints.len() {
-            return Err(Error::urdf(link_el(root), "is on a kinematic loop"));
-        }
-        chain.push(j);
-        root = j.parent.link.as_str();
-    }
-    chain.reverse();
-
-    // Every link must hang off that root (one tree, no loops elsewhere).
-    let mut reached: HashSet<&str> = HashSet::new();
-    let mut stack = vec![root];
-    while let Some(l) = stack.pop() {
-        if reached.insert(l) {
-            for j in child_joints.get(l).into_iter().flatten() {
-                stack.push(j.child.link.as_str());
-            }
-        }
-    }
-    for link in &robot.links {
-        if !reached.contains(link.name.as_str()) {
-            return Err(Error::urdf(
-                link_el(&link.name),
-                format!("is not connected to the root link '{root}' (a second tree or a kinematic loop)"),
-            ));
-        }
-    }
-
-    // --- Chain joints: types, count, axes and limits.
-    let movable: Vec<&urdf_rs::Joint> = chain.iter().copied().filter(|j| !is_fixed(j)).collect();
-    for j in &movable {
-        if j.joint_type != urdf_rs::JointType::Revolute {
-            check_chain_joint(j, true)?; // reports the type
-        }
-    }
-    if movable.len() != DOF {
+    let roots: Vec<&str> =
+        robot.links.iter().map(|l| l.name.as_str()).filter(|l| !parent_joint.contains_key(l)).collect();
+    if let [_, second, ..] = roots.as_slice() {
+        let names: Vec<String> = roots.iter().map(|r| format!("'{r}'")).collect();
         return Err(Error::urdf(
-            link_el(tcp),
+            link_el(second),
             format!(
-                "the chain from the root link '{root}' to this TCP has {} revolute joints; nsb \
-                 needs exactly {DOF}",
-                movable.len()
+                "is a second root: the URDF has {} links without a parent joint ({}); it must be \
+                 one tree",
+                roots.len(),
+                names.join(", ")
             ),
         ));
     }
-    let mut axes: Vec<Unit<Vector3<f64>>> = Vec::with_capacity(DOF);
-    for j in &movable {
-        let has_limit = presence.limit.contains(j.name.as_str()) || !limit_is_default(&j.limit);
-        axes.push(check_chain_joint(j, has_limit)?);
+
+    // --- The path: walk from the TCP up to the base (or the root).
+    if !links.contains_key(tcp) {
+        return Err(Error::urdf(link_el(tcp), "TCP link not found in the URDF"));
     }
-    let chain_index: HashMap<&str, usize> = movable.iter().enumerate().map(|(k, j)| (j.name.as_str(), k)).collect();
+    if let Some(base) = options.base.as_deref() {
+        if !links.contains_key(base) {
+            return Err(Error::urdf(link_el(base), "base link not found in the URDF"));
+        }
+    }
+    let mut path: Vec<&urdf_rs::Joint> = Vec::new(); // TCP to base for now
+    let mut base = tcp;
+    while options.base.as_deref() != Some(base) {
+        let Some(j) = parent_joint.get(base) else { break };
+        if path.len() > robot.joints.len() {
+            return Err(Error::urdf(link_el(base), "is on a kinematic loop"));
+        }
+        path.push(j);
+        base = j.parent.link.as_str();
+    }
+    if let Some(wanted) = options.base.as_deref() {
+        if wanted != base {
+            return Err(Error::urdf(
+                link_el(wanted),
+                format!("is not on the path from the root link '{base}' to the TCP '{tcp}', so it cannot be the base"),
+            ));
+        }
+    }
+    path.reverse();
+
+    // Every link must hang off the root (one tree, no loops elsewhere); the base's subtree is
+    // what the model is built from.
+    if let Some(root) = roots.first() {
+        let reached = subtree(&child_joints, root);
+        for link in &robot.links {
+            if !reached.contains(link.name.as_str()) {
+                return Err(Error::urdf(
+                    link_el(&link.name),
+                    format!("is not connected to the root link '{root}' (a second tree or a kinematic loop)"),
+                ));
+            }
+        }
+    } else if let Some(link) = robot.links.first() {
+        return Err(Error::urdf(link_el(&link.name), "is on a kinematic loop (the URDF has no root link)"));
+    }
+    let below_base = subtree(&child_joints, base);
+
+    // --- Locked values given by name.
+    let has_limit = |j: &urdf_rs::Joint| presence.limit.contains(j.name.as_str()) || !limit_is_default(&j.limit);
+    for (name, value) in &options.locked {
+        let Some(j) = joints_by_name.get(name.as_str()) else {
+            return Err(Error::urdf(joint_el(name), "is named in locked but is not in the URDF"));
+        };
+        if is_fixed(j) {
+            return Err(Error::urdf(joint_el(name), "is fixed; only movable joints can be locked"));
+        }
+        if !below_base.contains(j.child.link.as_str()) {
+            return Err(Error::urdf(
+                joint_el(name),
+                format!("is not below the base '{base}': links above the base are ignored, so it cannot be locked"),
+            ));
+        }
+        if !is_lockable(j) {
+            return Err(Error::urdf(
+                joint_el(name),
+                format!("is {}: only revolute, continuous and prismatic joints can be locked", type_name(&j.joint_type)),
+            ));
+        }
+        check_locked_value(j, *value, has_limit(j))?;
+    }
+
+    // --- Chain joints: the path's movable joints that are not locked by name.
+    let path_movable: Vec<&urdf_rs::Joint> = path.iter().copied().filter(|j| !is_fixed(j)).collect();
+    let chain: Vec<&urdf_rs::Joint> =
+        path_movable.iter().copied().filter(|j| !options.locked.contains_key(j.name.as_str())).collect();
+    if chain.len() > DOF {
+        let excess = chain.len() - DOF;
+        let mut suggest: Vec<&&urdf_rs::Joint> =
+            chain.iter().filter(|j| j.joint_type == urdf_rs::JointType::Prismatic).collect();
+        suggest.extend(chain.iter().filter(|j| j.joint_type != urdf_rs::JointType::Prismatic));
+        let names: Vec<String> = suggest.iter().take(excess).map(|j| format!("'{}'", j.name)).collect();
+        return Err(Error::urdf(
+            link_el(tcp),
+            format!(
+                "the path from the base '{base}' to this TCP has {} movable joints not locked: {}; \
+                 nsb needs exactly {DOF}: lock {excess} of them with locked={{name: value}} \
+                 (e.g. {})",
+                chain.len(),
+                describe(&chain),
+                names.join(", ")
+            ),
+        ));
+    }
+    if chain.len() < DOF {
+        let locked_on_path: Vec<&urdf_rs::Joint> =
+            path_movable.iter().copied().filter(|j| options.locked.contains_key(j.name.as_str())).collect();
+        let locked_note = if locked_on_path.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} locked: {})", locked_on_path.len(), describe(&locked_on_path))
+        };
+        return Err(Error::urdf(
+            link_el(tcp),
+            format!(
+                "the chain from the base '{base}' to this TCP has {} movable joints{locked_note}; \
+                 nsb needs exactly {DOF}",
+                chain.len()
+            ),
+        ));
+    }
+    let mut chain_joints: Vec<(Unit<Vector3<f64>>, f64, f64)> = Vec::with_capacity(DOF);
+    for j in &chain {
+        chain_joints.push(check_chain_joint(j, has_limit(j))?);
+    }
+    let chain_index: HashMap<&str, usize> = chain.iter().enumerate().map(|(k, j)| (j.name.as_str(), k)).collect();
+
+    // --- Values of the locked joints below the base: named, mimicking a leader, or 0.
+    let mut locked_values: HashMap<&str, f64> = HashMap::new();
+    let mut locked_order: Vec<&urdf_rs::Joint> = Vec::new();
     for j in &robot.joints {
-        if !is_fixed(j) && !chain_index.contains_key(j.name.as_str()) {
+        if is_fixed(j) || chain_index.contains_key(j.name.as_str()) || !below_base.contains(j.child.link.as_str()) {
+            continue;
+        }
+        if !is_lockable(j) {
             return Err(Error::urdf(
                 joint_el(&j.name),
                 format!(
-                    "is a movable ({}) joint off the chain from '{root}' to the TCP '{tcp}'; nsb \
-                     does not lock joints, make it fixed in the URDF",
+                    "is a {} joint off the chain from '{base}' to the TCP '{tcp}': nsb can lock only \
+                     revolute, continuous and prismatic joints; make it fixed in the URDF",
                     type_name(&j.joint_type)
                 ),
             ));
         }
+        locked_order.push(j);
+    }
+    for j in &locked_order {
+        let value = mimic_value(j, &joints_by_name, &chain_index, options, 0)?;
+        let motion_ok = value.is_finite() && value.abs() <= MAX_LENGTH.max(MAX_ANGLE);
+        if !motion_ok {
+            return Err(Error::urdf(joint_el(&j.name), format!("locked value {value} (from its <mimic>) is out of bounds")));
+        }
+        locked_values.insert(j.name.as_str(), value);
     }
 
-    // --- Walk the tree from the root, merging fixed links into bodies.
+    // --- Walk the tree from the base, merging fixed and locked links into bodies.
     let mut placements: [Isometry3<f64>; DOF] = [Isometry3::identity(); DOF];
     let mut bodies: [Inertia; DOF] = [Inertia::zero(); DOF];
     let mut tcp_placement: Option<Isometry3<f64>> = None;
     // (link, body it belongs to (None = base), its placement in that body's frame)
-    let mut stack: Vec<(&str, Option<usize>, Isometry3<f64>)> = vec![(root, None, Isometry3::identity())];
+    let mut stack: Vec<(&str, Option<usize>, Isometry3<f64>)> = vec![(base, None, Isometry3::identity())];
     while let Some((name, body, in_body)) = stack.pop() {
         let Some(link) = links.get(name) else {
             return Err(Error::urdf(link_el(name), "does not exist"));
         };
         let has_inertial = presence.inertial.contains(name) || !inertial_is_all_zero(&link.inertial);
         if has_inertial {
-            let inertia = link_inertia(link)?;
-            if let Some(b) = body.and_then(|b| bodies.get_mut(b)) {
-                *b = b.combined(&inertia.transformed(&in_body));
+            if let Some(inertia) = link_inertia(link, body.is_some())? {
+                if let Some(b) = body.and_then(|b| bodies.get_mut(b)) {
+                    *b = b.combined(&inertia.transformed(&in_body));
+                }
             }
         }
         if name == tcp {
@@ -375,9 +676,11 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
             let child = j.child.link.as_str();
             if is_fixed(j) {
                 stack.push((child, body, in_body * origin));
+            } else if let Some(&value) = locked_values.get(j.name.as_str()) {
+                stack.push((child, body, in_body * origin * locked_motion(j, value)?));
             } else {
                 let Some(&k) = chain_index.get(j.name.as_str()) else {
-                    return Err(Error::urdf(el, "is movable but not on the chain"));
+                    return Err(Error::urdf(el, "is movable but neither locked nor on the chain"));
                 };
                 let expected_parent = k.checked_sub(1);
                 if body != expected_parent {
@@ -391,46 +694,185 @@ fn build(robot: &urdf_rs::Robot, tcp: &str, presence: &Presence) -> Result<Model
         }
     }
     let Some(tcp_placement) = tcp_placement else {
-        return Err(Error::urdf(link_el(tcp), "was not reached from the root link"));
+        return Err(Error::urdf(link_el(tcp), "was not reached from the base link"));
     };
+
+    // --- Gravity.
+    let gravity = options.gravity.unwrap_or_else(|| Vector3::new(0.0, 0.0, -STANDARD_GRAVITY));
+    if gravity.iter().any(|g| !g.is_finite() || g.abs() > MAX_GRAVITY) {
+        return Err(Error::urdf(
+            "gravity",
+            format!("[{}, {}, {}] must be finite, each component within ±{MAX_GRAVITY:e} m/s²", gravity.x, gravity.y, gravity.z),
+        ));
+    }
 
     // --- Assemble.
     let mut joints: Vec<Joint> = Vec::with_capacity(DOF);
-    for (k, (j, axis)) in movable.iter().zip(axes).enumerate() {
-        let (Some(body), Some(placement)) = (bodies.get(k), placements.get(k)) else {
+    for (j, (axis, lower, upper)) in chain.iter().zip(chain_joints) {
+        let k = joints.len();
+        let Some(placement) = placements.get(k) else {
             return Err(Error::urdf(joint_el(&j.name), "internal: chain index out of range"));
         };
-        if !is_positive(body.mass) || !body.mass.is_finite() {
-            return Err(Error::urdf(
-                link_el(&j.child.link),
-                format!(
-                    "the body moved by joint '{}' (this link and the links fixed to it) has no \
-                     mass: give it an <inertial>",
-                    j.name
-                ),
-            ));
-        }
         joints.push(Joint {
             name: j.name.clone(),
             link: j.child.link.clone(),
             placement: *placement,
             axis,
-            lower: j.limit.lower,
-            upper: j.limit.upper,
+            lower,
+            upper,
             velocity_limit: j.limit.velocity,
             effort_limit: j.limit.effort,
         });
     }
     let joints: [Joint; DOF] =
         joints.try_into().map_err(|_| Error::urdf(link_el(tcp), "internal: wrong number of chain joints"))?;
-    Ok(Model {
+    let locked = locked_order
+        .iter()
+        .map(|j| (j.name.clone(), locked_values.get(j.name.as_str()).copied().unwrap_or(0.0)))
+        .collect();
+    let model = Model {
         name: robot.name.clone(),
         joints,
         bodies,
         tcp_name: tcp.to_owned(),
         tcp_placement,
-        gravity: Vector3::new(0.0, 0.0, -STANDARD_GRAVITY),
-    })
+        gravity,
+        base: base.to_owned(),
+        locked,
+    };
+    check_mass_matrix(&model)?;
+    Ok(model)
+}
+
+/// The links of the subtree whose top link is `top` (`top` included).
+fn subtree<'a>(child_joints: &HashMap<&'a str, Vec<&'a urdf_rs::Joint>>, top: &'a str) -> HashSet<&'a str> {
+    let mut reached: HashSet<&str> = HashSet::new();
+    let mut stack = vec![top];
+    while let Some(l) = stack.pop() {
+        if reached.insert(l) {
+            for j in child_joints.get(l).into_iter().flatten() {
+                stack.push(j.child.link.as_str());
+            }
+        }
+    }
+    reached
+}
+
+/// The locked value of joint `j`: `multiplier · leader + offset` for a mimic joint (its leader
+/// must be locked too), else the value named in `lock`, else 0.
+fn mimic_value(
+    j: &urdf_rs::Joint,
+    joints: &HashMap<&str, &urdf_rs::Joint>,
+    chain_index: &HashMap<&str, usize>,
+    options: &ModelBuilder,
+    depth: usize,
+) -> Result<f64, Error> {
+    let el = joint_el(&j.name);
+    let named = options.locked.get(j.name.as_str()).copied();
+    let Some(m) = &j.mimic else { return Ok(named.unwrap_or(0.0)) };
+    if depth > joints.len() {
+        return Err(Error::urdf(el, "is on a loop of <mimic> joints"));
+    }
+    let Some(leader) = joints.get(m.joint.as_str()) else {
+        return Err(Error::urdf(el, format!("mimics joint '{}', which is not in the URDF", m.joint)));
+    };
+    if chain_index.contains_key(leader.name.as_str()) {
+        return Err(Error::urdf(
+            el,
+            format!(
+                "mimics the chain joint '{}': it would move with the arm, so it cannot be locked; \
+                 lock the leader too, or remove the <mimic>",
+                leader.name
+            ),
+        ));
+    }
+    if is_fixed(leader) {
+        return Err(Error::urdf(el, format!("mimics joint '{}', which is fixed", leader.name)));
+    }
+    let leader_value = mimic_value(leader, joints, chain_index, options, depth + 1)?;
+    let value = m.multiplier.unwrap_or(1.0) * leader_value + m.offset.unwrap_or(0.0);
+    if let Some(given) = named {
+        if (given - value).abs() > 1e-12 * value.abs().max(1.0) {
+            return Err(Error::urdf(
+                el,
+                format!(
+                    "is locked at {given}, but it mimics '{}' (locked at {leader_value}), which puts \
+                     it at {value}; leave it out of locked or give it that value",
+                    leader.name
+                ),
+            ));
+        }
+    }
+    Ok(value)
+}
+
+/// Checks that `M(q)` of a freshly built model has a Cholesky factor at [`SINGULARITY_POSES`]
+/// poses; the error names the link of the joint whose pivot vanished.
+///
+/// The factorisation runs from the tip (`M = Lᵀ D L`, Featherstone's LTDL order), so the first
+/// vanishing pivot belongs to the last joint whose subtree has no inertia about its axis.
+fn check_mass_matrix(model: &Model) -> Result<(), Error> {
+    let mut data = Data::new(model);
+    let mut seed: u64 = 0x9E37_79B9_7F4A_7C15;
+    for pose_index in 0..SINGULARITY_POSES {
+        let q = VecN::from_fn(|i, _| {
+            if pose_index == 0 {
+                return 0.0;
+            }
+            // A fixed xorshift sequence: the check is deterministic.
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let u = (seed >> 11) as f64 / (1u64 << 53) as f64;
+            let j = &model.joints[i];
+            let (lo, hi) = if j.lower.is_finite() && j.upper.is_finite() {
+                (j.lower, j.upper)
+            } else {
+                (-std::f64::consts::PI, std::f64::consts::PI)
+            };
+            lo + u * (hi - lo)
+        });
+        let m = *crate::dynamics::crba(model, &mut data, &q);
+        if let Some(k) = vanishing_pivot(&m) {
+            let joint = &model.joints[k];
+            return Err(Error::urdf(
+                link_el(&joint.link),
+                format!(
+                    "the joint-space inertia is singular at q = {:?}: the body moved by joint '{}' \
+                     (this link, the links fixed to it and everything beyond) has no inertia about \
+                     its axis; give it an <inertial>",
+                    q.as_slice(),
+                    joint.name
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The index of the first pivot (from the tip) that vanishes in the `Lᵀ D L` factorisation of
+/// `m`, or `None` if `m` is positive definite. A non-finite `m` counts as singular at the tip.
+fn vanishing_pivot(m: &MatN) -> Option<usize> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Some(DOF - 1);
+    }
+    let scale = (0..DOF).map(|i| m[(i, i)]).fold(0.0_f64, f64::max);
+    let tolerance = SINGULAR_PIVOT * scale;
+    let mut a = *m;
+    for k in (0..DOF).rev() {
+        let pivot = a[(k, k)];
+        if !(pivot > tolerance) {
+            return Some(k);
+        }
+        for i in 0..k {
+            let lik = a[(i, k)] / pivot;
+            for j in 0..=i {
+                a[(i, j)] -= lik * a[(j, k)];
+                a[(j, i)] = a[(i, j)];
+            }
+        }
+    }
+    None
 }
 
 /// Which top-level `<link>`s have an `<inertial>` child and which top-level `<joint>`s have a

@@ -2,13 +2,15 @@
 //! of [`nsb_core::dynamics`] as methods. No logic of its own: each method converts its
 //! arguments ([`crate::convert`]), calls one core function and converts the result.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
-use pyo3::types::PyString;
+use pyo3::types::{PyDict, PyString};
 
 use nsb_core::dynamics;
+use nsb_core::urdf::ModelBuilder;
 use nsb_core::model::VecN;
 use nsb_core::{Data, Model, DOF};
 
@@ -59,6 +61,26 @@ impl Robot {
     }
 }
 
+/// The core's model builder from the Python arguments of `from_urdf`.
+fn builder(
+    tcp: &str,
+    base: Option<&str>,
+    locked: Option<BTreeMap<String, f64>>,
+    gravity: Option<&Bound<'_, PyAny>>,
+) -> NsbResult<ModelBuilder> {
+    let mut builder = ModelBuilder::new(tcp);
+    if let Some(base) = base {
+        builder = builder.base(base);
+    }
+    for (name, value) in locked.into_iter().flatten() {
+        builder = builder.lock(&name, value);
+    }
+    if let Some(gravity) = gravity {
+        builder = builder.gravity(vector::<3>(gravity, "gravity")?);
+    }
+    Ok(builder)
+}
+
 fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
     vector::<DOF>(obj, name)
 }
@@ -72,16 +94,50 @@ impl Robot {
     }
 
     /// Loads a robot from the URDF file at ``path``; ``tcp`` names the link used as the TCP
-    /// frame (the chain is the path from the root link to it). Raises :class:`UrdfError`.
+    /// frame. The chain is the path from ``base`` (default: the URDF root) to it; ``locked``
+    /// (``{joint: value}``) locks movable joints, those off the chain at 0 unless named;
+    /// ``gravity`` is the gravity vector in the base frame (default ``[0, 0, -9.81]``).
+    /// Raises :class:`UrdfError`.
     #[staticmethod]
-    fn from_urdf(path: PathBuf, tcp: &str) -> NsbResult<Self> {
-        Ok(Robot::from_model(nsb_core::urdf::model_from_urdf_file(path, tcp)?))
+    #[pyo3(signature = (path, tcp, *, base=None, locked=None, gravity=None))]
+    fn from_urdf(
+        path: PathBuf,
+        tcp: &str,
+        base: Option<&str>,
+        locked: Option<BTreeMap<String, f64>>,
+        gravity: Option<&Bound<'_, PyAny>>,
+    ) -> NsbResult<Self> {
+        Ok(Robot::from_model(builder(tcp, base, locked, gravity)?.build_file(path)?))
     }
 
-    /// Loads a robot from URDF text; ``tcp`` names the TCP link. Raises :class:`UrdfError`.
+    /// Loads a robot from URDF text; the other arguments are those of :meth:`from_urdf`.
+    /// Raises :class:`UrdfError`.
     #[staticmethod]
-    fn from_urdf_string(urdf: &str, tcp: &str) -> NsbResult<Self> {
-        Ok(Robot::from_model(nsb_core::urdf::model_from_urdf_str(urdf, tcp)?))
+    #[pyo3(signature = (urdf, tcp, *, base=None, locked=None, gravity=None))]
+    fn from_urdf_string(
+        urdf: &str,
+        tcp: &str,
+        base: Option<&str>,
+        locked: Option<BTreeMap<String, f64>>,
+        gravity: Option<&Bound<'_, PyAny>>,
+    ) -> NsbResult<Self> {
+        Ok(Robot::from_model(builder(tcp, base, locked, gravity)?.build_str(urdf)?))
+    }
+
+    /// The link whose frame is the base (world) frame of the model.
+    #[getter]
+    fn base(&self) -> &str {
+        &self.model.base
+    }
+
+    /// The movable joints locked at load time, ``{name: value}`` (rad or m), in URDF order.
+    #[getter]
+    fn locked_joints<'py>(&self, py: Python<'py>) -> NsbResult<Bound<'py, PyDict>> {
+        let dict = PyDict::new(py);
+        for (name, value) in &self.model.locked {
+            dict.set_item(name, value)?;
+        }
+        Ok(dict)
     }
 
     /// The URDF robot name.

@@ -95,5 +95,7 @@ pub fn panda_by_hand() -> Model {
         tcp_name: "panda_hand_tcp".into(),
         tcp_placement: hand_in_7 * iso([0.0, 0.0, 0.1034], z),
         gravity: Vector3::new(0.0, 0.0, -9.81),
+        base: "panda_link0".into(),
+        locked: Vec::new(),
     }
 }
