@@ -61,11 +61,13 @@ pub const PANDA_URDF: &str = include_str!("../../assets/panda/panda.urdf");
 /// What a loaded model must satisfy (the loader's validation, urdf.rs module docs).
 pub fn check_model(model: &nsb_core::model::Model) {
     for (i, joint) in model.joints.iter().enumerate() {
-        assert!(joint.lower.is_finite() && joint.upper.is_finite() && joint.lower < joint.upper, "joint {i} limits");
+        // Continuous joints have limits ±inf (urdf.rs); never NaN.
+    assert!(joint.lower < joint.upper, "joint {i} limits");
         assert!(joint.effort_limit.is_finite() && joint.effort_limit > 0.0, "joint {i} effort");
         assert!(joint.velocity_limit.is_finite() && joint.velocity_limit > 0.0, "joint {i} velocity");
     }
     for (i, body) in model.bodies.iter().enumerate() {
-        assert!(body.mass.is_finite() && body.mass > 0.0, "body {i} mass {}", body.mass);
+        // Massless bodies are allowed as long as M is regular (checked at load).
+        assert!(body.mass.is_finite() && body.mass >= 0.0, "body {i} mass {}", body.mass);
     }
 }

@@ -558,7 +558,7 @@ fn build(robot: &urdf_rs::Robot, options: &ModelBuilder, presence: &Presence) ->
         if is_fixed(j) {
             return Err(Error::urdf(joint_el(name), "is fixed; only movable joints can be locked"));
         }
-        if !below_base.contains(j.child.link.as_str()) {
+        if !below_base.contains(j.parent.link.as_str()) {
             return Err(Error::urdf(
                 joint_el(name),
                 format!("is not below the base '{base}': links above the base are ignored, so it cannot be locked"),
@@ -622,7 +622,7 @@ fn build(robot: &urdf_rs::Robot, options: &ModelBuilder, presence: &Presence) ->
     let mut locked_values: HashMap<&str, f64> = HashMap::new();
     let mut locked_order: Vec<&urdf_rs::Joint> = Vec::new();
     for j in &robot.joints {
-        if is_fixed(j) || chain_index.contains_key(j.name.as_str()) || !below_base.contains(j.child.link.as_str()) {
+        if is_fixed(j) || chain_index.contains_key(j.name.as_str()) || !below_base.contains(j.parent.link.as_str()) {
             continue;
         }
         if !is_lockable(j) {

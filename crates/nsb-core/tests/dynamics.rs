@@ -108,6 +108,8 @@ fn random_chain(seed: u64) -> Model {
         tcp_name: "tcp".into(),
         tcp_placement,
         gravity: Vector3::new(0.3, -0.5, -9.7),
+        base: "base".into(),
+        locked: Vec::new(),
     }
 }
 

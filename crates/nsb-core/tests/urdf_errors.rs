@@ -3,7 +3,9 @@
 #![cfg(feature = "urdf")]
 
 use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
-use nsb_core::urdf::{model_from_urdf_file, model_from_urdf_str, PANDA_TCP};
+use nsb_core::urdf::{
+    model_from_urdf_file, model_from_urdf_str, ModelBuilder, MAX_ANGLE, MAX_INERTIA, MAX_LENGTH, MAX_MASS, PANDA_TCP,
+};
 use nsb_core::{Error, Model};
 
 const PANDA: &str = include_str!("../../../assets/panda/panda.urdf");
@@ -237,14 +239,24 @@ fn negative_mass() {
 }
 
 #[test]
-fn zero_mass_inertial_is_not_a_frame() {
-    let bad = edit(
+fn zero_mass_inertial_is_a_frame() {
+    // As published URDFs write frames (example-robot-data's Panda has this panda_link8).
+    let frame = edit(
         PANDA,
         r#"<link name="panda_link8"/>"#,
         r#"<link name="panda_link8"><inertial><mass value="0"/><origin rpy="0 0 0" xyz="0 0 0"/>
            <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial></link>"#,
     );
-    expect_err(&bad, PANDA_TCP, "link 'panda_link8'");
+    assert_eq!(model_from_urdf_str(&frame, PANDA_TCP).unwrap(), panda());
+    // Mass 0 with an inertia is no rigid body.
+    let bad = edit(
+        PANDA,
+        r#"<link name="panda_link8"/>"#,
+        r#"<link name="panda_link8"><inertial><mass value="0"/><origin rpy="0 0 0" xyz="0 0 0"/>
+           <inertia ixx="0.1" ixy="0" ixz="0" iyy="0.1" iyz="0" izz="0.1"/></inertial></link>"#,
+    );
+    let reason = expect_err(&bad, PANDA_TCP, "link 'panda_link8'");
+    assert!(reason.contains("mass 0"), "{reason}");
 }
 
 #[test]
@@ -255,17 +267,20 @@ fn non_positive_definite_inertia() {
         r#"ixx="0.01" ixy="0.02" ixz="0" iyy="0.01" iyz="0" izz="0.01""#,
     );
     let reason = expect_err(&bad, PANDA_TCP, "link 'panda_link4'");
-    assert!(reason.contains("positive definite"), "{reason}");
+    assert!(reason.contains("positive semi-definite"), "{reason}");
 }
 
 #[test]
-fn zero_inertia_with_mass() {
-    let bad = edit(
+fn zero_inertia_with_mass_is_a_point_mass() {
+    // Published URDFs (Baxter, TIAGo, Talos) carry point masses; the chain stays regular.
+    let point = edit(
         PANDA,
         r#"ixx="0.001964" ixy="0.000109" ixz="-0.001158" iyy="0.004354" iyz="0.000341" izz="0.005433""#,
         r#"ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0""#,
     );
-    expect_err(&bad, PANDA_TCP, "link 'panda_link6'");
+    let m = model_from_urdf_str(&point, PANDA_TCP).unwrap();
+    assert_eq!(m.bodies[5].mass, 1.666555);
+    assert!(m.bodies[5].rotational.norm() < 1e-30, "{}", m.bodies[5].rotational);
 }
 
 #[test]
@@ -365,7 +380,7 @@ fn missing_tcp() {
 #[test]
 fn chain_of_six_joints() {
     let reason = expect_err(PANDA, "panda_link6", "link 'panda_link6'");
-    assert!(reason.contains("6 revolute"), "{reason}");
+    assert!(reason.contains("6 movable joints"), "{reason}");
     // The base is not a TCP either.
     expect_err(PANDA, "panda_link0", "link 'panda_link0'");
 }
@@ -383,19 +398,33 @@ fn prismatic_joint_in_chain() {
 
 #[test]
 fn continuous_joint_in_chain() {
-    let bad = edit(
+    // No position limits (±∞, whatever <limit lower upper> says); the same dynamics.
+    let continuous = edit(
         PANDA,
         r#"<joint name="panda_joint1" type="revolute">"#,
         r#"<joint name="panda_joint1" type="continuous">"#,
     );
-    let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint1'");
+    let m = model_from_urdf_str(&continuous, PANDA_TCP).unwrap();
+    assert_eq!((m.joints[0].lower, m.joints[0].upper), (f64::NEG_INFINITY, f64::INFINITY));
+    assert_eq!((m.joints[0].effort_limit, m.joints[0].velocity_limit), (87.0, 2.175));
+    assert_eq!(m.bodies, panda().bodies);
+    assert_eq!(m.joints[1..], panda().joints[1..]);
+    // A continuous chain joint still needs its effort and velocity limits.
+    let bare = edit(
+        &continuous,
+        r#"<limit effort="87.0" lower="-2.8973" upper="2.8973" velocity="2.175"/>
+  </joint>
+  <link name="panda_link1">"#,
+        r#"</joint>
+  <link name="panda_link1">"#,
+    );
+    let reason = expect_err(&bare, PANDA_TCP, "joint 'panda_joint1'");
     assert!(reason.contains("continuous"), "{reason}");
 }
 
-#[test]
-fn extra_movable_branch_joint() {
-    // The upstream prismatic finger: not locked silently.
-    let bad = edit(
+/// The bundled Panda with the upstream prismatic fingers (finger 2 mimics finger 1).
+fn panda_with_fingers() -> String {
+    let one = edit(
         PANDA,
         r#"<joint name="panda_finger_joint1" type="fixed">
     <origin rpy="0 0 0" xyz="0 0 0.0584"/>"#,
@@ -404,24 +433,221 @@ fn extra_movable_branch_joint() {
     <axis xyz="0 1 0"/>
     <limit effort="100" lower="0.0" upper="0.04" velocity="0.2"/>"#,
     );
-    let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_finger_joint1'");
-    assert!(reason.contains("lock"), "{reason}");
+    edit(
+        &one,
+        r#"<joint name="panda_finger_joint2" type="fixed">
+    <origin rpy="0 0 0" xyz="0 0 0.0584"/>"#,
+        r#"<joint name="panda_finger_joint2" type="prismatic">
+    <origin rpy="0 0 0" xyz="0 0 0.0584"/>
+    <axis xyz="0 -1 0"/>
+    <limit effort="100" lower="0.0" upper="0.04" velocity="0.2"/>
+    <mimic joint="panda_finger_joint1"/>"#,
+    )
+}
+
+#[test]
+fn movable_joints_off_the_chain_are_locked() {
+    let fingers = panda_with_fingers();
+    // Not named: locked at 0, where they are the bundled file's fixed fingers.
+    let m = model_from_urdf_str(&fingers, PANDA_TCP).unwrap();
+    assert_eq!(m.bodies, panda().bodies);
+    assert_eq!(m.joints, panda().joints);
+    assert_eq!(m.locked, vec![("panda_finger_joint1".to_owned(), 0.0), ("panda_finger_joint2".to_owned(), 0.0)]);
+    // Named at 0.04 m: finger 2 follows through its <mimic>; the masses sit where fixed joints
+    // 0.04 m out along ±y would put them.
+    let open = ModelBuilder::new(PANDA_TCP).lock("panda_finger_joint1", 0.04).build_str(&fingers).unwrap();
+    assert_eq!(open.locked[1], ("panda_finger_joint2".to_owned(), 0.04));
+    let fixed_open = edit(
+        &edit_after(PANDA, r#"name="panda_finger_joint1""#, r#"xyz="0 0 0.0584""#, r#"xyz="0 0.04 0.0584""#),
+        r#"<joint name="panda_finger_joint2" type="fixed">
+    <origin rpy="0 0 0" xyz="0 0 0.0584"/>"#,
+        r#"<joint name="panda_finger_joint2" type="fixed">
+    <origin rpy="0 0 0" xyz="0 -0.04 0.0584"/>"#,
+    );
+    let reference = model_from_urdf_str(&fixed_open, PANDA_TCP).unwrap();
+    let (a, b) = (open.bodies[6], reference.bodies[6]);
+    assert!((a.com - b.com).norm() < 1e-15 && (a.rotational - b.rotational).norm() < 1e-15);
+    assert_ne!(a.rotational, panda().bodies[6].rotational);
+    // Naming the mimic joint too is fine with the value its leader gives it, not with another.
+    ModelBuilder::new(PANDA_TCP)
+        .lock("panda_finger_joint1", 0.04)
+        .lock("panda_finger_joint2", 0.04)
+        .build_str(&fingers)
+        .unwrap();
+    let err = ModelBuilder::new(PANDA_TCP)
+        .lock("panda_finger_joint1", 0.04)
+        .lock("panda_finger_joint2", 0.01)
+        .build_str(&fingers)
+        .unwrap_err();
+    assert!(err.to_string().contains("joint 'panda_finger_joint2'") && err.to_string().contains("mimics"), "{err}");
+}
+
+#[test]
+fn bad_locked_values_and_names() {
+    let fingers = panda_with_fingers();
+    let cases: [(&str, f64, &str); 5] = [
+        ("no_such_joint", 0.0, "not in the URDF"),
+        ("panda_hand_joint", 0.0, "fixed"),
+        ("panda_finger_joint1", 0.05, "outside its limits"),
+        ("panda_finger_joint1", f64::NAN, "finite"),
+        ("panda_finger_joint1", 1e300, "finite"),
+    ];
+    for (name, value, expected) in cases {
+        let err = ModelBuilder::new(PANDA_TCP).lock(name, value).build_str(&fingers).unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains(&format!("joint '{name}'")) && text.contains(expected), "{name} {value}: {text}");
+    }
+}
+
+#[test]
+fn a_path_longer_than_seven_says_what_to_lock() {
+    // The TCP on a finger: eight movable joints on the path.
+    let fingers = panda_with_fingers();
+    let reason = expect_err(&fingers, "panda_leftfinger", "link 'panda_leftfinger'");
+    assert!(reason.contains("8 movable joints"), "{reason}");
+    assert!(reason.contains("lock 1 of them"), "{reason}");
+    assert!(reason.contains("'panda_finger_joint1' (prismatic)"), "{reason}");
+    assert!(reason.contains("e.g. 'panda_finger_joint1'"), "{reason}");
+    // Locking it leaves seven; a prismatic joint in the chain itself is refused by name.
+    let m = ModelBuilder::new("panda_leftfinger").lock("panda_finger_joint1", 0.02).build_str(&fingers).unwrap();
+    assert_eq!(m.joints[6].name, "panda_joint7");
+    let err = ModelBuilder::new("panda_leftfinger").lock("panda_joint7", 0.0).build_str(&fingers).unwrap_err();
+    assert!(err.to_string().contains("joint 'panda_finger_joint1'") && err.to_string().contains("prismatic"), "{err}");
+}
+
+#[test]
+fn mimic_on_a_chain_joint_is_refused() {
+    // Issue 12 item 14: main dropped the <mimic> and loaded 7 independent joints.
+    let bad = edit_after(
+        PANDA,
+        r#"<joint name="panda_joint2" type="revolute">"#,
+        r#"<axis xyz="0 0 1"/>"#,
+        r#"<axis xyz="0 0 1"/><mimic joint="panda_joint1" multiplier="0.5"/>"#,
+    );
+    let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint2'");
+    assert!(reason.contains("mimics joint 'panda_joint1'"), "{reason}");
+    // A locked joint that mimics a chain joint would move with the arm: refused too.
+    let follower = edit(
+        &panda_with_fingers(),
+        r#"<mimic joint="panda_finger_joint1"/>"#,
+        r#"<mimic joint="panda_joint7"/>"#,
+    );
+    let reason = expect_err(&follower, PANDA_TCP, "joint 'panda_finger_joint2'");
+    assert!(reason.contains("chain joint 'panda_joint7'"), "{reason}");
+    let dangling = edit(&panda_with_fingers(), r#"<mimic joint="panda_finger_joint1"/>"#, r#"<mimic joint="nope"/>"#);
+    expect_err(&dangling, PANDA_TCP, "joint 'panda_finger_joint2'");
+}
+
+#[test]
+fn absurd_finite_numbers_are_refused() {
+    // Issue 12 item 13: these loaded on main and gave an all-NaN mass matrix.
+    let far = edit(PANDA, r#"xyz="0 -0.316 0""#, r#"xyz="0 -1e300 0""#);
+    let reason = expect_err(&far, PANDA_TCP, "joint 'panda_joint3'");
+    assert!(reason.contains("beyond"), "{reason}");
+    let heavy = edit(PANDA, r#"<mass value="3.228604"/>"#, r#"<mass value="1e300"/>"#);
+    let reason = expect_err(&heavy, PANDA_TCP, "link 'panda_link3'");
+    assert!(reason.contains("beyond"), "{reason}");
+    let big_inertia = edit(PANDA, r#"izz="0.004815""#, r#"izz="1e300""#);
+    expect_err(&big_inertia, PANDA_TCP, "link 'panda_link7'");
+    let far_com = edit(PANDA, r#"xyz="-0.003141 -0.02872 0.003495""#, r#"xyz="-0.003141 -1e300 0.003495""#);
+    expect_err(&far_com, PANDA_TCP, "link 'panda_link2'");
+    let bad_rpy = edit_after(PANDA, r#"name="panda_joint3""#, r#"rpy="1.5707963267948966 0 0""#, r#"rpy="1e300 0 0""#);
+    expect_err(&bad_rpy, PANDA_TCP, "joint 'panda_joint3'");
+    // Up to the bounds, the model loads and its mass matrix is finite.
+    let at_bound = edit(PANDA, r#"<mass value="3.228604"/>"#, &format!(r#"<mass value="{}"/>"#, MAX_MASS));
+    let m = model_from_urdf_str(&at_bound, PANDA_TCP).unwrap();
+    let mut data = nsb_core::Data::new(&m);
+    let mm = nsb_core::dynamics::crba(&m, &mut data, &nsb_core::model::VecN::zeros());
+    assert!(mm.iter().all(|v| v.is_finite()));
+    let _ = (MAX_LENGTH, MAX_ANGLE, MAX_INERTIA);
+}
+
+/// `text` with the `<inertial>` of link `link` removed.
+fn without_inertial(text: &str, link: &str) -> String {
+    let start = text.find(&format!(r#"<link name="{link}">"#)).unwrap();
+    let a = start + text[start..].find("<inertial>").unwrap();
+    let b = a + text[a..].find("</inertial>").unwrap() + "</inertial>".len();
+    format!("{}{}", &text[..a], &text[b..])
 }
 
 #[test]
 fn massless_moving_body() {
-    let bad = edit(
-        PANDA,
-        r#"<inertial>
-      <origin rpy="0 0 0" xyz="6.0149e-02 -1.4117e-02 -1.0517e-02"/>
-      <mass value="1.666555"/>
-      <inertia ixx="0.001964" ixy="0.000109" ixz="-0.001158" iyy="0.004354" iyz="0.000341" izz="0.005433"/>
-    </inertial>"#,
-        "",
+    // A massless link6 is fine: link 7 and the hand beyond it keep M regular.
+    let m = model_from_urdf_str(&without_inertial(PANDA, "panda_link6"), PANDA_TCP).unwrap();
+    assert_eq!(m.bodies[5].mass, 0.0);
+    // Nothing with mass beyond joint 7: M is singular, and the error names link 7.
+    let mut bare = PANDA.to_owned();
+    for link in ["panda_link7", "panda_hand", "panda_leftfinger", "panda_rightfinger"] {
+        bare = without_inertial(&bare, link);
+    }
+    let reason = expect_err(&bare, PANDA_TCP, "link 'panda_link7'");
+    assert!(reason.contains("singular") && reason.contains("panda_joint7"), "{reason}");
+    // A point mass on joint 7's axis has no inertia about it either.
+    let on_axis = edit(
+        &without_inertial(&without_inertial(&without_inertial(PANDA, "panda_hand"), "panda_leftfinger"), "panda_rightfinger"),
+        r#"<origin rpy="0 0 0" xyz="1.0517e-02 -4.252e-03 6.1597e-02"/>
+      <mass value="0.735522"/>
+      <inertia ixx="0.012516" ixy="-0.000428" ixz="-0.001196" iyy="0.010027" iyz="-0.000741" izz="0.004815"/>"#,
+        r#"<origin rpy="0 0 0" xyz="0 0 0.06"/>
+      <mass value="0.735522"/>
+      <inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/>"#,
     );
-    let reason = expect_err(&bad, PANDA_TCP, "link 'panda_link6'");
-    assert!(reason.contains("no mass"), "{reason}");
+    expect_err(&on_axis, PANDA_TCP, "link 'panda_link7'");
 }
+
+#[test]
+fn base_link_and_gravity() {
+    // A lift under the Panda: the path has eight movable joints unless the lift is locked or
+    // the base is chosen above the arm.
+    let lifted = edit(
+        PANDA,
+        r#"<link name="panda_link0">"#,
+        r#"<link name="floor"/>
+  <joint name="lift" type="prismatic">
+    <parent link="floor"/><child link="panda_link0"/>
+    <origin xyz="0 0 0.5" rpy="0 0 0"/><axis xyz="0 0 1"/>
+    <limit effort="1000" lower="0" upper="0.4" velocity="0.1"/>
+  </joint>
+  <link name="panda_link0">"#,
+    );
+    let reason = expect_err(&lifted, PANDA_TCP, &format!("link '{PANDA_TCP}'"));
+    assert!(reason.contains("from the base 'floor'") && reason.contains("'lift' (prismatic)"), "{reason}");
+    let above = ModelBuilder::new(PANDA_TCP).base("panda_link0").build_str(&lifted).unwrap();
+    assert_eq!(above.base, "panda_link0");
+    assert_eq!((above.joints.clone(), above.bodies), (panda().joints, panda().bodies));
+    assert!(above.locked.is_empty());
+    let locked = ModelBuilder::new(PANDA_TCP).lock("lift", 0.25).build_str(&lifted).unwrap();
+    assert_eq!(locked.base, "floor");
+    assert_eq!(locked.locked, vec![("lift".to_owned(), 0.25)]);
+    let p = locked.joints[0].placement.translation.vector;
+    assert!((p - Vector3::new(0.0, 0.0, 0.5 + 0.25 + 0.333)).norm() < 1e-15, "{p}");
+    // Above the base, joints cannot be locked; a base off the path is refused.
+    let err = ModelBuilder::new(PANDA_TCP).base("panda_link0").lock("lift", 0.1).build_str(&lifted).unwrap_err();
+    assert!(err.to_string().contains("joint 'lift'") && err.to_string().contains("not below the base"), "{err}");
+    expect_builder_err(ModelBuilder::new(PANDA_TCP).base("panda_leftfinger"), PANDA, "link 'panda_leftfinger'");
+    expect_builder_err(ModelBuilder::new(PANDA_TCP).base("nowhere"), PANDA, "link 'nowhere'");
+    // Gravity in the base frame.
+    let g = Vector3::new(0.0, -9.81, 0.0);
+    assert_eq!(ModelBuilder::new(PANDA_TCP).gravity(g).build_str(PANDA).unwrap().gravity, g);
+    for bad in [Vector3::new(f64::NAN, 0.0, 0.0), Vector3::new(0.0, 0.0, -1e300)] {
+        expect_builder_err(ModelBuilder::new(PANDA_TCP).gravity(bad), PANDA, "gravity");
+    }
+}
+
+fn expect_builder_err(builder: ModelBuilder, urdf: &str, element: &str) {
+    match builder.build_str(urdf) {
+        Err(Error::Urdf { element: got, reason }) => assert_eq!(got, element, "{reason}"),
+        other => panic!("expected an error naming {element}, got {other:?}"),
+    }
+}
+
+#[test]
+fn several_roots_are_named() {
+    let two = edit(PANDA, "</robot>", r#"<link name="stray"/></robot>"#);
+    let reason = expect_err(&two, PANDA_TCP, "link 'stray'");
+    assert!(reason.contains("'panda_link0', 'stray'"), "{reason}");
+}
+
 
 #[test]
 fn unknown_link_in_joint() {
