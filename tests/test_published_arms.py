@@ -244,3 +244,51 @@ def test_against_pinocchio_reduced_model(arm: tuple[str, Arm, Path]) -> None:
             worst[label] = max(worst.get(label, 0.0), err)
             assert err <= RTOL, f"{name} state {i} {label}: relative error {err:.2e}"
     print(f"{name}: worst relative error " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()))
+
+
+# --- the MuJoCo plant of the same file -------------------------------------------------------
+
+# The arms again with another base: Talos's left arm from its torso (the torso joints and the
+# legs are above it, ignored), its torso tilted, so gravity in the base frame is given.
+BASES: dict[str, tuple[Arm, str, list[float]]] = {
+    "talos_from_torso": (
+        Arm("talos_data/robots/talos_reduced.urdf", "gripper_left_base_link"),
+        "torso_2_link",
+        [0.0, -1.0, -9.76],
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ARMS) + sorted(BASES))
+def test_plant_is_the_same_model(name: str) -> None:
+    """``nsb.sim.Plant`` with the same options: MuJoCo's ``M``, ``qfrc_bias`` (``C dq + g``) and
+    TCP site agree with nsb to 1e-9 on 20 random states (gravity included)."""
+    from nsb.sim import Plant
+
+    if name in ARMS:
+        arm, base, gravity = ARMS[name], None, None
+    else:
+        arm, base, gravity = BASES[name]
+    path = robots_dir() / arm.file
+    robot = nsb.Robot.from_urdf(path, arm.tcp, base=base, locked=arm.locked, gravity=gravity)
+    plant = Plant(path, arm.tcp, base=base, locked=arm.locked, gravity=gravity)
+    assert plant.model.nq == plant.model.nv == 7
+    assert plant.joint_names == robot.joint_names
+    if base is not None:
+        assert robot.base == base
+        assert set(robot.locked_joints).isdisjoint({"torso_1_joint", "torso_2_joint"})
+    rng = np.random.default_rng(3)
+    lo, hi = robot.lower_limits.copy(), robot.upper_limits.copy()
+    continuous = ~np.isfinite(lo)
+    lo[continuous], hi[continuous] = -2 * np.pi, 2 * np.pi
+    for i in range(20):
+        q, dq = rng.uniform(lo, hi), rng.uniform(-1.0, 1.0, 7)
+        plant.reset(q, dq)
+        M = robot.mass_matrix(q)
+        bias = robot.coriolis(q, dq) @ dq + robot.gravity(q)
+        p, R = robot.tcp_pose(q)
+        assert relative_error(plant.mass_matrix(), M) <= RTOL, f"{name} state {i} M"
+        assert relative_error(plant.data.qfrc_bias[plant.vadr], bias) <= RTOL, f"{name} state {i} bias"
+        assert relative_error(plant.tcp_position, p) <= RTOL, f"{name} state {i} p"
+        assert relative_error(plant.tcp_rotation, R) <= RTOL, f"{name} state {i} R"
+        assert relative_error(plant.jacobian, robot.jacobian(q)) <= RTOL, f"{name} state {i} J"

@@ -62,7 +62,7 @@ pub const PANDA_URDF: &str = include_str!("../../assets/panda/panda.urdf");
 pub fn check_model(model: &nsb_core::model::Model) {
     for (i, joint) in model.joints.iter().enumerate() {
         // Continuous joints have limits ±inf (urdf.rs); never NaN.
-    assert!(joint.lower < joint.upper, "joint {i} limits");
+        assert!(joint.lower < joint.upper, "joint {i} limits");
         assert!(joint.effort_limit.is_finite() && joint.effort_limit > 0.0, "joint {i} effort");
         assert!(joint.velocity_limit.is_finite() && joint.velocity_limit > 0.0, "joint {i} velocity");
     }

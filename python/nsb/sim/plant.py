@@ -13,7 +13,7 @@ MuJoCo integrates the step with its own integrator (RK4 by default).
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import mujoco
 import numpy as np
@@ -35,6 +35,8 @@ def compile_urdf(
     integrator: str = "RK4",
     gravity: Sequence[float] = (0.0, 0.0, -9.81),
     site: str = TCP_SITE,
+    locked: Mapping[str, float] | None = None,
+    base: str | None = None,
 ) -> mujoco.MjModel:
     """Compiles ``urdf`` (default: the bundled Panda) so that it matches nsb's rigid-body model.
 
@@ -44,6 +46,13 @@ def compile_urdf(
     balancing or bounding), and a site named ``site`` is added at the TCP link's origin.
     ``integrator`` is a MuJoCo integrator name (``"RK4"``, ``"Euler"``, ``"implicit"``,
     ``"implicitfast"``).
+
+    With ``locked`` (``{joint: value}``, e.g. :attr:`nsb.Robot.locked_joints`), each named
+    joint is removed and its child body placed at the joint's value, as nsb's loader merges it
+    (mimic equalities on removed joints go too). Geoms and mesh assets are dropped (published
+    URDFs reference ``package://`` meshes; nsb's model has no contacts). With ``base``, the
+    model is moved so that the base link's frame is the world frame (everything above it must
+    be locked or fixed).
     """
     if urdf is None:
         urdf = nsb.PANDA_URDF
@@ -51,6 +60,8 @@ def compile_urdf(
     if tcp is None:
         raise ValueError("tcp: name the TCP link of the URDF")
     spec = mujoco.MjSpec.from_file(str(urdf))
+    if locked is not None or base is not None:
+        _lock_joints(spec, locked or {})
     spec.compiler.fusestatic = False
     spec.compiler.inertiafromgeom = mujoco.mjtInertiaFromGeom.mjINERTIAFROMGEOM_FALSE
     spec.compiler.balanceinertia = False
@@ -66,13 +77,90 @@ def compile_urdf(
     if body is None:
         raise ValueError(f"tcp: the URDF has no link named {tcp!r}")
     body.add_site().name = site
+    if base is not None:
+        _move_base_to_world(spec, base)
     return spec.compile()
+
+
+def _lock_joints(spec: mujoco.MjSpec, locked: Mapping[str, float]) -> None:
+    """Removes the joints named in ``locked``, each child body placed at the joint's value; drops
+    every geom and mesh (see :func:`compile_urdf`)."""
+    for geom in list(spec.geoms):
+        spec.delete(geom)
+    for mesh in list(spec.meshes):
+        spec.delete(mesh)
+    names = set(locked)
+    for eq in list(spec.equalities):
+        if eq.type == mujoco.mjtEq.mjEQ_JOINT and {eq.name1, eq.name2} & names:
+            spec.delete(eq)
+    for joint in list(spec.joints):
+        if joint.name not in names:
+            continue
+        value = float(locked[joint.name])
+        body = joint.parent
+        rotation = np.zeros(9)
+        mujoco.mju_quat2Mat(rotation, np.asarray(body.quat, dtype=float))
+        rotation = rotation.reshape(3, 3)
+        axis = np.asarray(joint.axis, dtype=float)
+        axis = axis / np.linalg.norm(axis)
+        pivot = np.asarray(joint.pos, dtype=float)
+        if joint.type == mujoco.mjtJoint.mjJNT_HINGE:
+            turn = np.zeros(4)
+            mujoco.mju_axisAngle2Quat(turn, axis, value)
+            turn_matrix = np.zeros(9)
+            mujoco.mju_quat2Mat(turn_matrix, turn)
+            # The body turns about the joint's pivot: x ↦ p + R_turn (x − p) in the body frame.
+            shift = pivot - turn_matrix.reshape(3, 3) @ pivot
+            quat = np.zeros(4)
+            mujoco.mju_mulQuat(quat, np.asarray(body.quat, dtype=float), turn)
+            body.pos = np.asarray(body.pos, dtype=float) + rotation @ shift
+            body.quat = quat
+        elif joint.type == mujoco.mjtJoint.mjJNT_SLIDE:
+            body.pos = np.asarray(body.pos, dtype=float) + rotation @ (axis * value)
+        else:
+            raise ValueError(f"locked: joint {joint.name!r} is neither a hinge nor a slide")
+        spec.delete(joint)
+    # Bodies that no longer move (welded to the world) never enter the dynamics; MuJoCo still
+    # checks their inertia, and published files carry impossible ones (the PR2's sensor mount,
+    # TIAGo's antennas): they become massless, as nsb ignores them too.
+    for body in spec.worldbody.find_all(mujoco.mjtObj.mjOBJ_BODY):
+        ancestor, moves = body, False
+        while ancestor is not None and ancestor.name != "world":
+            if ancestor.joints:
+                moves = True
+                break
+            ancestor = ancestor.parent
+        if not moves:
+            body.mass = 0.0
+            body.inertia = np.zeros(3)
+            body.fullinertia = np.full(6, np.nan)
+
+
+def _move_base_to_world(spec: mujoco.MjSpec, base: str) -> None:
+    """Places the top-level bodies so that the body ``base`` sits at the world origin, unrotated."""
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    b = model.body(base).id
+    if model.body_weldid[b] != 0:
+        raise ValueError(f"base: link {base!r} moves; lock the joints above it")
+    inverse_pos, inverse_quat = np.zeros(3), np.zeros(4)
+    mujoco.mju_negPose(inverse_pos, inverse_quat, data.xpos[b], data.xquat[b])
+    for top in spec.worldbody.bodies:
+        pos, quat = np.zeros(3), np.zeros(4)
+        mujoco.mju_mulPose(
+            pos, quat, inverse_pos, inverse_quat,
+            np.asarray(top.pos, dtype=float), np.asarray(top.quat, dtype=float),
+        )  # fmt: skip
+        top.pos, top.quat = pos, quat
 
 
 class Plant:
     """A torque-driven MuJoCo arm with a TCP site.
 
-    ``Plant()`` is the bundled Panda (RK4, 1 ms). The joint state is exposed in the
+    ``Plant()`` is the bundled Panda (RK4, 1 ms). ``Plant(urdf, tcp, base=..., locked=...,
+    gravity=...)`` takes the options of :meth:`nsb.Robot.from_urdf` and builds the same model:
+    the joints nsb locks are locked in MuJoCo at the same values, the base link is the world. The joint state is exposed in the
     controller's joint order (``joint_names``): :attr:`q` and :attr:`dq` are copies into
     preallocated arrays, refreshed after every :meth:`reset` and :meth:`step`, as are the TCP
     pose (:attr:`tcp_position`, :attr:`tcp_rotation`) and Jacobian (:attr:`jacobian`, 6×n,
@@ -87,8 +175,29 @@ class Plant:
         timestep: float = 0.001,
         integrator: str = "RK4",
         joint_names: Sequence[str] | None = None,
+        base: str | None = None,
+        locked: Mapping[str, float] | None = None,
+        gravity: Sequence[float] | None = None,
     ) -> None:
-        model = compile_urdf(urdf, tcp, timestep=timestep, integrator=integrator)
+        if base is None and locked is None and gravity is None:
+            model = compile_urdf(urdf, tcp, timestep=timestep, integrator=integrator)
+        else:
+            # One model for controller and plant: nsb's loader decides which joints are locked
+            # (every movable joint off the chain, mimic joints at their leader's value) and the
+            # base-frame gravity; MuJoCo gets the same.
+            if urdf is None or tcp is None:
+                raise ValueError("urdf, tcp: name the URDF and its TCP link to lock joints")
+            robot = nsb.Robot.from_urdf(urdf, tcp, base=base, locked=locked, gravity=gravity)
+            spec_joints = mujoco.MjSpec.from_file(str(urdf)).joints
+            chain = set(robot.joint_names)
+            values = robot.locked_joints
+            # Joints above the base (ignored by nsb) are locked at 0 too.
+            everything = {j.name: values.get(j.name, 0.0) for j in spec_joints if j.name not in chain}
+            model = compile_urdf(
+                urdf, tcp, timestep=timestep, integrator=integrator,
+                gravity=list(robot.gravity_vector), locked=everything, base=robot.base,
+            )  # fmt: skip
+            joint_names = robot.joint_names if joint_names is None else joint_names
         self._setup(model, TCP_SITE, joint_names)
 
     @classmethod
