@@ -48,8 +48,8 @@ class Arm:
 
 
 ARMS: dict[str, Arm] = {
-    # Fingers (finger_joint2 mimics finger_joint1) locked open; the TCP is the hand's frame.
-    "panda": Arm("panda_description/urdf/panda.urdf", "panda_hand", {"panda_finger_joint1": 0.04}),
+    # Fingers (finger_joint2 mimics finger_joint1) locked open; the TCP between the fingertips.
+    "panda": Arm("panda_description/urdf/panda.urdf", "panda_hand_tcp", {"panda_finger_joint1": 0.04}),
     "xarm7": Arm("xarm_description/urdf/xarm7.urdf", "link_eef"),
     # Left arm; the right arm, head and (mimic) grippers are locked at 0.
     "baxter_left": Arm("baxter_description/urdf/baxter.urdf", "left_gripper"),

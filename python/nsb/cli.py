@@ -32,7 +32,7 @@ def _info(args: argparse.Namespace) -> int:
             return 2
         robot = nsb.Robot.from_urdf(args.urdf, args.tcp)
         source = args.urdf
-    q0 = 0.5 * (robot.lower_limits + robot.upper_limits)
+    q0 = _mid_range(robot)
     position, _ = robot.tcp_pose(q0)
     lines = [
         f"nsb {nsb.__version__}",
@@ -53,6 +53,35 @@ def _info(args: argparse.Namespace) -> int:
         lines.append(f"gravity torque there: {robot.gravity(q0)}")
     print("\n".join(lines))
     return 0
+
+
+def _mid_range(robot: nsb.Robot) -> np.ndarray:
+    """The middle of each joint's range; 0 for a continuous joint (limits ±inf)."""
+    lower, upper = robot.lower_limits, robot.upper_limits
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    return np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)), 0.0)
+
+
+def _lock(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``--lock`` → ``(name, value)``."""
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name.strip():
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected JOINT=VALUE (a number), got {text!r}") from None
+
+
+def _vector7(text: str) -> tuple[float, ...]:
+    """Seven numbers, comma- or space-separated (``--q0``, ``--q-desired``)."""
+    try:
+        values = tuple(float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        values = ()
+    if len(values) != 7:
+        raise argparse.ArgumentTypeError(f"expected 7 numbers separated by commas, got {text!r}")
+    return values
 
 
 class _ProgressBar:
@@ -106,7 +135,21 @@ def _experiment(args: argparse.Namespace) -> int:
         side_time=args.side_time,
         params=dict(args.param),
         variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
+        urdf=args.urdf,
+        tcp=args.tcp,
+        base=args.base,
+        locked=dict(args.lock),
     )
+    if args.urdf is not None and args.tcp is None:
+        print("nsb experiment: --tcp is required with --urdf", file=sys.stderr)
+        return 2
+    if args.q_desired is not None:
+        config.params["q_desired"] = list(args.q_desired)
+    if args.q0 is not None:
+        config.q0 = args.q0
+    elif args.urdf is not None:
+        # Another arm: start mid-range (0 for continuous joints) unless --q0 says otherwise.
+        config.q0 = tuple(float(v) for v in _mid_range(config.robot()))
     progress = None if args.quiet else _ProgressBar()
     start = time.perf_counter()
     # The logs go straight into --out (experiment.write then finds them in place).
@@ -224,6 +267,24 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument(
         "--variant", choices=["constant", "bypass"], action="append",
         help="run only this controller (repeatable; default: both)",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--urdf", help="run on another arm: its URDF file (default: the bundled Panda)"
+    )
+    experiment.add_argument("--tcp", help="TCP link of --urdf (required with it)")
+    experiment.add_argument("--base", help="base link of --urdf (default: its root)")
+    experiment.add_argument(
+        "--lock", type=_lock, action="append", default=[], metavar="JOINT=VALUE",
+        help="lock a joint of --urdf at VALUE (rad or m; repeatable); movable joints off the "
+        "chain are locked at 0 unless named, e.g. --lock panda_finger_joint1=0.04",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--q0", type=_vector7, metavar="Q1,...,Q7",
+        help="start configuration, rad (default: the Panda's q0; mid-range with --urdf)",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--q-desired", type=_vector7, metavar="Q1,...,Q7",
+        help="null-space goal q_d, rad (the parameter q_desired; its default is the Panda's)",
     )  # fmt: skip
     experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")

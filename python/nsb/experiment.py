@@ -99,6 +99,28 @@ class Config:
     """Controller parameters (``nsb.Controller`` keyword arguments) for both runs."""
     variants: tuple[str, ...] = VARIANTS
     """Which controllers to run."""
+    urdf: str | None = None
+    """Another arm's URDF file (default: the bundled Panda); needs :attr:`tcp`."""
+    tcp: str | None = None
+    """The TCP link of :attr:`urdf`."""
+    base: str | None = None
+    """The base link of :attr:`urdf` (default: its root)."""
+    locked: dict[str, float] = field(default_factory=dict)
+    """Joints of :attr:`urdf` locked at a value (``nsb.Robot.from_urdf``'s ``locked``)."""
+
+    def robot(self) -> nsb.Robot:
+        """The controller's robot: the bundled Panda, or :attr:`urdf` with its options."""
+        if self.urdf is None:
+            return nsb.Robot()
+        if self.tcp is None:
+            raise ValueError("tcp: name the TCP link of the URDF")
+        return nsb.Robot.from_urdf(self.urdf, self.tcp, base=self.base, locked=self.locked)
+
+    def plant(self, timestep: float) -> Plant:
+        """The MuJoCo plant of the same model (the same joints locked)."""
+        if self.urdf is None:
+            return Plant(timestep=timestep)
+        return Plant(self.urdf, self.tcp, timestep=timestep, base=self.base, locked=self.locked)
 
     @property
     def contact_interval(self) -> tuple[float, float]:
@@ -133,9 +155,9 @@ def run_variant(
     and the recording's ``meta["mcap"]`` names the file, ``meta["log"]`` has the counters.
     """
     config = config or Config()
-    robot = nsb.Robot()
+    robot = config.robot()
     controller = nsb.Controller(robot, variant=variant, **config.params)
-    plant = Plant(timestep=float(controller.dt))
+    plant = config.plant(float(controller.dt))
     q0 = np.array(config.q0, dtype=float)
     p0, _ = robot.tcp_pose(q0)
     path = HexagonPath(
