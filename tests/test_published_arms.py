@@ -292,3 +292,114 @@ def test_plant_is_the_same_model(name: str) -> None:
         assert relative_error(plant.tcp_position, p) <= RTOL, f"{name} state {i} p"
         assert relative_error(plant.tcp_rotation, R) <= RTOL, f"{name} state {i} R"
         assert relative_error(plant.jacobian, robot.jacobian(q)) <= RTOL, f"{name} state {i} J"
+
+
+# --- options and errors of the loader, from Python --------------------------------------------
+
+
+def test_loader_options_errors() -> None:
+    panda = robots_dir() / ARMS["panda"].file
+    tcp = ARMS["panda"].tcp
+    with pytest.raises(nsb.UrdfError, match="joint 'no_such_joint'.*not in the URDF"):
+        nsb.Robot.from_urdf(panda, tcp, locked={"no_such_joint": 0.0})
+    with pytest.raises(nsb.UrdfError, match="joint 'panda_finger_joint1'.*outside its limits"):
+        nsb.Robot.from_urdf(panda, tcp, locked={"panda_finger_joint1": 0.5})
+    with pytest.raises(nsb.UrdfError, match="joint 'panda_finger_joint2'.*mimics"):
+        nsb.Robot.from_urdf(
+            panda, tcp, locked={"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.0}
+        )
+    with pytest.raises(nsb.UrdfError, match="link 'panda_leftfinger'.*8 movable joints.*lock 1"):
+        nsb.Robot.from_urdf(panda, "panda_leftfinger")
+    with pytest.raises(nsb.UrdfError, match="link 'nowhere'"):
+        nsb.Robot.from_urdf(panda, tcp, base="nowhere")
+    with pytest.raises(nsb.InputError, match="`gravity`"):
+        nsb.Robot.from_urdf(panda, tcp, gravity=[0.0, float("nan"), -9.81])
+    with pytest.raises(nsb.InputError, match="`gravity`"):
+        nsb.Robot.from_urdf(panda, tcp, gravity=[0.0, -9.81])
+    with pytest.raises(nsb.UrdfError, match="gravity"):
+        nsb.Robot.from_urdf(panda, tcp, gravity=[0.0, 0.0, -1e300])
+    with pytest.raises(TypeError, match="locked"):
+        nsb.Robot.from_urdf(panda, tcp, locked={"panda_finger_joint1": "open"})  # type: ignore[dict-item]
+    # The PR2's torso lift is on the path: without locking it, the error says what to lock.
+    pr2 = robots_dir() / ARMS["pr2_right"].file
+    with pytest.raises(nsb.UrdfError, match="8 movable joints.*'torso_lift_joint' \\(prismatic\\)"):
+        nsb.Robot.from_urdf(pr2, "r_gripper_tool_frame")
+    # Options work from text as well, and the gravity vector is the model's.
+    robot = nsb.Robot.from_urdf_string(
+        panda.read_text(), tcp, locked={"panda_finger_joint1": 0.04}, gravity=[0.0, -9.81, 0.0]
+    )
+    assert list(robot.gravity_vector) == [0.0, -9.81, 0.0]
+    assert robot.locked_joints == {"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.04}
+
+
+def test_absurd_numbers_and_chain_mimic_are_refused(panda_urdf_text: str) -> None:
+    """Issue 12 items 13 and 14, through the binding (both loaded on main)."""
+    far = panda_urdf_text.replace('xyz="0 -0.316 0"', 'xyz="0 -1e300 0"', 1)
+    with pytest.raises(nsb.UrdfError, match="joint 'panda_joint3'"):
+        nsb.Robot.from_urdf_string(far, nsb.PANDA_TCP)
+    heavy = panda_urdf_text.replace('<mass value="3.228604"/>', '<mass value="1e300"/>', 1)
+    with pytest.raises(nsb.UrdfError, match="link 'panda_link3'"):
+        nsb.Robot.from_urdf_string(heavy, nsb.PANDA_TCP)
+    start = panda_urdf_text.index('<joint name="panda_joint2"')
+    end = panda_urdf_text.index("</joint>", start)
+    mimic = (
+        panda_urdf_text[:end] + '<mimic joint="panda_joint1"/>' + panda_urdf_text[end:]
+    )
+    with pytest.raises(nsb.UrdfError, match="joint 'panda_joint2'.*mimics joint 'panda_joint1'"):
+        nsb.Robot.from_urdf_string(mimic, nsb.PANDA_TCP)
+
+
+def test_continuous_joints_in_the_controller() -> None:
+    """The PR2's continuous forearm and wrist rolls (limits ±inf): the controller steps with
+    finite torque from a pose more than a turn away, and nsb info prints finite numbers."""
+    arm = ARMS["pr2_right"]
+    path = robots_dir() / arm.file
+    robot = nsb.Robot.from_urdf(path, arm.tcp, locked=arm.locked)
+    assert list(np.isinf(robot.lower_limits)) == [False] * 4 + [True, False, True]
+    q = np.array([-0.5, 0.3, -1.0, -1.2, 7.5, -1.0, -8.0])
+    controller = nsb.Controller(robot, variant="bypass", q_desired=[-0.5, 0.3, -1.0, -1.2, 0, -1, 0])
+    controller.reset(q)
+    for _ in range(200):
+        tau = controller.step(q, np.zeros(7))
+        assert np.all(np.isfinite(tau))
+    assert np.all(np.abs(tau) <= robot.effort_limits)
+    from nsb.cli import main
+
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        status = main(["info", "--urdf", str(path), "--tcp", arm.tcp, "--lock", "torso_lift_joint=0.15"])
+    assert status == 0
+    text = out.getvalue()
+    assert "nan" not in text.lower() and "torso_lift_joint=0.15" in text, text
+
+
+def test_experiment_on_the_published_panda(tmp_path: Path) -> None:
+    """``nsb experiment --urdf`` on example-robot-data's Panda, fingers locked at 0.04 m: the
+    paper's conclusion holds. Shortened to 12 s (the first six sides of the hexagon; the largest
+    tank drawdown of the full 30 s run happens within them): drawdown cut ≥ 10×, human work
+    within 5 %. The README has the full run's numbers."""
+    import json
+
+    from nsb.cli import main
+
+    arm = ARMS["panda"]
+    status = main(
+        [
+            "experiment", "--urdf", str(robots_dir() / arm.file), "--tcp", arm.tcp,
+            "--lock", "panda_finger_joint1=0.04", "--q0", "0,-0.3,0,-2.2,0,2.0,0.785",
+            "--duration", "12", "--out", str(tmp_path), "--no-plots", "--quiet",
+        ]
+    )  # fmt: skip
+    assert status == 0
+    runs = json.loads((tmp_path / "summary.json").read_text())["runs"]
+    const, bypass = runs["constant"], runs["bypass"]
+    assert const["non_passive_energy"] >= 10 * bypass["non_passive_energy"]
+    assert const["non_passive_energy"] > 0.5  # the constant-gain run does draw the tank down
+    work_c, work_b = const["human_work_end"], bypass["human_work_end"]
+    assert work_c > 0.1 and abs(work_c - work_b) <= 0.05 * work_c
+    for run in (const, bypass):
+        assert run["tank_empty_steps"] == 0 and run["singular_steps"] == 0
+        assert run["joint_limit_steps"] == 0

@@ -103,7 +103,7 @@ def test_malformed_urdf_file(case: str, panda_urdf_text: str, tmp_path: Path) ->
 
 
 def test_six_joints_message_says_seven(panda_urdf_text: str) -> None:
-    with pytest.raises(nsb.UrdfError, match="6 revolute joints"):
+    with pytest.raises(nsb.UrdfError, match="6 movable joints"):
         nsb.Robot.from_urdf_string(_six_joints(panda_urdf_text), nsb.PANDA_TCP)
     # A TCP before the end of the arm is a shorter chain too.
     with pytest.raises(nsb.UrdfError, match="panda_link6"):

@@ -30,14 +30,15 @@ def _info(args: argparse.Namespace) -> int:
         if args.tcp is None:
             print("nsb info: --tcp is required with --urdf", file=sys.stderr)
             return 2
-        robot = nsb.Robot.from_urdf(args.urdf, args.tcp)
+        robot = nsb.Robot.from_urdf(args.urdf, args.tcp, base=args.base, locked=dict(args.lock))
         source = args.urdf
     q0 = _mid_range(robot)
     position, _ = robot.tcp_pose(q0)
     lines = [
         f"nsb {nsb.__version__}",
         f"robot: {robot.name}  (URDF: {source})",
-        f"joints: {robot.dof}, TCP frame: {robot.tcp}",
+        f"joints: {robot.dof}, base: {robot.base}, TCP frame: {robot.tcp}",
+        f"locked: {', '.join(f'{k}={v:g}' for k, v in robot.locked_joints.items()) or 'none'}",
         f"moving mass: {robot.total_mass:.4f} kg",
         "",
         f"{'joint':<20} {'lower':>9} {'upper':>9} {'vel':>8} {'effort':>8}",
@@ -231,6 +232,11 @@ def _parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="print a summary of the robot model")
     info.add_argument("--urdf", help="URDF file (default: the bundled Panda)")
     info.add_argument("--tcp", help="TCP link name (required with --urdf)")
+    info.add_argument("--base", help="base link of --urdf (default: its root)")
+    info.add_argument(
+        "--lock", type=_lock, action="append", default=[], metavar="JOINT=VALUE",
+        help="lock a joint of --urdf at VALUE (repeatable; joints off the chain: 0 unless named)",
+    )  # fmt: skip
     info.set_defaults(func=_info)
     experiment = sub.add_parser(
         "experiment",

@@ -179,7 +179,7 @@ class Plant:
         locked: Mapping[str, float] | None = None,
         gravity: Sequence[float] | None = None,
     ) -> None:
-        if base is None and locked is None and gravity is None:
+        if urdf is None and base is None and locked is None and gravity is None:
             model = compile_urdf(urdf, tcp, timestep=timestep, integrator=integrator)
         else:
             # One model for controller and plant: nsb's loader decides which joints are locked
