@@ -861,7 +861,7 @@ fn vanishing_pivot(m: &MatN) -> Option<usize> {
     let mut a = *m;
     for k in (0..DOF).rev() {
         let pivot = a[(k, k)];
-        if !(pivot > tolerance) {
+        if pivot.is_nan() || pivot <= tolerance {
             return Some(k);
         }
         for i in 0..k {

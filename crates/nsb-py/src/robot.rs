@@ -34,10 +34,10 @@ pub fn panda_urdf_path(module_file: &str) -> PathBuf {
 /// A 7-joint serial arm loaded from a URDF, with its rigid-body dynamics.
 ///
 /// ``Robot()`` loads the Franka Panda bundled with the package (``nsb.PANDA_URDF``, TCP frame
-/// ``panda_hand_tcp``); :meth:`from_urdf` and :meth:`from_urdf_string` load any other 7-DOF
-/// revolute chain. Every method takes joint vectors as 1-D sequences or arrays of 7 real
-/// numbers and returns new float64 NumPy arrays. Twists and Jacobian rows are ``[v; ω]``
-/// (linear first) in world axes at the TCP point.
+/// ``panda_hand_tcp``); :meth:`from_urdf` and :meth:`from_urdf_string` load any other arm
+/// whose chain (after locking) has 7 revolute or continuous joints. Every method takes joint
+/// vectors as 1-D sequences or arrays of 7 real numbers and returns new float64 NumPy arrays.
+/// Twists and Jacobian rows are ``[v; ω]`` (linear first) in world axes at the TCP point.
 ///
 /// A Robot holds a preallocated workspace and is not meant to be shared between threads.
 #[pyclass(module = "nsb._nsb", name = "Robot")]

@@ -98,9 +98,9 @@ def _lock_joints(spec: mujoco.MjSpec, locked: Mapping[str, float]) -> None:
             continue
         value = float(locked[joint.name])
         body = joint.parent
-        rotation = np.zeros(9)
-        mujoco.mju_quat2Mat(rotation, np.asarray(body.quat, dtype=float))
-        rotation = rotation.reshape(3, 3)
+        flat = np.zeros(9)
+        mujoco.mju_quat2Mat(flat, np.asarray(body.quat, dtype=float))
+        rotation = flat.reshape(3, 3)
         axis = np.asarray(joint.axis, dtype=float)
         axis = axis / np.linalg.norm(axis)
         pivot = np.asarray(joint.pos, dtype=float)
