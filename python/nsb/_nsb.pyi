@@ -2,7 +2,6 @@
 
 import os
 import pathlib
-from collections.abc import Mapping
 from types import TracebackType
 from typing import ClassVar, Final, final
 
@@ -86,7 +85,7 @@ class Robot:
         tcp: str,
         *,
         base: str | None = None,
-        locked: Mapping[str, float] | None = None,
+        locked: dict[str, float] | None = None,
         gravity: _Vector | None = None,
     ) -> Robot:
         """Loads a robot from a URDF file; ``tcp`` names the TCP link, ``base`` the base link
@@ -99,7 +98,7 @@ class Robot:
         tcp: str,
         *,
         base: str | None = None,
-        locked: Mapping[str, float] | None = None,
+        locked: dict[str, float] | None = None,
         gravity: _Vector | None = None,
     ) -> Robot:
         """Loads a robot from URDF text; the other arguments are those of :meth:`from_urdf`.

@@ -60,7 +60,8 @@ def _mid_range(robot: nsb.Robot) -> np.ndarray:
     """The middle of each joint's range; 0 for a continuous joint (limits ±inf)."""
     lower, upper = robot.lower_limits, robot.upper_limits
     finite = np.isfinite(lower) & np.isfinite(upper)
-    return np.where(finite, 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0)), 0.0)
+    middle = 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0))
+    return np.where(finite, middle, 0.0)
 
 
 def _lock(text: str) -> tuple[str, float]:

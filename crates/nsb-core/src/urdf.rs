@@ -381,7 +381,10 @@ fn check_chain_joint(j: &urdf_rs::Joint, has_limit: bool) -> Result<(Unit<Vector
     let l = &j.limit;
     if !has_limit {
         let what = if continuous { "continuous" } else { "revolute" };
-        return Err(Error::urdf(el, format!("has no <limit> element ({what} chain joints need effort and velocity limits)")));
+        return Err(Error::urdf(
+            el,
+            format!("has no <limit> element ({what} chain joints need effort and velocity limits)"),
+        ));
     }
     let mut numbers = vec![("velocity", l.velocity), ("effort", l.effort)];
     if !continuous {
@@ -449,8 +452,7 @@ fn check_locked_value(j: &urdf_rs::Joint, value: f64, has_limit: bool) -> Result
 
 /// The path's movable joints for an error message: `name (type), ...`.
 fn describe(joints: &[&urdf_rs::Joint]) -> String {
-    let names: Vec<String> =
-        joints.iter().map(|j| format!("'{}' ({})", j.name, type_name(&j.joint_type))).collect();
+    let names: Vec<String> = joints.iter().map(|j| format!("'{}' ({})", j.name, type_name(&j.joint_type))).collect();
     names.join(", ")
 }
 
@@ -567,7 +569,10 @@ fn build(robot: &urdf_rs::Robot, options: &ModelBuilder, presence: &Presence) ->
         if !is_lockable(j) {
             return Err(Error::urdf(
                 joint_el(name),
-                format!("is {}: only revolute, continuous and prismatic joints can be locked", type_name(&j.joint_type)),
+                format!(
+                    "is {}: only revolute, continuous and prismatic joints can be locked",
+                    type_name(&j.joint_type)
+                ),
             ));
         }
         check_locked_value(j, *value, has_limit(j))?;
@@ -641,7 +646,10 @@ fn build(robot: &urdf_rs::Robot, options: &ModelBuilder, presence: &Presence) ->
         let value = mimic_value(j, &joints_by_name, &chain_index, options, 0)?;
         let motion_ok = value.is_finite() && value.abs() <= MAX_LENGTH.max(MAX_ANGLE);
         if !motion_ok {
-            return Err(Error::urdf(joint_el(&j.name), format!("locked value {value} (from its <mimic>) is out of bounds")));
+            return Err(Error::urdf(
+                joint_el(&j.name),
+                format!("locked value {value} (from its <mimic>) is out of bounds"),
+            ));
         }
         locked_values.insert(j.name.as_str(), value);
     }
@@ -702,7 +710,10 @@ fn build(robot: &urdf_rs::Robot, options: &ModelBuilder, presence: &Presence) ->
     if gravity.iter().any(|g| !g.is_finite() || g.abs() > MAX_GRAVITY) {
         return Err(Error::urdf(
             "gravity",
-            format!("[{}, {}, {}] must be finite, each component within ±{MAX_GRAVITY:e} m/s²", gravity.x, gravity.y, gravity.z),
+            format!(
+                "[{}, {}, {}] must be finite, each component within ±{MAX_GRAVITY:e} m/s²",
+                gravity.x, gravity.y, gravity.z
+            ),
         ));
     }
 

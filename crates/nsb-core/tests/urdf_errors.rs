@@ -527,11 +527,8 @@ fn mimic_on_a_chain_joint_is_refused() {
     let reason = expect_err(&bad, PANDA_TCP, "joint 'panda_joint2'");
     assert!(reason.contains("mimics joint 'panda_joint1'"), "{reason}");
     // A locked joint that mimics a chain joint would move with the arm: refused too.
-    let follower = edit(
-        &panda_with_fingers(),
-        r#"<mimic joint="panda_finger_joint1"/>"#,
-        r#"<mimic joint="panda_joint7"/>"#,
-    );
+    let follower =
+        edit(&panda_with_fingers(), r#"<mimic joint="panda_finger_joint1"/>"#, r#"<mimic joint="panda_joint7"/>"#);
     let reason = expect_err(&follower, PANDA_TCP, "joint 'panda_finger_joint2'");
     assert!(reason.contains("chain joint 'panda_joint7'"), "{reason}");
     let dangling = edit(&panda_with_fingers(), r#"<mimic joint="panda_finger_joint1"/>"#, r#"<mimic joint="nope"/>"#);
@@ -584,7 +581,10 @@ fn massless_moving_body() {
     assert!(reason.contains("singular") && reason.contains("panda_joint7"), "{reason}");
     // A point mass on joint 7's axis has no inertia about it either.
     let on_axis = edit(
-        &without_inertial(&without_inertial(&without_inertial(PANDA, "panda_hand"), "panda_leftfinger"), "panda_rightfinger"),
+        &without_inertial(
+            &without_inertial(&without_inertial(PANDA, "panda_hand"), "panda_leftfinger"),
+            "panda_rightfinger",
+        ),
         r#"<origin rpy="0 0 0" xyz="1.0517e-02 -4.252e-03 6.1597e-02"/>
       <mass value="0.735522"/>
       <inertia ixx="0.012516" ixy="-0.000428" ixz="-0.001196" iyy="0.010027" iyz="-0.000741" izz="0.004815"/>"#,
@@ -647,7 +647,6 @@ fn several_roots_are_named() {
     let reason = expect_err(&two, PANDA_TCP, "link 'stray'");
     assert!(reason.contains("'panda_link0', 'stray'"), "{reason}");
 }
-
 
 #[test]
 fn unknown_link_in_joint() {

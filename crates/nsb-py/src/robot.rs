@@ -10,8 +10,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 
 use nsb_core::dynamics;
-use nsb_core::urdf::ModelBuilder;
 use nsb_core::model::VecN;
+use nsb_core::urdf::ModelBuilder;
 use nsb_core::{Data, Model, DOF};
 
 use crate::convert::{to_array1, to_array2, vector};

@@ -160,8 +160,8 @@ class Plant:
 
     ``Plant()`` is the bundled Panda (RK4, 1 ms). ``Plant(urdf, tcp, base=..., locked=...,
     gravity=...)`` takes the options of :meth:`nsb.Robot.from_urdf` and builds the same model:
-    the joints nsb locks are locked in MuJoCo at the same values, the base link is the world. The joint state is exposed in the
-    controller's joint order (``joint_names``): :attr:`q` and :attr:`dq` are copies into
+    the joints nsb locks are locked in MuJoCo at the same values, the base link is the world.
+    The joint state is exposed in the controller's joint order (``joint_names``): :attr:`q` and :attr:`dq` are copies into
     preallocated arrays, refreshed after every :meth:`reset` and :meth:`step`, as are the TCP
     pose (:attr:`tcp_position`, :attr:`tcp_rotation`) and Jacobian (:attr:`jacobian`, 6×n,
     rows ``[v; ω]`` in world axes at the site, from ``mj_jacSite``).
@@ -187,12 +187,17 @@ class Plant:
             # base-frame gravity; MuJoCo gets the same.
             if urdf is None or tcp is None:
                 raise ValueError("urdf, tcp: name the URDF and its TCP link to lock joints")
-            robot = nsb.Robot.from_urdf(urdf, tcp, base=base, locked=locked, gravity=gravity)
+            robot = nsb.Robot.from_urdf(
+                urdf, tcp, base=base, gravity=gravity,
+                locked=None if locked is None else dict(locked),
+            )  # fmt: skip
             spec_joints = mujoco.MjSpec.from_file(str(urdf)).joints
             chain = set(robot.joint_names)
             values = robot.locked_joints
             # Joints above the base (ignored by nsb) are locked at 0 too.
-            everything = {j.name: values.get(j.name, 0.0) for j in spec_joints if j.name not in chain}
+            everything = {
+                j.name: values.get(j.name, 0.0) for j in spec_joints if j.name not in chain
+            }
             model = compile_urdf(
                 urdf, tcp, timestep=timestep, integrator=integrator,
                 gravity=list(robot.gravity_vector), locked=everything, base=robot.base,
