@@ -7,13 +7,41 @@
   franka_description as distributed by example-robot-data 6.0.0
   (robots/panda_description/urdf/panda.urdf), unchanged.
 
-  Changes from that file: no visual/collision geometry, no <dynamics> (damping/friction) and no
-  <safety_controller>; panda_link8 and panda_hand_tcp are massless frames (no <inertial>)
+  Changes from that file: visual meshes decimated to binary STL in meshes/ (split into a light
+  and a dark part, scripts/panda_meshes.py), relative paths; no collision geometry, no
+  <dynamics> (damping/friction) and no <safety_controller>; panda_link8 and panda_hand_tcp are massless frames (no <inertial>)
   instead of mass 0; the finger joints are fixed (at opening 0) instead of prismatic.
 -->
 <robot name="panda">
 
+  <!-- MuJoCo's URDF extension (other readers ignore it): keep every link a body (its static-body
+       fusion mis-merges the rotated hand, see README.md), keep the visual meshes (MuJoCo drops
+       <visual> by default) and resolve their paths relative to this file. -->
+  <mujoco>
+    <compiler fusestatic="false" discardvisual="false" strippath="false"/>
+  </mujoco>
+
+  <!-- Colours of the visual meshes (Franka's white shell, dark grey caps). -->
+  <material name="panda_light">
+    <color rgba="0.9 0.92 0.93 1"/>
+  </material>
+  <material name="panda_dark">
+    <color rgba="0.25 0.25 0.25 1"/>
+  </material>
+
   <link name="panda_link0">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link0_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link0_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="-0.041018 -0.00014 0.049974"/>
       <mass value="0.629769"/>
@@ -29,6 +57,12 @@
     <limit effort="87.0" lower="-2.8973" upper="2.8973" velocity="2.175"/>
   </joint>
   <link name="panda_link1">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link1_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="0.003875 0.002081 -0.04762"/>
       <mass value="4.970684"/>
@@ -44,6 +78,12 @@
     <limit effort="87.0" lower="-1.7628" upper="1.7628" velocity="2.175"/>
   </joint>
   <link name="panda_link2">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link2_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="-0.003141 -0.02872 0.003495"/>
       <mass value="0.646926"/>
@@ -59,6 +99,18 @@
     <limit effort="87.0" lower="-2.8973" upper="2.8973" velocity="2.175"/>
   </joint>
   <link name="panda_link3">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link3_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link3_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="2.7518e-02 3.9252e-02 -6.6502e-02"/>
       <mass value="3.228604"/>
@@ -74,6 +126,18 @@
     <limit effort="87.0" lower="-3.0718" upper="-0.0698" velocity="2.175"/>
   </joint>
   <link name="panda_link4">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link4_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link4_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="-5.317e-02 1.04419e-01 2.7454e-02"/>
       <mass value="3.587895"/>
@@ -89,6 +153,18 @@
     <limit effort="12.0" lower="-2.8973" upper="2.8973" velocity="2.61"/>
   </joint>
   <link name="panda_link5">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link5_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link5_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="-1.1953e-02 4.1065e-02 -3.8437e-02"/>
       <mass value="1.225946"/>
@@ -104,6 +180,18 @@
     <limit effort="12.0" lower="-0.0175" upper="3.7525" velocity="2.61"/>
   </joint>
   <link name="panda_link6">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link6_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link6_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="6.0149e-02 -1.4117e-02 -1.0517e-02"/>
       <mass value="1.666555"/>
@@ -119,6 +207,18 @@
     <limit effort="12.0" lower="-2.8973" upper="2.8973" velocity="2.61"/>
   </joint>
   <link name="panda_link7">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link7_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/link7_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="1.0517e-02 -4.252e-03 6.1597e-02"/>
       <mass value="0.735522"/>
@@ -140,6 +240,18 @@
     <child link="panda_hand"/>
   </joint>
   <link name="panda_hand">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/hand_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/hand_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="-0.01 0 0.03"/>
       <mass value="0.73"/>
@@ -162,6 +274,18 @@
     <child link="panda_leftfinger"/>
   </joint>
   <link name="panda_leftfinger">
+    <visual>
+      <geometry>
+        <mesh filename="meshes/finger_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <geometry>
+        <mesh filename="meshes/finger_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="0 0 0"/>
       <mass value="0.015"/>
@@ -175,6 +299,20 @@
     <child link="panda_rightfinger"/>
   </joint>
   <link name="panda_rightfinger">
+    <visual>
+      <origin rpy="0 0 3.141592653589793" xyz="0 0 0"/>
+      <geometry>
+        <mesh filename="meshes/finger_light.stl"/>
+      </geometry>
+      <material name="panda_light"/>
+    </visual>
+    <visual>
+      <origin rpy="0 0 3.141592653589793" xyz="0 0 0"/>
+      <geometry>
+        <mesh filename="meshes/finger_dark.stl"/>
+      </geometry>
+      <material name="panda_dark"/>
+    </visual>
     <inertial>
       <origin rpy="0 0 0" xyz="0 0 0"/>
       <mass value="0.015"/>

@@ -94,6 +94,15 @@ def _experiment(args: argparse.Namespace) -> int:
     """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
     import time
 
+    if args.video is not None:
+        from nsb import video
+
+        video.headless_gl()  # before nsb.experiment imports mujoco
+        try:
+            video.require_ffmpeg()
+        except ImportError as error:
+            print(f"nsb experiment: {error}", file=sys.stderr)
+            return 1
     from nsb import experiment
 
     config = experiment.Config(
@@ -121,6 +130,16 @@ def _experiment(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(pngs)}")
     raws = sorted(str(p) for name, p in paths.items() if name.endswith((".mcap", ".npz")))
     print(f"raw recordings: {', '.join(raws)}")
+    if args.video is not None:
+        from pathlib import Path
+
+        target = Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
+        bar = _ProgressBar() if not args.quiet and sys.stderr.isatty() else None
+        start = time.perf_counter()
+        written = experiment.render(
+            result, target, progress=None if bar is None else (lambda d, n: bar("video", d, n))
+        )
+        print(f"video: {written} ({time.perf_counter() - start:.1f} s to render)")
     return 0
 
 
@@ -224,6 +243,11 @@ def _parser() -> argparse.ArgumentParser:
     experiment.add_argument(
         "--variant", choices=["constant", "bypass"], action="append",
         help="run only this controller (repeatable; default: both)",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--video", nargs="?", const="", default=None, metavar="PATH",
+        help="also render an MP4 of both runs side by side (30 fps, 960×540; default PATH: "
+        "OUT/experiment.mp4); needs the video extra (imageio-ffmpeg) and, headless, EGL",
     )  # fmt: skip
     experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -494,3 +494,36 @@ def write(
         for p in _plots.write_all(result.recordings, result.config.contact_interval, out):
             paths[p.name] = p
     return paths
+
+
+# ---- video ---------------------------------------------------------------------------------
+
+
+def render(
+    result: Result | Mapping[str, Recording],
+    path: str | Path,
+    *,
+    fps: int = 30,
+    size: tuple[int, int] = (960, 540),
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Writes the video of the runs (MP4, H.264): the runs side by side (constant | bypass) at
+    ``fps`` frames per second and ``size`` = (width, height) pixels, with the hand target and
+    the TCP path in the scene and the tank level and β below, up to the current time.
+
+    Reads the recordings only (it renders its own copy of the model), so the runs and their
+    figures are unchanged. ``progress(frames_done, frames_total)`` is called after each frame.
+    Needs the ``video`` extra (``imageio-ffmpeg``) and an OpenGL context (headless:
+    ``MUJOCO_GL=egl``); see :mod:`nsb.video`.
+    """
+    from nsb import video
+
+    if isinstance(result, Result):
+        recordings: Mapping[str, Recording] = result.recordings
+        contact: tuple[float, float] | None = result.config.contact_interval
+    else:
+        recordings, contact = result, None
+    duration = max(len(r) * r.dt for r in recordings.values())
+    times = video.frame_times(duration, fps)
+    images = video.frames(recordings, times, size=size, contact=contact)
+    return video.write_mp4(path, images, size=size, fps=fps, total=len(times), progress=progress)
