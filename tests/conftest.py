@@ -7,12 +7,17 @@ whole session stops with an explanation.
 
 from __future__ import annotations
 
+import os
 import sysconfig
 from pathlib import Path
 
 import pytest
 
-import nsb
+# Offscreen rendering (tests/test_video.py) through EGL: MuJoCo picks its GL backend when it is
+# first imported, so this must come before any test module imports mujoco.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import nsb  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 XARM7_URDF = REPO / "crates" / "nsb-core" / "tests" / "data" / "xarm7.urdf"

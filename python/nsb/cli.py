@@ -8,6 +8,8 @@ Subcommands:
   into ``DIR``.
 - ``nsb plot RUN.mcap [RUN2.mcap ...] [--out DIR]``: redraws the plots that need only controller
   signals (tank level, β, stored energy, joint error) from MCAP logs.
+- ``nsb guide [--headless --script FILE]``: guide the simulated arm by hand in MuJoCo's viewer
+  (nsb.guide), or replay scripted pulls without a window.
 """
 
 from __future__ import annotations
@@ -116,7 +118,7 @@ def _experiment(args: argparse.Namespace) -> int:
         params=dict(args.param),
         variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
     )
-    progress = None if args.quiet else _ProgressBar()
+    progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
     # The logs go straight into --out (experiment.write then finds them in place).
     result = experiment.run(config, progress=progress, log_dir=args.out)
@@ -197,6 +199,48 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _guide(args: argparse.Namespace) -> int:
+    """Hand-guiding session (nsb.guide): MuJoCo's viewer, or a scripted pull with --headless."""
+    import json
+    from pathlib import Path
+
+    if args.headless and args.timeout is not None:
+        print("nsb guide: --timeout is for the window; --headless runs for --duration", file=sys.stderr)
+        return 2
+    from nsb import guide
+
+    pulls: list[guide.Pull] = []
+    duration = args.duration
+    if args.script is not None:
+        try:
+            pulls, script_duration = guide.read_script(args.script)
+        except ValueError as error:
+            print(f"nsb guide: {error}", file=sys.stderr)
+            return 2
+        if duration is None:
+            duration = script_duration or (pulls[-1].time + 1.0 if pulls else None)
+    if args.headless and duration is None:
+        print("nsb guide: --headless needs --duration or a --script", file=sys.stderr)
+        return 2
+    session = guide.Session(args.variant, log=args.log, params=dict(args.param))
+    try:
+        if args.headless:
+            bar = _ProgressBar() if sys.stderr.isatty() else None
+            progress = None if bar is None else (lambda d, n: bar("guide", d, n))
+            summary = guide.run_script(session, pulls, duration, progress=progress)
+        else:
+            summary = guide.run_viewer(session, timeout=args.timeout, pulls=pulls)
+    finally:
+        logs = session.close()
+    if not args.headless:
+        script = session.write_pulls(Path(args.log).with_suffix(".script.json"))
+        summary["script"] = str(script)
+    summary["logs"] = [str(p) for p in logs]
+    summary["session_time"] = session.time
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     """The argument parser of :func:`main`."""
     parser = argparse.ArgumentParser(
@@ -263,6 +307,33 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("logs", nargs="+", metavar="RUN.mcap", help="MCAP log(s) to plot together")
     plot.add_argument("--out", default=".", help="output folder (default: the current one)")
     plot.set_defaults(func=_plot)
+    guide = sub.add_parser(
+        "guide",
+        help="guide the simulated arm by hand in MuJoCo's viewer",
+        description="The bundled Panda in MuJoCo's viewer, held by an nsb controller at 1 kHz "
+        "(simulated time paced to the wall clock). Pull the arm with Ctrl + right-drag on a "
+        "link (the viewer's perturbation: the force reaches the plant through xfrc_applied, the "
+        "controller only estimates it). F9 switches bypass/constant, F10 (or Backspace) resets. "
+        "On exit the session's MCAP log and its pulls (LOG.script.json) are written. "
+        "--headless --script FILE replays pulls without a window.",
+    )
+    guide.add_argument("--variant", choices=["bypass", "constant"], default="bypass",
+                       help="controller to start with (default: %(default)s)")  # fmt: skip
+    guide.add_argument("--log", default="./out/guide/session.mcap",
+                       help="MCAP log of the session (default: %(default)s)")  # fmt: skip
+    guide.add_argument("--headless", action="store_true", help="no window: run --script for --duration")
+    guide.add_argument(
+        "--script", metavar="FILE",
+        help='JSON pulls: [{"time": s, "body": name, "wrench": [fx, fy, fz, mx, my, mz]}, ...] '
+        '(or {"duration": s, "pulls": [...]}); each holds until its body\'s next pull',
+    )  # fmt: skip
+    guide.add_argument("--duration", type=float, help="simulated seconds (headless; default: the script's)")
+    guide.add_argument("--timeout", type=float, help="close the window after this many wall-clock seconds")
+    guide.add_argument(
+        "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+        help="controller parameter (repeatable), as for nsb experiment",
+    )  # fmt: skip
+    guide.set_defaults(func=_guide)
     return parser
 
 

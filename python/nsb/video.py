@@ -62,6 +62,41 @@ def headless_gl() -> None:
         os.environ["MUJOCO_GL"] = "egl"
 
 
+def light(model: Any) -> None:
+    """A brighter headlight than MuJoCo's default (the model has no lights); visual only."""
+    model.vis.headlight.ambient[:] = 0.35
+    model.vis.headlight.diffuse[:] = 0.6
+    model.vis.headlight.specular[:] = 0.1
+
+
+def add_geom(
+    scn: Any,
+    kind: Any,
+    size: Sequence[float],
+    pos: Sequence[float] | Array,
+    rgba: Sequence[float],
+    mat: Array | None = None,
+) -> None:
+    """Appends a decoration geom to the ``MjvScene`` ``scn`` (if it has room)."""
+    import mujoco
+
+    if scn.ngeom >= scn.maxgeom:
+        return
+    mujoco.mjv_initGeom(
+        scn.geoms[scn.ngeom], kind, np.asarray(size, dtype=float), np.asarray(pos, dtype=float),
+        (np.eye(3) if mat is None else mat).ravel(), np.asarray(rgba, dtype=np.float32),
+    )  # fmt: skip
+    scn.geoms[scn.ngeom].segid = -1  # decoration: background in segmentation rendering
+    scn.ngeom += 1
+
+
+def add_floor(scn: Any) -> None:
+    """A 4 m × 4 m floor just below the base (the model has none)."""
+    import mujoco
+
+    add_geom(scn, mujoco.mjtGeom.mjGEOM_BOX, (2.0, 2.0, 0.005), (0.3, 0.0, -0.005), (0.78, 0.79, 0.8, 1))
+
+
 class Scene:
     """Offscreen renderer of a MuJoCo arm with the hand target and TCP path as decorations.
 
@@ -87,10 +122,7 @@ class Scene:
         from nsb.sim.plant import compile_urdf
 
         self.model = compile_urdf() if model is None else model
-        # Brighter than MuJoCo's default headlight (the model has no lights); visual only.
-        self.model.vis.headlight.ambient[:] = 0.35
-        self.model.vis.headlight.diffuse[:] = 0.6
-        self.model.vis.headlight.specular[:] = 0.1
+        light(self.model)
         self.data = mujoco.MjData(self.model)
         try:
             self.renderer = mujoco.Renderer(self.model, height, width, max_geom=max_geom)
@@ -132,8 +164,8 @@ class Scene:
         self.renderer.update_scene(self.data, self.camera, self.option)
         scn = self.renderer.scene
         # Floor and a backdrop behind the arm, as seen from the camera (decorations).
-        self._add(mj.mjtGeom.mjGEOM_BOX, (2.0, 2.0, 0.005), (0.3, 0.0, -0.005), (0.78, 0.79, 0.8, 1))
-        self._add(mj.mjtGeom.mjGEOM_BOX, (0.05, 8.0, 8.0), self._backdrop, (0.88, 0.9, 0.93, 1), self._backdrop_mat)
+        add_floor(scn)
+        add_geom(scn, mj.mjtGeom.mjGEOM_BOX, (0.05, 8.0, 8.0), self._backdrop, (0.88, 0.9, 0.93, 1), self._backdrop_mat)
         if path is not None and len(path) > 1:
             # Lines, not capsules: a few hundred capsules cost a software renderer ~0.5 s a frame.
             rgba = np.array([0.12, 0.47, 0.71, 1.0], dtype=np.float32)
@@ -143,32 +175,17 @@ class Scene:
                 g = scn.geoms[scn.ngeom]
                 mj.mjv_initGeom(g, mj.mjtGeom.mjGEOM_LINE, np.zeros(3), np.zeros(3), np.eye(3).ravel(), rgba)
                 mj.mjv_connector(g, mj.mjtGeom.mjGEOM_LINE, 3.0, a, b)
+                g.segid = -1
                 scn.ngeom += 1
         if hand is not None and np.all(np.isfinite(hand)):
-            self._add(mj.mjtGeom.mjGEOM_SPHERE, (0.018, 0, 0), hand, (1.0, 0.55, 0.0, 1.0))
+            add_geom(scn, mj.mjtGeom.mjGEOM_SPHERE, (0.018, 0, 0), hand, (1.0, 0.55, 0.0, 1.0))
             if tcp is not None and scn.ngeom < scn.maxgeom:
                 g = scn.geoms[scn.ngeom]
                 mj.mjv_initGeom(g, mj.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.eye(3).ravel(),
                                 np.array([1.0, 0.55, 0.0, 0.8], dtype=np.float32))  # fmt: skip
                 mj.mjv_connector(g, mj.mjtGeom.mjGEOM_CAPSULE, 0.004, tcp, hand)
+                g.segid = -1
                 scn.ngeom += 1
-
-    def _add(
-        self,
-        kind: Any,
-        size: Sequence[float],
-        pos: Sequence[float] | Array,
-        rgba: Sequence[float],
-        mat: Array | None = None,
-    ) -> None:
-        scn = self.renderer.scene
-        if scn.ngeom >= scn.maxgeom:
-            return
-        self._mujoco.mjv_initGeom(
-            scn.geoms[scn.ngeom], kind, np.asarray(size, dtype=float), np.asarray(pos, dtype=float),
-            (np.eye(3) if mat is None else mat).ravel(), np.asarray(rgba, dtype=np.float32),
-        )  # fmt: skip
-        scn.ngeom += 1
 
     def render(
         self,

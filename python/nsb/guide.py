@@ -1,0 +1,330 @@
+"""Guiding the simulated arm by hand (``nsb guide``): the controller against the MuJoCo plant,
+pulled by the user's mouse in MuJoCo's viewer, or by a scripted pull without a window.
+
+- :class:`Session`: the bundled Panda (the plant, with its meshes), an nsb controller at the
+  plant's 1 kHz and the MCAP log. Every :meth:`Session.step` is one control step: the
+  controller sees only ``(q, dq)`` and estimates the person's wrench with its momentum
+  observer; the person's wrench reaches the plant only, through ``xfrc_applied`` (a Cartesian
+  force and torque at a body's centre of mass, as MuJoCo's viewer applies its mouse
+  perturbation), as on a real arm.
+- :func:`run_script`: a scripted session without a window (tests, reproducing a session).
+- :func:`run_viewer`: the interactive session in ``mujoco.viewer.launch_passive``, simulated
+  time paced to the wall clock.
+
+A script is JSON: a list of pulls ``{"time": s, "body": name, "wrench": [fx, fy, fz, mx, my,
+mz]}`` (N, N·m, world axes), each holding for its body until the body's next pull (a zero
+wrench ends it); or ``{"duration": s, "pulls": [...]}``. The interactive session writes the
+mouse's pulls in this form next to its log (``<log>.script.json``), so ``nsb guide --headless
+--script`` replays them.
+
+Each run of a controller is one MCAP segment: the session's first at ``log``, one more
+(``<stem>-1.mcap``, ``-2``…) after each variant switch or reset; log time is session time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import numpy.typing as npt
+
+import nsb
+from nsb.sim import Plant
+
+Array = npt.NDArray[np.float64]
+
+Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
+"""Start configuration, rad (the experiment's)."""
+VARIANTS = ("bypass", "constant")
+KEY_SWITCH = 298
+"""GLFW key code of F9: switch the controller variant (bypass ↔ constant)."""
+KEY_RESET = 299
+"""GLFW key code of F10: reset the arm to the start pose (so does the viewer's Backspace)."""
+HAND = "panda_hand"
+"""The body a script pulls by default."""
+
+
+@dataclass
+class Pull:
+    """From ``time`` on, ``body`` is pulled with ``wrench`` ([F; m] at its centre of mass)."""
+
+    time: float
+    body: str
+    wrench: tuple[float, float, float, float, float, float]
+
+
+def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]:
+    """Reads a script file; returns its pulls (in time order) and its duration (or None)."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:
+        raise ValueError(f"script: cannot read {path}: {error}") from None
+    duration = None
+    if isinstance(doc, dict):
+        duration = doc.get("duration")
+        doc = doc.get("pulls", [])
+    if not isinstance(doc, list):
+        raise ValueError(f"script: {path}: expected a list of pulls")
+    pulls = []
+    for i, entry in enumerate(doc):
+        try:
+            if isinstance(entry, dict):
+                t, body, wrench = entry["time"], entry.get("body", HAND), entry["wrench"]
+            else:
+                t, body, wrench = entry
+            w = tuple(float(x) for x in wrench)
+            if len(w) != 6 or not all(math.isfinite(x) for x in (*w, float(t))) or float(t) < 0:
+                raise ValueError
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(
+                f"script: {path}: pull {i} must be {{\"time\": t ≥ 0, \"body\": name, "
+                f"\"wrench\": [6 finite numbers]}}, got {entry!r}"
+            ) from None
+        pulls.append(Pull(float(t), str(body), w))  # type: ignore[arg-type]
+    if duration is not None and not (isinstance(duration, (int, float)) and duration > 0):
+        raise ValueError(f"script: {path}: duration must be a positive number")
+    pulls.sort(key=lambda p: p.time)
+    return pulls, None if duration is None else float(duration)
+
+
+@dataclass
+class Session:
+    """A guiding session: plant, controller, log; see the module docstring."""
+
+    variant: str = "bypass"
+    log: str | os.PathLike[str] | None = None
+    params: dict[str, Any] = field(default_factory=dict)
+    q0: Sequence[float] = Q0
+
+    def __post_init__(self) -> None:
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant: {self.variant!r} is not one of {VARIANTS}")
+        self.robot = nsb.Robot()
+        probe = nsb.Controller(self.robot, variant=self.variant, **self.params)
+        self.plant = Plant(timestep=float(probe.dt))
+        self.dt = self.plant.dt
+        self.logs: list[Path] = []
+        self.applied: list[Pull] = []
+        """The pulls of the session, as they were applied (the viewer's, or the script's)."""
+        self._segment_start = 0.0
+        self._tau = np.zeros(self.plant.dof)
+        self._logger: nsb.Logger | None = None
+        self._last_xfrc = np.zeros_like(self.plant.data.xfrc_applied)
+        self.plant.reset(self.q0)
+        self._start(self.variant, "start")
+
+    @property
+    def time(self) -> float:
+        """Session time, s (continues across resets and switches)."""
+        return self._segment_start + self.plant.time
+
+    def _start(self, variant: str, reason: str) -> None:
+        self._finish_log()
+        self.variant = variant
+        self.controller = nsb.Controller(self.robot, variant=variant, **self.params)
+        self.controller.reset(self.plant.q.copy())
+        if self.log is not None:
+            base = Path(self.log)
+            base.parent.mkdir(parents=True, exist_ok=True)
+            n = len(self.logs)
+            path = base if n == 0 else base.with_name(f"{base.stem}-{n}{base.suffix}")
+            extra = {"generator": "nsb.guide", "segment": str(n), "reason": reason}
+            self._logger = nsb.Logger(
+                path, self.controller, extra, start_time_ns=int(round(self.time * 1e9))
+            )
+            self.logs.append(path)
+
+    def _finish_log(self) -> None:
+        if self._logger is not None:
+            stats = self._logger.finish()
+            if stats["dropped"]:
+                raise nsb.LogError(f"{self._logger.path}: {stats['dropped']} steps dropped")
+            self._logger = None
+
+    def step(self, n: int = 1) -> None:
+        """``n`` control steps; the plant keeps whatever ``xfrc_applied`` holds."""
+        plant, controller, tau, logger = self.plant, self.controller, self._tau, self._logger
+        for _ in range(n):
+            controller.step(plant.q, plant.dq, out=tau)
+            if logger is not None:
+                logger.push(controller, plant.q, plant.dq, block=True)
+            plant.step(tau)
+
+    def pull(self, body: str, wrench: Sequence[float]) -> None:
+        """Sets the wrench on ``body`` (held until changed)."""
+        try:
+            body_id = self.plant.model.body(body).id
+        except KeyError:
+            raise ValueError(f"body: the model has no body named {body!r}") from None
+        self.plant.data.xfrc_applied[body_id] = wrench
+
+    def note_pulls(self) -> None:
+        """Appends to :attr:`applied` every body whose ``xfrc_applied`` changed since the last
+        call; called before stepping, so :attr:`applied` is what the plant felt."""
+        xfrc = self.plant.data.xfrc_applied
+        changed = np.flatnonzero(np.any(xfrc != self._last_xfrc, axis=1))
+        for b in changed:
+            name = self.plant.model.body(int(b)).name
+            self.applied.append(Pull(round(self.time, 6), name, tuple(float(x) for x in xfrc[b])))  # type: ignore[arg-type]
+        self._last_xfrc[:] = xfrc
+
+    def switch(self) -> None:
+        """Starts the other variant at the current state (a fresh controller: tank at its
+        initial level, admittance at the current pose); a new log segment."""
+        self._start("constant" if self.variant == "bypass" else "bypass", "switch")
+
+    def reset(self) -> None:
+        """Puts the arm back at rest at ``q0`` with a fresh controller; a new log segment."""
+        self._segment_start = self.time
+        self.plant.reset(self.q0)
+        self._last_xfrc[:] = 0.0
+        self._start(self.variant, "reset")
+
+    def overlay(self) -> tuple[str, str]:
+        """The overlay's two columns: names and values of ``E_t``, ``w2``, β and the variant."""
+        r = self.controller.report
+        force = np.linalg.norm(r.external_wrench[:3])
+        names = "variant\nE_t\nw2\nbeta\nF estimated\ntime\n\nF9\nF10\nCtrl+right drag\nTab, Shift+Tab"
+        values = (
+            f"{self.variant}\n{r.tank_energy:.3f} J\n{r.budget:.4f} J\n{r.beta:.3f}\n"
+            f"{force:.2f} N\n{self.time:.2f} s\n\nswitch variant\nreset\npull the arm\nviewer panels"
+        )
+        return names, values
+
+    def close(self) -> list[Path]:
+        """Finishes the log; returns the segments written."""
+        self._finish_log()
+        return list(self.logs)
+
+    def write_pulls(self, path: str | os.PathLike[str]) -> Path:
+        """Writes :attr:`applied` as a script (see :func:`read_script`)."""
+        path = Path(path)
+        doc = {
+            "duration": round(self.time, 6),
+            "pulls": [{"time": p.time, "body": p.body, "wrench": list(p.wrench)} for p in self.applied],
+        }
+        path.write_text(json.dumps(doc, indent=1) + "\n")
+        return path
+
+
+def _schedule(session: Session, pulls: Sequence[Pull]) -> Callable[[float], None]:
+    """A function of session time that applies every pull that is due (and re-applies the
+    current ones: the viewer's sync clears ``xfrc_applied``)."""
+    pending = list(pulls)
+    current: dict[str, Array] = {}
+
+    def apply(t: float) -> None:
+        while pending and pending[0].time <= t + 1e-9:
+            p = pending.pop(0)
+            current[p.body] = np.array(p.wrench)
+        for body, wrench in current.items():
+            session.pull(body, wrench)
+
+    return apply
+
+
+def run_script(
+    session: Session,
+    pulls: Sequence[Pull],
+    duration: float,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Runs ``session`` for ``duration`` s without a window, applying ``pulls`` on time; returns
+    a summary (TCP start and end, tank minimum, steps)."""
+    n = int(round(duration / session.dt))
+    apply = _schedule(session, pulls)
+    p_start = session.plant.tcp_position.copy()
+    tank_min = math.inf
+    for k in range(n):
+        apply(session.time)
+        session.note_pulls()
+        session.step()
+        tank_min = min(tank_min, session.controller.report.tank_energy)
+        if progress is not None and ((k + 1) % 500 == 0 or k + 1 == n):
+            progress(k + 1, n)
+    return {
+        "steps": n,
+        "tcp_start": p_start.tolist(),
+        "tcp_end": session.plant.tcp_position.tolist(),
+        "tank_min": tank_min,
+        "tank_end": session.controller.report.tank_energy,
+        "beta_end": session.controller.report.beta,
+    }
+
+
+def run_viewer(
+    session: Session,
+    *,
+    timeout: float | None = None,
+    pulls: Sequence[Pull] = (),
+    max_lag: float = 0.1,
+) -> dict[str, Any]:
+    """The interactive session in MuJoCo's passive viewer until the window closes (or after
+    ``timeout`` s of wall time). Simulated time follows the wall clock; when the simulation
+    falls more than ``max_lag`` s behind it slows down instead of catching up. ``pulls`` (a
+    script) are applied on time on top of the mouse's. Returns a summary (steps, real-time
+    factor)."""
+    import mujoco.viewer
+
+    keys: list[int] = []
+    apply = _schedule(session, pulls)
+    model, data = session.plant.model, session.plant.data
+    steps = 0
+    start = time.perf_counter()
+    from nsb import video
+
+    video.light(model)  # visual settings only
+    before = set(threading.enumerate())
+    with mujoco.viewer.launch_passive(
+        model, data, key_callback=keys.append, show_left_ui=False, show_right_ui=False
+    ) as viewer:
+        with viewer.lock():
+            video.add_floor(viewer.user_scn)
+        viewer.cam.lookat[:] = (0.3, 0.0, 0.4)
+        viewer.cam.distance = 1.6
+        viewer.cam.azimuth = 145.0
+        viewer.cam.elevation = -20.0
+        wall0, sim0 = time.perf_counter(), session.time
+        seen = data.time
+        while viewer.is_running():
+            now = time.perf_counter()
+            if timeout is not None and now - start >= timeout:
+                break
+            with viewer.lock():
+                if data.time < seen:  # the viewer's own reset (Backspace) zeroed the state
+                    session.reset()
+                    wall0, sim0 = now, session.time
+                while keys:
+                    key = keys.pop(0)
+                    if key == KEY_SWITCH:
+                        session.switch()
+                    elif key == KEY_RESET:
+                        session.reset()
+                        wall0, sim0 = now, session.time
+                due = int((sim0 + (now - wall0) - session.time) / session.dt)
+                if due * session.dt > max_lag:  # too slow for real time: let time slip
+                    due = int(max_lag / session.dt)
+                    wall0, sim0 = now, session.time + due * session.dt
+                apply(session.time)
+                session.note_pulls()  # what the steps below apply: mouse and script
+                session.step(max(due, 0))
+                steps += max(due, 0)
+                seen = data.time
+            viewer.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *session.overlay()))
+            viewer.sync()  # draws, and writes the mouse's pull into xfrc_applied
+            time.sleep(max(0.0, 1 / 60 - (time.perf_counter() - now)))
+    # Closing the window from here: wait for the viewer's thread to tear down its GLFW window
+    # before the interpreter may exit (exiting while it does crashes, google-deepmind/mujoco#790).
+    for thread in set(threading.enumerate()) - before:
+        thread.join(timeout=10.0)
+    wall = time.perf_counter() - start
+    return {"steps": steps, "wall": wall, "real_time_factor": steps * session.dt / wall if wall else 0.0}
