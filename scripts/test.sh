@@ -13,6 +13,15 @@ bash scripts/setup.sh
 echo "== cargo test --workspace --exclude nsb-py --release"
 cargo test --workspace --exclude nsb-py --release
 
+# tests/test_guide.py opens `nsb guide` in a real window on a private Xvfb server (Debian's
+# xvfb); tests/test_video.py renders offscreen through EGL (MUJOCO_GL=egl, set by conftest.py).
+if ! command -v Xvfb >/dev/null 2>&1; then
+    echo "== installing xvfb (Debian) for the nsb guide window test"
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
+    $SUDO apt-get update -qq
+    $SUDO apt-get install -y -qq xvfb >/dev/null
+fi
+
 echo "== pytest (installed package)"
 # Run from tests/ with importlib mode so that ./python can never shadow the installed nsb;
 # tests/conftest.py also checks that nsb comes from site-packages.

@@ -79,7 +79,9 @@ def mujoco_model(urdf: Path, tcp: str, joint_names: list[str]) -> Mj:
     # The co-simulation's own compile settings (fusestatic off, URDF inertials only, TCP site):
     # this test is what shows they reproduce nsb's rigid-body model.
     model = compile_urdf(urdf, tcp, site="nsb_tcp")
-    assert model.ngeom == 0, "MuJoCo would add geom inertia"
+    # Geoms, if any, are visual meshes only (the Panda's): no contacts, no inertia (the URDF
+    # inertials only; the agreement below is what shows it).
+    assert np.all(model.geom_contype == 0) and np.all(model.geom_conaffinity == 0)
     assert model.nv == 7 and model.nq == 7
     assert np.all(model.dof_damping == 0.0)
     assert np.all(model.dof_armature == 0.0)
@@ -110,6 +112,17 @@ def random_states(robot: nsb.Robot, n: int, seed: int) -> list[tuple[Array, Arra
     return [
         (rng.uniform(lo, hi), rng.uniform(-v, v), rng.uniform(-5.0, 5.0, 7)) for _ in range(n)
     ]
+
+
+def test_panda_model_is_the_visual_one() -> None:
+    # The agreement tests run on the plant's model with the Panda's meshes (assets/panda/meshes,
+    # found next to the installed URDF): 18 meshes on 20 visual geoms, none colliding.
+    model = compile_urdf()
+    assert model.nmesh == 18 and model.ngeom == 20
+    assert np.all(model.geom_type == mujoco.mjtGeom.mjGEOM_MESH)
+    assert np.all(model.geom_contype == 0) and np.all(model.geom_conaffinity == 0)
+    meshes = Path(nsb.PANDA_URDF).parent / "meshes"
+    assert len(list(meshes.glob("*.stl"))) == 18
 
 
 def test_robot_matches_urdf(pair: tuple[nsb.Robot, Mj]) -> None:

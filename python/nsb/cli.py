@@ -230,6 +230,9 @@ def _guide(args: argparse.Namespace) -> int:
             summary = guide.run_script(session, pulls, duration, progress=progress)
         else:
             summary = guide.run_viewer(session, timeout=args.timeout, pulls=pulls)
+    except ValueError as error:
+        print(f"nsb guide: {error}", file=sys.stderr)
+        return 2
     finally:
         logs = session.close()
     if not args.headless:

@@ -522,7 +522,10 @@ def render(
         recordings: Mapping[str, Recording] = result.recordings
         contact: tuple[float, float] | None = result.config.contact_interval
     else:
-        recordings, contact = result, None
+        recordings = result
+        first = next(iter(recordings.values()))
+        touching = first.t[first.contact]
+        contact = (float(touching[0]), float(touching[-1])) if touching.size else None
     duration = max(len(r) * r.dt for r in recordings.values())
     times = video.frame_times(duration, fps)
     images = video.frames(recordings, times, size=size, contact=contact)

@@ -221,6 +221,9 @@ def _schedule(session: Session, pulls: Sequence[Pull]) -> Callable[[float], None
     current ones: the viewer's sync clears ``xfrc_applied``)."""
     pending = list(pulls)
     current: dict[str, Array] = {}
+    for i, p in enumerate(pending):
+        if mujoco.mj_name2id(session.plant.model, mujoco.mjtObj.mjOBJ_BODY, p.body) < 0:
+            raise ValueError(f"script: pull {i}: the model has no body named {p.body!r}")
 
     def apply(t: float) -> None:
         while pending and pending[0].time <= t + 1e-9:

@@ -111,10 +111,10 @@ class Scene:
         height: int,
         model: Any = None,
         *,
-        lookat: Sequence[float] = (0.36, 0.0, 0.4),
+        lookat: Sequence[float] = (0.3, 0.0, 0.5),
         distance: float = 1.3,
-        azimuth: float = 145.0,
-        elevation: float = -18.0,
+        azimuth: float = 125.0,
+        elevation: float = -35.0,
         max_geom: int = 4000,
     ) -> None:
         import mujoco

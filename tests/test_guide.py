@@ -1,0 +1,173 @@
+"""``nsb guide``: hand-guiding the simulated arm (nsb.guide).
+
+- Headless, a scripted 5 N pull on the hand along +y for 2 s moves the TCP along +y (the TCP
+  path is recomputed from the logged joint angles with nsb's kinematics; without the pull the
+  TCP stays within 1 mm), the controller's observer estimates the pull (~5 N along +y at the
+  TCP) although only the plant received it, the MCAP log holds every step of the session, and
+  the tank stays above zero.
+- Bad scripts are rejected with a message that names the pull.
+- In a real window under Xvfb (Debian's ``xvfb``, installed by scripts/test.sh): the viewer
+  opens, renders the arm (the screen's pixels read back from Xvfb's framebuffer file, XWD
+  format, differ from the empty screen over a large area) and closes by itself on
+  ``--timeout``; the session's log and its pulls script are written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import nsb
+from nsb import cli
+
+PULL = {
+    "duration": 3.0,
+    "pulls": [
+        {"time": 0.5, "body": "panda_hand", "wrench": [0, 5, 0, 0, 0, 0]},
+        {"time": 2.5, "body": "panda_hand", "wrench": [0, 0, 0, 0, 0, 0]},
+    ],
+}
+
+
+def _guide(tmp_path: Path, script: dict, capsys: pytest.CaptureFixture[str], name: str) -> tuple[dict, nsb.log.Log]:
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(script))
+    log = tmp_path / f"{name}.mcap"
+    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["logs"] == [str(log)]
+    return summary, nsb.read_log(log)
+
+
+def test_scripted_pull_moves_the_tcp(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    robot = nsb.Robot()
+    summary, log = _guide(tmp_path, PULL, capsys, "pull")
+    # The log records the whole session: 3 s at 1 kHz, complete, from nsb.guide.
+    assert log.complete and len(log) == 3000 and summary["steps"] == 3000
+    assert log.metadata["generator"] == "nsb.guide" and log.variant == "bypass"
+    np.testing.assert_allclose(log.t, np.arange(3000) * 1e-3, atol=1e-9)
+    # The TCP moved along the pull, from its pose when the pull began to when it ended.
+    k0, k1 = 500, 2500
+    p0 = robot.tcp_pose(log.q[k0])[0]
+    p1 = robot.tcp_pose(log.q[k1])[0]
+    d = p1 - p0
+    assert d[1] > 0.05, d
+    assert d[1] > 0.8 * np.linalg.norm(d), d
+    # The controller only estimated the pull (the plant got it through xfrc_applied):
+    # mid-pull (1–2 s), its observer reads about 5 N along +y at the TCP (within 1 N: the
+    # arm accelerates, and the observer has a finite bandwidth; observed ~0.7 N off).
+    f = log.vector("external_wrench")[1000:2000, :3].mean(axis=0)
+    assert np.linalg.norm(f - [0.0, 5.0, 0.0]) < 1.0, f
+    # The tank never empties.
+    assert log.tank_energy.min() > 0.0 and summary["tank_min"] > 0.0
+    # Without the pull the arm holds its TCP.
+    _, still = _guide(tmp_path, {"duration": 3.0, "pulls": []}, capsys, "still")
+    drift = robot.tcp_pose(still.q[k1])[0] - robot.tcp_pose(still.q[k0])[0]
+    assert np.linalg.norm(drift) < 1e-3, drift
+
+
+@pytest.mark.parametrize(
+    "script, message",
+    [
+        ([{"time": 0.0, "body": "panda_hand", "wrench": [1, 2, 3]}], "pull 0"),
+        ([{"time": -1.0, "wrench": [0, 0, 0, 0, 0, 0]}], "pull 0"),
+        ([{"time": 0.0, "body": "no_such_body", "wrench": [0, 0, 0, 0, 0, 0]}], "no_such_body"),
+    ],
+)
+def test_bad_script_is_rejected(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], script: list, message: str
+) -> None:
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(script))
+    args = ["guide", "--headless", "--script", str(path), "--log", str(tmp_path / "x.mcap")]
+    assert cli.main(args) == 2
+    assert message in capsys.readouterr().err
+
+
+def read_xwd(path: Path) -> np.ndarray:
+    """The RGB pixels of an XWD image (Xvfb's -fbdir screen file: ZPixmap, 32 bits per pixel,
+    little-endian BGRX)."""
+    raw = path.read_bytes()
+    header = np.frombuffer(raw[:100], dtype=">u4")
+    header_size, width, height = int(header[0]), int(header[4]), int(header[5])
+    bits_per_pixel, bytes_per_line, ncolors = int(header[11]), int(header[12]), int(header[19])
+    assert bits_per_pixel == 32, bits_per_pixel
+    start = header_size + 12 * ncolors
+    rows = np.frombuffer(raw[start : start + bytes_per_line * height], dtype=np.uint8)
+    pixels = rows.reshape(height, bytes_per_line)[:, : 4 * width].reshape(height, width, 4)
+    return np.ascontiguousarray(pixels[..., [2, 1, 0]])
+
+
+@pytest.fixture
+def xvfb(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """A private Xvfb server (display chosen by Xvfb itself, no TCP), stopped by its PID."""
+    exe = shutil.which("Xvfb")
+    assert exe is not None, "Xvfb is missing: scripts/test.sh installs Debian's xvfb"
+    fbdir = tmp_path / "fb"
+    fbdir.mkdir()
+    read, write = os.pipe()
+    proc = subprocess.Popen(
+        [exe, "-displayfd", str(write), "-screen", "0", "1280x800x24", "-fbdir", str(fbdir),
+         "-nolisten", "tcp"],
+        pass_fds=(write,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    os.close(write)
+    try:
+        with os.fdopen(read) as f:
+            display = f.readline().strip()
+        assert display, "Xvfb did not report its display"
+        yield f":{display}", fbdir / "Xvfb_screen0"
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_guide_window_under_xvfb(tmp_path: Path, xvfb: tuple[str, Path]) -> None:
+    display, screen = xvfb
+    empty = read_xwd(screen)
+    script = tmp_path / "pull.json"
+    script.write_text(json.dumps(PULL))
+    log = tmp_path / "window.mcap"
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}  # the viewer uses GLFW
+    env["DISPLAY"] = display
+    timeout = 6.0
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nsb", "guide", "--timeout", str(timeout), "--script", str(script),
+         "--log", str(log)],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        # Screenshot while the window is up (it opens within a second or two).
+        shot = None
+        deadline = time.monotonic() + timeout - 1.0
+        while time.monotonic() < deadline:
+            time.sleep(0.5)
+            image = read_xwd(screen)
+            if (np.abs(image.astype(int) - empty).max(axis=2) > 30).mean() > 0.1:
+                shot = image
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    assert shot is not None, "the window never showed the arm"
+    summary = json.loads(out)
+    # The window closed by itself after the timeout, having stepped the controller.
+    assert timeout <= summary["wall"] < timeout + 20, summary
+    assert summary["steps"] > 100
+    back = nsb.read_log(log)
+    assert back.complete and len(back) == summary["steps"]
+    assert json.loads(Path(summary["script"]).read_text())["pulls"][0]["wrench"][1] == 5.0
+    # The window's content: the floor and the arm (light pixels of the shell) are there.
+    changed = np.abs(shot.astype(int) - empty).max(axis=2) > 30
+    assert changed.mean() > 0.1, changed.mean()
+    assert (shot.min(axis=2) > 200).sum() > 500  # white shell of the arm
