@@ -145,15 +145,16 @@ def test_guide_window_under_xvfb(tmp_path: Path, xvfb: tuple[str, Path]) -> None
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     try:
-        # Screenshot while the window is up (it opens within a second or two).
+        # Screenshots while the window is up (keeping the last that shows it), until the
+        # session closes the window by itself; bounded in case it never does.
         shot = None
-        deadline = time.monotonic() + timeout - 1.0
-        while time.monotonic() < deadline:
-            time.sleep(0.5)
+        deadline = time.monotonic() + 120.0
+        while proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.25)
             image = read_xwd(screen)
             if (np.abs(image.astype(int) - empty).max(axis=2) > 30).mean() > 0.1:
                 shot = image
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -271,8 +271,8 @@ def run_viewer(
     pulls: Sequence[Pull] = (),
     max_lag: float = 0.1,
 ) -> dict[str, Any]:
-    """The interactive session in MuJoCo's passive viewer until the window closes (or after
-    ``timeout`` s of wall time). Simulated time follows the wall clock; when the simulation
+    """The interactive session in MuJoCo's passive viewer until the window closes (or
+    ``timeout`` s of wall time after it opened). Simulated time follows the wall clock; when the simulation
     falls more than ``max_lag`` s behind it slows down instead of catching up. ``pulls`` (a
     script) are applied on time on top of the mouse's. Returns a summary (steps, real-time
     factor)."""
@@ -282,7 +282,6 @@ def run_viewer(
     apply = _schedule(session, pulls)
     model, data = session.plant.model, session.plant.data
     steps = 0
-    start = time.perf_counter()
     from nsb import video
 
     video.light(model)  # visual settings only
@@ -296,7 +295,8 @@ def run_viewer(
         viewer.cam.distance = 1.6
         viewer.cam.azimuth = 145.0
         viewer.cam.elevation = -20.0
-        wall0, sim0 = time.perf_counter(), session.time
+        start = time.perf_counter()  # the timeout counts from the open window
+        wall0, sim0 = start, session.time
         seen = data.time
         while viewer.is_running():
             now = time.perf_counter()
