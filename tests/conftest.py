@@ -15,7 +15,8 @@ import pytest
 
 # Offscreen rendering (tests/test_video.py) through EGL: MuJoCo picks its GL backend when it is
 # first imported, so this must come before any test module imports mujoco.
-os.environ.setdefault("MUJOCO_GL", "egl")
+if not os.environ.get("MUJOCO_GL"):
+    os.environ["MUJOCO_GL"] = "egl"
 
 import nsb  # noqa: E402
 

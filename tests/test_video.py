@@ -56,6 +56,8 @@ def test_ten_frames_are_not_blank(short_run: experiment.Result) -> None:
             scene.robot_mask(recordings["constant"].q[video._index(recordings["constant"], t)])
             for t in times
         ]
+        scene.option.geomgroup[1] = 0  # hide the arm's (visual, group 1) geoms
+        empty = scene.render(recordings["constant"].q[0]).astype(int)
     finally:
         scene.close()
     assert len(frames) == 10
@@ -64,10 +66,11 @@ def test_ten_frames_are_not_blank(short_run: experiment.Result) -> None:
         assert frame.shape == (height, width, 3) and frame.dtype == np.uint8
         left = frame[scene_rows, :panel_w].astype(int)
         assert left.std() > 20, (i, left.std())  # not a flat image
-        # The arm fills 2–40 % of its panel, and those pixels are the arm's, not background.
+        # The arm fills 2–40 % of its panel, and is drawn there: those pixels differ from the
+        # scene rendered without the arm.
         area = mask.mean()
         assert 0.02 < area < 0.4, (i, area)
-        assert np.abs(left[mask].mean(axis=0) - left[~mask].mean(axis=0)).max() > 10, i
+        assert np.abs(left[mask] - empty[mask]).max(axis=1).mean() > 30, i
     # The arm's pixels change between frames: before 2 s its null-space motion (the TCP holds
     # still), then the pull (the TCP moves 1 mm from 2.0 to 2.3 s, the fewest changed pixels:
     # ~100; up to ~1800 at full speed).

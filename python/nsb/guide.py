@@ -59,7 +59,8 @@ class Pull:
 
     time: float
     body: str
-    wrench: tuple[float, float, float, float, float, float]
+    wrench: tuple[float, ...]
+    """``(fx, fy, fz, mx, my, mz)``, N and N·m, world axes."""
 
 
 def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]:
@@ -89,7 +90,7 @@ def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]
                 f"script: {path}: pull {i} must be {{\"time\": t ≥ 0, \"body\": name, "
                 f"\"wrench\": [6 finite numbers]}}, got {entry!r}"
             ) from None
-        pulls.append(Pull(float(t), str(body), w))  # type: ignore[arg-type]
+        pulls.append(Pull(float(t), str(body), w))
     if duration is not None and not (isinstance(duration, (int, float)) and duration > 0):
         raise ValueError(f"script: {path}: duration must be a positive number")
     pulls.sort(key=lambda p: p.time)
@@ -159,7 +160,7 @@ class Session:
                 logger.push(controller, plant.q, plant.dq, block=True)
             plant.step(tau)
 
-    def pull(self, body: str, wrench: Sequence[float]) -> None:
+    def pull(self, body: str, wrench: Sequence[float] | Array) -> None:
         """Sets the wrench on ``body`` (held until changed)."""
         try:
             body_id = self.plant.model.body(body).id
@@ -174,7 +175,7 @@ class Session:
         changed = np.flatnonzero(np.any(xfrc != self._last_xfrc, axis=1))
         for b in changed:
             name = self.plant.model.body(int(b)).name
-            self.applied.append(Pull(round(self.time, 6), name, tuple(float(x) for x in xfrc[b])))  # type: ignore[arg-type]
+            self.applied.append(Pull(round(self.time, 6), name, tuple(float(x) for x in xfrc[b])))
         self._last_xfrc[:] = xfrc
 
     def switch(self) -> None:

@@ -280,7 +280,7 @@ class Strip:
 def _draw(fig: Any) -> Image:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
-    canvas = FigureCanvasAgg(fig)
+    canvas: Any = FigureCanvasAgg(fig)
     canvas.draw()
     rgba = np.asarray(canvas.buffer_rgba())
     image: Image = np.ascontiguousarray(rgba[..., :3])
