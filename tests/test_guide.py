@@ -172,3 +172,30 @@ def test_guide_window_under_xvfb(tmp_path: Path, xvfb: tuple[str, Path]) -> None
     changed = np.abs(shot.astype(int) - empty).max(axis=2) > 30
     assert changed.mean() > 0.1, changed.mean()
     assert (shot.min(axis=2) > 200).sum() > 500  # white shell of the arm
+
+
+def test_keys_switch_and_reset_in_new_log_segments(tmp_path: Path) -> None:
+    from nsb import guide
+
+    session = guide.Session("bypass", log=tmp_path / "s.mcap")
+    pulls = [guide.Pull(0.0, "panda_hand", (0.0, 5.0, 0.0, 0.0, 0.0, 0.0))]
+    guide.run_script(session, pulls, 0.5)
+    moved = session.plant.q.copy()
+    assert session.key(guide.KEY_SWITCH) and session.variant == "constant"
+    np.testing.assert_array_equal(session.plant.q, moved)  # the arm stays where it is
+    guide.run_script(session, [], 0.3)
+    assert session.key(guide.KEY_RESET) and session.variant == "constant"
+    np.testing.assert_array_equal(session.plant.q, guide.Q0)
+    assert not session.key(ord("A"))  # the viewer's own keys are left alone
+    guide.run_script(session, [], 0.2)
+    logs = session.close()
+    assert [p.name for p in logs] == ["s.mcap", "s-1.mcap", "s-2.mcap"]
+    parts = [nsb.read_log(p) for p in logs]
+    assert [len(p) for p in parts] == [500, 300, 200]
+    assert [p.variant for p in parts] == ["bypass", "constant", "constant"]
+    assert [p.metadata["reason"] for p in parts] == ["start", "switch", "reset"]
+    # MCAP log time is session time (each segment's start_time_ns is where it begins; read_log's
+    # t counts from there): the segments follow each other on one time axis.
+    starts = [p.metadata["start_time_ns"] * 1e-9 + float(p.t[0]) for p in parts]
+    np.testing.assert_allclose(starts, [0.0, 0.5, 0.8], atol=1e-9)
+    assert session.applied[0].wrench[1] == 5.0

@@ -190,6 +190,17 @@ class Session:
         self._last_xfrc[:] = 0.0
         self._start(self.variant, "reset")
 
+    def key(self, key: int) -> bool:
+        """Acts on a viewer key (GLFW code): :data:`KEY_SWITCH` switches the variant,
+        :data:`KEY_RESET` resets; returns whether the key was one of them."""
+        if key == KEY_SWITCH:
+            self.switch()
+        elif key == KEY_RESET:
+            self.reset()
+        else:
+            return False
+        return True
+
     def overlay(self) -> tuple[str, str]:
         """The overlay's two columns: names and values of ``E_t``, ``w2``, β and the variant."""
         r = self.controller.report
@@ -308,11 +319,7 @@ def run_viewer(
                     session.reset()
                     wall0, sim0 = now, session.time
                 while keys:
-                    key = keys.pop(0)
-                    if key == KEY_SWITCH:
-                        session.switch()
-                    elif key == KEY_RESET:
-                        session.reset()
+                    if session.key(keys.pop(0)):
                         wall0, sim0 = now, session.time
                 due = int((sim0 + (now - wall0) - session.time) / session.dt)
                 if due * session.dt > max_lag:  # too slow for real time: let time slip
