@@ -13,6 +13,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import numpy.typing as npt
@@ -196,3 +199,22 @@ def test_storage_changes_by_human_work(robot: nsb.Robot, variant: str) -> None:
     d2, _, _ = _balance_residual(robot, variant, 0.0005)
     assert 1.9 < d1 / d2 < 2.1, (d1, d2)
     assert abs(2 * d2 - d1) < 1e-4, (d1, d2)
+
+
+def test_meshes_do_not_change_the_simulation(robot: nsb.Robot, tmp_path: Path) -> None:
+    # The plant's visual meshes (assets/panda/meshes) are decoration: the same URDF with its
+    # <visual> elements cut out, compiled the same way, gives the same run, bit for bit.
+    text = Path(nsb.PANDA_URDF).read_text()
+    bare_urdf = tmp_path / "panda_bare.urdf"
+    bare_urdf.write_text(re.sub(r"<visual>\s*<.*?</visual>", "", text, flags=re.S))
+    bare = Plant(bare_urdf, nsb.PANDA_TCP)
+    visual = Plant()
+    assert bare.model.ngeom == 0 and visual.model.ngeom == 20
+    p0, _ = robot.tcp_pose(Q0)
+    runs = [
+        simulate(nsb.Controller(robot), plant, Person(HexagonPath(p0, t_start=0.2)), duration=1.0, q0=Q0)
+        for plant in (visual, bare)
+    ]
+    np.testing.assert_array_equal(runs[0].q, runs[1].q)
+    np.testing.assert_array_equal(runs[0].report, runs[1].report)
+    np.testing.assert_array_equal(runs[0].q_end, runs[1].q_end)
