@@ -299,14 +299,11 @@ def _font() -> Any:
 def _label(image: Image, text: str, color: str, extra: str = "") -> None:
     """Writes ``text`` (and ``extra``, right-aligned) into the label band of a panel."""
     from PIL import Image as PILImage
-    from PIL import ImageColor, ImageDraw, ImageFont
-
-    from matplotlib import font_manager
+    from PIL import ImageColor, ImageDraw
 
     band = PILImage.new("RGB", (image.shape[1], LABEL_HEIGHT), (255, 255, 255))
     draw = ImageDraw.Draw(band)
-    # matplotlib's DejaVu Sans (it has β), at a pixel size that fits the band.
-    font = ImageFont.truetype(font_manager.findfont("DejaVu Sans"), 15)
+    font = _font()
     draw.text((8, 4), text, fill=ImageColor.getrgb(color), font=font)
     if extra:
         width = draw.textlength(extra, font=font)
