@@ -316,7 +316,7 @@ def _parser() -> argparse.ArgumentParser:
         description="The bundled Panda in MuJoCo's viewer, held by an nsb controller at 1 kHz "
         "(simulated time paced to the wall clock). Pull the arm with Ctrl + right-drag on a "
         "link (the viewer's perturbation: the force reaches the plant through xfrc_applied, the "
-        "controller only estimates it). F9 switches bypass/constant, F10 (or Backspace) resets. "
+        "controller only estimates it). F9 switches bypass/constant, F10 resets. "
         "On exit the session's MCAP log and its pulls (LOG.script.json) are written. "
         "--headless --script FILE replays pulls without a window.",
     )

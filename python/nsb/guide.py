@@ -48,7 +48,7 @@ VARIANTS = ("bypass", "constant")
 KEY_SWITCH = 298
 """GLFW key code of F9: switch the controller variant (bypass ↔ constant)."""
 KEY_RESET = 299
-"""GLFW key code of F10: reset the arm to the start pose (so does the viewer's Backspace)."""
+"""GLFW key code of F10: reset the arm to the start pose."""
 HAND = "panda_hand"
 """The body a script pulls by default."""
 
@@ -315,7 +315,7 @@ def run_viewer(
             if timeout is not None and now - start >= timeout:
                 break
             with viewer.lock():
-                if data.time < seen:  # the viewer's own reset (Backspace) zeroed the state
+                if data.time < seen:  # the viewer's own reset rewound the simulation
                     session.reset()
                     wall0, sim0 = now, session.time
                 while keys:
