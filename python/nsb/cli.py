@@ -8,6 +8,8 @@ Subcommands:
   into ``DIR``.
 - ``nsb plot RUN.mcap [RUN2.mcap ...] [--out DIR]``: redraws the plots that need only controller
   signals (tank level, β, stored energy, joint error) from MCAP logs.
+- ``nsb guide [--headless --script FILE]``: guide the simulated arm by hand in MuJoCo's viewer
+  (nsb.guide), or replay scripted pulls without a window.
 """
 
 from __future__ import annotations
@@ -125,6 +127,15 @@ def _experiment(args: argparse.Namespace) -> int:
     """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
     import time
 
+    if args.video is not None:
+        from nsb import video
+
+        video.headless_gl()  # before nsb.experiment imports mujoco
+        try:
+            video.require_ffmpeg()
+        except ImportError as error:
+            print(f"nsb experiment: {error}", file=sys.stderr)
+            return 1
     from nsb import experiment
 
     config = experiment.Config(
@@ -152,7 +163,7 @@ def _experiment(args: argparse.Namespace) -> int:
     elif args.urdf is not None:
         # Another arm: start mid-range (0 for continuous joints) unless --q0 says otherwise.
         config.q0 = tuple(float(v) for v in _mid_range(config.robot()))
-    progress = None if args.quiet else _ProgressBar()
+    progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
     # The logs go straight into --out (experiment.write then finds them in place).
     result = experiment.run(config, progress=progress, log_dir=args.out)
@@ -166,6 +177,16 @@ def _experiment(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(pngs)}")
     raws = sorted(str(p) for name, p in paths.items() if name.endswith((".mcap", ".npz")))
     print(f"raw recordings: {', '.join(raws)}")
+    if args.video is not None:
+        from pathlib import Path
+
+        target = Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
+        bar = _ProgressBar() if not args.quiet and sys.stderr.isatty() else None
+        start = time.perf_counter()
+        written = experiment.render(
+            result, target, progress=None if bar is None else (lambda d, n: bar("video", d, n))
+        )
+        print(f"video: {written} ({time.perf_counter() - start:.1f} s to render)")
     return 0
 
 
@@ -220,6 +241,51 @@ def _plot(args: argparse.Namespace) -> int:
         fig.savefig(path)
         written.append(str(path))
     print(f"figures: {', '.join(written)}")
+    return 0
+
+
+def _guide(args: argparse.Namespace) -> int:
+    """Hand-guiding session (nsb.guide): MuJoCo's viewer, or a scripted pull with --headless."""
+    import json
+    from pathlib import Path
+
+    if args.headless and args.timeout is not None:
+        print("nsb guide: --timeout is for the window; --headless runs for --duration", file=sys.stderr)
+        return 2
+    from nsb import guide
+
+    pulls: list[guide.Pull] = []
+    duration = args.duration
+    if args.script is not None:
+        try:
+            pulls, script_duration = guide.read_script(args.script)
+        except ValueError as error:
+            print(f"nsb guide: {error}", file=sys.stderr)
+            return 2
+        if duration is None:
+            duration = script_duration or (pulls[-1].time + 1.0 if pulls else None)
+    if args.headless and duration is None:
+        print("nsb guide: --headless needs --duration or a --script", file=sys.stderr)
+        return 2
+    session = guide.Session(args.variant, log=args.log, params=dict(args.param))
+    try:
+        if args.headless:
+            bar = _ProgressBar() if sys.stderr.isatty() else None
+            progress = None if bar is None else (lambda d, n: bar("guide", d, n))
+            summary = guide.run_script(session, pulls, duration, progress=progress)
+        else:
+            summary = guide.run_viewer(session, timeout=args.timeout, pulls=pulls)
+    except ValueError as error:
+        print(f"nsb guide: {error}", file=sys.stderr)
+        return 2
+    finally:
+        logs = session.close()
+    if not args.headless:
+        script = session.write_pulls(Path(args.log).with_suffix(".script.json"))
+        summary["script"] = str(script)
+    summary["logs"] = [str(p) for p in logs]
+    summary["session_time"] = session.time
+    print(json.dumps(summary, indent=1))
     return 0
 
 
@@ -293,6 +359,11 @@ def _parser() -> argparse.ArgumentParser:
         "--q-desired", type=_vector7, metavar="Q1,...,Q7",
         help="null-space goal q_d, rad (the parameter q_desired; its default is the Panda's)",
     )  # fmt: skip
+    experiment.add_argument(
+        "--video", nargs="?", const="", default=None, metavar="PATH",
+        help="also render an MP4 of both runs side by side (30 fps, 960×540; default PATH: "
+        "OUT/experiment.mp4); needs the video extra (imageio-ffmpeg) and, headless, EGL",
+    )  # fmt: skip
     experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
@@ -307,6 +378,33 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("logs", nargs="+", metavar="RUN.mcap", help="MCAP log(s) to plot together")
     plot.add_argument("--out", default=".", help="output folder (default: the current one)")
     plot.set_defaults(func=_plot)
+    guide = sub.add_parser(
+        "guide",
+        help="guide the simulated arm by hand in MuJoCo's viewer",
+        description="The bundled Panda in MuJoCo's viewer, held by an nsb controller at 1 kHz "
+        "(simulated time paced to the wall clock). Pull the arm with Ctrl + right-drag on a "
+        "link (the viewer's perturbation: the force reaches the plant through xfrc_applied, the "
+        "controller only estimates it). F9 switches bypass/constant, F10 resets. "
+        "On exit the session's MCAP log and its pulls (LOG.script.json) are written. "
+        "--headless --script FILE replays pulls without a window.",
+    )
+    guide.add_argument("--variant", choices=["bypass", "constant"], default="bypass",
+                       help="controller to start with (default: %(default)s)")  # fmt: skip
+    guide.add_argument("--log", default="./out/guide/session.mcap",
+                       help="MCAP log of the session (default: %(default)s)")  # fmt: skip
+    guide.add_argument("--headless", action="store_true", help="no window: run --script for --duration")
+    guide.add_argument(
+        "--script", metavar="FILE",
+        help='JSON pulls: [{"time": s, "body": name, "wrench": [fx, fy, fz, mx, my, mz]}, ...] '
+        '(or {"duration": s, "pulls": [...]}); each holds until its body\'s next pull',
+    )  # fmt: skip
+    guide.add_argument("--duration", type=float, help="simulated seconds (headless; default: the script's)")
+    guide.add_argument("--timeout", type=float, help="close the window after this many wall-clock seconds")
+    guide.add_argument(
+        "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+        help="controller parameter (repeatable), as for nsb experiment",
+    )  # fmt: skip
+    guide.set_defaults(func=_guide)
     return parser
 
 
