@@ -4,14 +4,27 @@ use nalgebra::Cholesky;
 use nsb_core::dynamics;
 use nsb_core::model::{Data, Model, Vec6, VecN};
 
-/// A backend error; `&'static str` so that reporting one never allocates in the loop.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct RobotError(pub &'static str);
+/// A backend error. It ends the run (the loop is left), so building its text may allocate.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotError(pub std::borrow::Cow<'static, str>);
 
 impl std::fmt::Display for RobotError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.0)
+        f.write_str(&self.0)
     }
+}
+
+/// One measured state of the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotState {
+    /// Joint positions, rad.
+    pub q: VecN,
+    /// Joint velocities, rad/s.
+    pub dq: VecN,
+    /// The control period that ended with this state, s, as the robot measured it (libfranka:
+    /// the difference of the state's time stamps, a multiple of 1 ms); `None` for the first
+    /// state of a run or a backend that does not measure it.
+    pub period: Option<f64>,
 }
 
 /// What the control loop needs from a robot: the measured joint state and a way to command
@@ -24,11 +37,22 @@ pub trait RobotInterface {
     /// A short name for logs (`simulation`, `franka`, ...).
     fn name(&self) -> &'static str;
 
-    /// The latest measured `(q, dq)`, rad and rad/s.
-    fn read_state(&mut self) -> Result<(VecN, VecN), RobotError>;
+    /// The latest measured state (for a backend that paces the loop: the next one).
+    fn read_state(&mut self) -> Result<RobotState, RobotError>;
 
     /// Commands `tau` (N·m, gravity included) until the next call.
     fn write_torque(&mut self, tau: &VecN) -> Result<(), RobotError>;
+
+    /// Commands `tau` one last time and ends the motion (libfranka: `motion_finished`).
+    fn finish(&mut self, tau: &VecN) -> Result<(), RobotError> {
+        self.write_torque(tau)
+    }
+
+    /// The safe torque: ramps the torque without gravity (`τ − g(q)`, libfranka's command) from
+    /// its last value down to zero, by at most `max_step` N·m per cycle (the rate limit), then
+    /// ends the motion with gravity compensation only. Returns the cycles it took; gives up
+    /// after `max_cycles`, or at the first read or write that fails.
+    fn safe_stop(&mut self, max_step: f64, max_cycles: u32) -> Result<u32, RobotError>;
 
     /// `true` if [`RobotInterface::read_state`] itself blocks until the robot's next cycle
     /// (libfranka's 1 kHz packets): the daemon then does not sleep. `false` (default): the
@@ -36,6 +60,14 @@ pub trait RobotInterface {
     fn paces_the_loop(&self) -> bool {
         false
     }
+}
+
+/// Moves each component of `command` towards zero by at most `max_step`; `true` once all are 0.
+pub fn ramp_to_zero(command: &mut VecN, max_step: f64) -> bool {
+    for c in command.iter_mut() {
+        *c = if c.abs() <= max_step { 0.0 } else { *c - max_step * c.signum() };
+    }
+    command.iter().all(|&c| c == 0.0)
 }
 
 /// A force the simulated hand applies at the TCP during `[start, start + duration)`.
@@ -63,6 +95,8 @@ pub struct SimulatedPanda {
     substeps: u32,
     damping: f64,
     pushes: Vec<Push>,
+    /// The last torque commanded.
+    last_torque: VecN,
     /// Sub-steps whose mass matrix was not positive definite (the state was then held).
     pub failures: u64,
 }
@@ -81,6 +115,7 @@ impl SimulatedPanda {
             substeps: substeps.max(1),
             damping,
             pushes,
+            last_torque: VecN::zeros(),
             failures: 0,
         }
     }
@@ -95,12 +130,6 @@ impl SimulatedPanda {
         }
         wrench
     }
-
-    /// The TCP position now.
-    pub fn tcp_position(&mut self) -> nalgebra::Vector3<f64> {
-        dynamics::forward_kinematics(&self.model, &mut self.data, &self.q);
-        self.data.tcp_position
-    }
 }
 
 impl RobotInterface for SimulatedPanda {
@@ -108,14 +137,16 @@ impl RobotInterface for SimulatedPanda {
         "simulation"
     }
 
-    fn read_state(&mut self) -> Result<(VecN, VecN), RobotError> {
-        Ok((self.q, self.dq))
+    fn read_state(&mut self) -> Result<RobotState, RobotError> {
+        // The physics advances exactly one period per write: that is the period it measures.
+        Ok(RobotState { q: self.q, dq: self.dq, period: Some(self.period) })
     }
 
     fn write_torque(&mut self, tau: &VecN) -> Result<(), RobotError> {
         if !tau.iter().all(|v| v.is_finite()) {
-            return Err(RobotError("non-finite torque"));
+            return Err(RobotError("non-finite torque".into()));
         }
+        self.last_torque = *tau;
         let h = self.period / f64::from(self.substeps);
         for _ in 0..self.substeps {
             dynamics::compute_all_terms(&self.model, &mut self.data, &self.q, &self.dq);
@@ -132,5 +163,22 @@ impl RobotInterface for SimulatedPanda {
             self.time += h;
         }
         Ok(())
+    }
+
+    fn safe_stop(&mut self, max_step: f64, max_cycles: u32) -> Result<u32, RobotError> {
+        if !self.q.iter().chain(self.dq.iter()).all(|v| v.is_finite()) {
+            return Err(RobotError("the simulated state is not finite".into()));
+        }
+        let mut command = self.last_torque - *dynamics::generalized_gravity(&self.model, &mut self.data, &self.q);
+        for cycle in 1..=max_cycles {
+            let reached = ramp_to_zero(&mut command, max_step);
+            let tau = command + *dynamics::generalized_gravity(&self.model, &mut self.data, &self.q);
+            if reached {
+                self.finish(&tau)?;
+                return Ok(cycle);
+            }
+            self.write_torque(&tau)?;
+        }
+        Err(RobotError(format!("the torque was not down to gravity after {max_cycles} cycles").into()))
     }
 }

@@ -1,7 +1,5 @@
 //! Loop-timing statistics, accumulated without allocation (running sums and maxima only).
 
-use std::time::Duration;
-
 /// Running mean / standard deviation / maximum of a series of durations (Welford).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Series {
@@ -64,13 +62,17 @@ pub struct LoopStats {
     pub overruns: u64,
     /// Deadlines skipped to catch up after an overrun.
     pub skipped: u64,
-}
-
-pub fn us(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e6
+    /// Cycles the robot's measured periods say were lost (a period of k nominal periods loses
+    /// k − 1): the robot-paced backend's deadline misses.
+    pub lost_cycles: u64,
 }
 
 impl LoopStats {
+    /// Every deadline missed: cycles that overran (self-paced) or were lost (robot-paced).
+    pub fn deadline_misses(&self) -> u64 {
+        self.overruns + self.lost_cycles
+    }
+
     pub fn print(&self, period_us: f64) {
         let line = |name: &str, s: &Series| {
             println!("  {name:<28} mean {:>8.2} µs  std {:>7.2} µs  max {:>8.2} µs", s.mean(), s.std(), s.max());
@@ -88,6 +90,9 @@ impl LoopStats {
         line("controller step", &self.step);
         line("log push", &self.push);
         line("backend write_torque", &self.backend);
-        println!("  overruns (cycle past next deadline): {}   deadlines skipped: {}", self.overruns, self.skipped);
+        println!(
+            "  overruns (cycle past next deadline): {}   deadlines skipped: {}   cycles lost (robot periods > nominal): {}",
+            self.overruns, self.skipped, self.lost_cycles
+        );
     }
 }

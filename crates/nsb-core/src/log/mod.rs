@@ -227,6 +227,9 @@ struct Shared {
     chunks: AtomicU64,
     stop: AtomicU8,
     failed: AtomicBool,
+    /// A metadata record to write just before the summary ([`LogWriterHandle::finish_with_metadata`]);
+    /// set and taken only outside the control thread.
+    closing_metadata: std::sync::Mutex<Option<mcap::records::Metadata>>,
 }
 
 impl Shared {
@@ -374,6 +377,10 @@ fn write_loop(
         }
         if stop == FINISH && !popped {
             // The ring was empty after the stop request: everything pushed before it is in.
+            let closing = shared.closing_metadata.lock().map(|mut m| m.take()).unwrap_or(None);
+            if let Some(metadata) = closing {
+                writer.write_metadata(&metadata)?;
+            }
             writer.finish()?;
             shared.flushed.store(written, Ordering::Release);
             let mut file = writer.into_inner();
@@ -515,6 +522,19 @@ impl LogWriterHandle {
     /// and joins the writer thread. Call it after the last push (steps pushed concurrently with
     /// `finish` may or may not be written). Not real-time: it waits for the disk.
     pub fn finish(mut self) -> Result<LogStats, Error> {
+        self.stop(FINISH)
+    }
+
+    /// [`LogWriterHandle::finish`], writing one more metadata record `name` (after the last
+    /// step, before the summary): how a run ended, say (the daemon's `nsb.stop`).
+    pub fn finish_with_metadata(
+        mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<LogStats, Error> {
+        if let Ok(mut slot) = self.shared.closing_metadata.lock() {
+            *slot = Some(mcap::records::Metadata { name: name.into(), metadata: entries });
+        }
         self.stop(FINISH)
     }
 
