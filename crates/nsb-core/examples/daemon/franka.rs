@@ -62,8 +62,11 @@ pub struct FrankaArm {
     pub last_command: VecN,
     /// Cycles the robot's time stamps say were lost (a period of `k` ms loses `k − 1`).
     pub lost_cycles: u64,
-    /// The lowest `control_command_success_rate` the robot reported during the motion.
+    /// The lowest `control_command_success_rate` (the share of the last 100 commands the robot
+    /// received) the robot reported, from the 100th cycle of the motion on.
     pub min_success_rate: f64,
+    /// States read in the motion.
+    reads: u64,
     /// The robot's time over the motion, s (the sum of its measured periods).
     pub robot_time: f64,
 }
@@ -101,6 +104,7 @@ impl FrankaArm {
             last_command: VecN::zeros(),
             lost_cycles: 0,
             min_success_rate: 1.0,
+            reads: 0,
             robot_time: 0.0,
         }
     }
@@ -141,7 +145,10 @@ impl RobotInterface for FrankaArm {
         let (state, period) = control.read_once().map_err(|e| franka_error("read_once", e))?;
         let period = period.as_secs_f64();
         self.q = VecN::from_column_slice(&state.q);
-        self.min_success_rate = self.min_success_rate.min(state.control_command_success_rate);
+        self.reads += 1;
+        if self.reads > 100 {
+            self.min_success_rate = self.min_success_rate.min(state.control_command_success_rate);
+        }
         let period = if period > 0.0 {
             self.robot_time += period;
             let cycles = (period * 1e3).round() as u64;
