@@ -167,11 +167,11 @@ def realtime_rights(daemon, tmp):
         raise AssertionError("needs root and setpriv to run the daemon without privileges")
     edits = {"realtime.fifo_priority": "80", "realtime.mlockall": "true"}
     config = write_config(tmp, "rt.toml", SIM_CONFIG, edits)
-    r = run_daemon(daemon, "--config", config, "--duration", "0.2", user="nobody")
+    r = run_daemon(daemon, "--config", config, "--duration", "0.2", user="65534")
     assert r.returncode == 0, (r.returncode, r.stderr)
     assert "cannot set SCHED_FIFO priority 80" in r.stderr and "CAP_SYS_NICE" in r.stderr, r.stderr
     config = write_config(tmp, "rt_required.toml", SIM_CONFIG, {**edits, "realtime.required": "true"})
-    r = run_daemon(daemon, "--config", config, "--duration", "0.2", user="nobody")
+    r = run_daemon(daemon, "--config", config, "--duration", "0.2", user="65534")
     assert r.returncode == 2 and "required = true" in r.stderr, (r.returncode, r.stderr)
     # With the rights (root here) the same settings apply.
     r = run_daemon(daemon, "--config", config, "--duration", "0.2")
@@ -290,8 +290,10 @@ def parse_timing(stdout: str) -> dict[str, float]:
 @check("end to end: the franka backend drives franka-sim for 6 s with a hand push")
 def franka_end_to_end(daemon, tmp, python):
     log = tmp / "franka.mcap"
+    # With the real-time settings a real arm would use (as root here, so they apply).
+    config = write_config(tmp, "franka_rt.toml", FRANKA_CONFIG, {"realtime.fifo_priority": "80", "realtime.mlockall": "true"})
     with FrankaSim(python, tmp, 13371, "--push-force", "0", str(PUSH_N), "0", "--push-start", "2", "--push-duration", "1") as sim:
-        r = run_daemon(daemon, "--config", FRANKA_CONFIG, "--address", "127.0.0.1:13371", "--duration", "6", "--log", log, timeout=90)
+        r = run_daemon(daemon, "--config", config, "--address", "127.0.0.1:13371", "--duration", "6", "--log", log, timeout=120)
         server = sim.output()
     print(r.stdout)
     print(r.stderr, file=sys.stderr)
@@ -314,6 +316,8 @@ def franka_end_to_end(daemon, tmp, python):
     )
     assert served >= 0.9, TIMING["served"]
     assert "allocations in the control loop: 0" in r.stdout, r.stdout
+    if os.geteuid() == 0:
+        assert "real time: SCHED_FIFO priority 80" in r.stdout, r.stdout
 
     stop = stop_record(log)
     assert stop["kind"] == "duration" and "motion finished" in stop["safe_stop"], stop
