@@ -136,6 +136,9 @@ class Robot:
     def gravity(self, q: _Vector) -> _F64Array:
         """Gravity torque ``g(q)``, N·m, shape (7,)."""
 
+    def potential_energy(self, q: _Vector) -> float:
+        """Gravitational potential energy ``U(q)``, J; ``∂U/∂q = g(q)``."""
+
     def jacobian(self, q: _Vector) -> _F64Array:
         """TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes."""
 
@@ -331,8 +334,10 @@ class Controller:
         dq: _Vector,
         wrench: _Vector | None = None,
         out: _F64Array | None = None,
+        dt: float | None = None,
     ) -> _F64Array:
         """One control step; returns the joint torque, shape (7,), or writes it into ``out``.
+        ``dt`` is the measured period since the previous step (``None``: the parameter ``dt``).
 
         ``wrench`` (6 values, ``[f; m]`` at the TCP, world axes) replaces the momentum
         observer's estimate. Raises :class:`InputError` or :class:`NumericalError`; then the

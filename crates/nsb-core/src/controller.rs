@@ -41,13 +41,18 @@ pub struct ControllerState {
     pub previous_torque: VecN,
     /// The last good null-space basis `Z` (orients the next one; used while singular).
     pub last_z: RowN,
+    /// `Σ (period − params.dt)` over the measured periods of this run's steps after the first
+    /// (see [`Controller::step_with_period`]): the report's time is `step_index · dt` plus this,
+    /// which stays exactly `0.0` while every period is `params.dt`.
+    pub period_excess: f64,
 }
 
 /// Every quantity of one step that the spec names (§4, §5), for logging, plots and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct Report {
-    /// Control time of this step, `step_index · dt`, s.
+    /// Control time of this step, s: the sum of the periods since the run's first step
+    /// (`step_index · dt` while every period is `params.dt`).
     pub time: f64,
     /// Step number in this run, from 0.
     pub step_index: u64,
@@ -203,18 +208,52 @@ impl Controller {
     }
 
     /// One control step from the measured `q`, `dq` (rad, rad/s), with the external wrench
-    /// estimated by the momentum observer. Returns the report; the torque is `report.torque`.
+    /// estimated by the momentum observer, a period `params.dt` after the previous step.
+    /// Returns the report; the torque is `report.torque`.
     pub fn step(&mut self, q: &[f64], dq: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, None)
+        self.step_impl(q, dq, None, None)
     }
 
     /// One control step with a measured TCP wrench `[f; m]` (world axes, at the TCP), which
     /// replaces the observer's estimate as `F_e` (the observer still runs).
     pub fn step_with_wrench(&mut self, q: &[f64], dq: &[f64], wrench: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, Some(wrench))
+        self.step_impl(q, dq, Some(wrench), None)
     }
 
-    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<&Report, Error> {
+    /// [`Controller::step`] `period` seconds after the previous step: the measured control
+    /// period (libfranka and ros2_control hand one to every update). The momentum observer, the
+    /// admittance model and the energy books integrate over `period` instead of `params.dt`, so
+    /// a late cycle (the torque was held longer) is booked as it happened. The torque-rate limit
+    /// stays per command, `τ_rate_max · params.dt` (the robot checks each command against the
+    /// last one it received). The report's `time` is the sum of the periods after the run's
+    /// first step (which is at time 0).
+    ///
+    /// A non-finite period, one ≤ 0 or one above [`MAX_PERIOD_RATIO`] `× params.dt` is
+    /// `Error::Input` naming `period`, and the state is untouched. With `period == params.dt`
+    /// this is bit for bit [`Controller::step`].
+    pub fn step_with_period(&mut self, q: &[f64], dq: &[f64], period: f64) -> Result<&Report, Error> {
+        self.step_impl(q, dq, None, Some(period))
+    }
+
+    /// [`Controller::step_with_wrench`] `period` seconds after the previous step (see
+    /// [`Controller::step_with_period`]).
+    pub fn step_with_wrench_and_period(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: &[f64],
+        period: f64,
+    ) -> Result<&Report, Error> {
+        self.step_impl(q, dq, Some(wrench), Some(period))
+    }
+
+    fn step_impl(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: Option<&[f64]>,
+        period: Option<f64>,
+    ) -> Result<&Report, Error> {
         check_input("q", q, DOF)?;
         check_input("dq", dq, DOF)?;
         let measured_wrench = match wrench {
@@ -224,11 +263,14 @@ impl Controller {
             }
             None => None,
         };
+        let params = &self.params;
+        let dt = match period {
+            Some(period) => check_period(period, params.dt)?,
+            None => params.dt,
+        };
         let q = VecN::from_column_slice(q);
         let dq = VecN::from_column_slice(dq);
         let gains = &self.gains;
-        let params = &self.params;
-        let dt = params.dt;
 
         // 1. Model terms.
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
@@ -304,7 +346,7 @@ impl Controller {
         // 9. Limits.
         let mut torque = unclipped;
         let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * dt, &self.effort_limits);
+            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * params.dt, &self.effort_limits);
 
         // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
         let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
@@ -333,8 +375,11 @@ impl Controller {
             Variant::Bypass => state.books.budget,
             Variant::ConstantGain => 0.5 * modulated_error.dot(&(gains.nullspace_stiffness * modulated_error)),
         };
+        if state.step_index > 0 {
+            state.period_excess += dt - params.dt;
+        }
         let report = Report {
-            time: state.step_index as f64 * dt,
+            time: state.step_index as f64 * params.dt + state.period_excess,
             step_index: state.step_index,
             torque,
             tank_energy: state.books.tank_energy,
@@ -391,6 +436,24 @@ impl Controller {
     }
 }
 
+/// The largest accepted measured period, in units of `params.dt`
+/// ([`Controller::step_with_period`]): a longer gap is a stalled loop, not a late cycle, and
+/// integrating the observer or the admittance model over it would be meaningless.
+pub const MAX_PERIOD_RATIO: f64 = 100.0;
+
+/// The measured period, if it is finite, positive and at most [`MAX_PERIOD_RATIO`] `× dt`; else
+/// the `Error::Input` naming `period`.
+fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
+    if !period.is_finite() {
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::NonFinite });
+    }
+    if !(period > 0.0 && period <= MAX_PERIOD_RATIO * dt) {
+        let bound = "must be > 0 and at most 100 × params.dt";
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { bound } });
+    }
+    Ok(period)
+}
+
 impl ControllerState {
     /// A state whose next step starts a run.
     fn unstarted(params: &Params) -> Self {
@@ -404,6 +467,7 @@ impl ControllerState {
             observer: MomentumObserver::default(),
             previous_torque: VecN::zeros(),
             last_z: RowN::zeros(),
+            period_excess: 0.0,
         }
     }
 
@@ -423,6 +487,7 @@ impl ControllerState {
             observer: MomentumObserver::default(),
             previous_torque: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
+            period_excess: 0.0,
         }
     }
 
@@ -435,6 +500,7 @@ impl ControllerState {
             && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
             && self.previous_torque.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
+            && self.period_excess.is_finite()
     }
 }
 

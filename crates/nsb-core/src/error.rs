@@ -13,6 +13,13 @@ pub enum InputErrorKind {
     NonFinite,
     /// An output buffer is a strided view where a contiguous one is required.
     NotContiguous,
+    /// A scalar argument lies outside its valid range; `bound` says which range (static text,
+    /// so that the error never allocates), e.g. the control period of
+    /// [`crate::Controller::step_with_period`].
+    OutOfRange {
+        /// The valid range, e.g. `"must be > 0 and at most 100 × params.dt"`.
+        bound: &'static str,
+    },
     /// The slice has the wrong number of elements.
     WrongLength {
         /// The length the argument must have.
@@ -27,6 +34,7 @@ impl fmt::Display for InputErrorKind {
         match self {
             InputErrorKind::NonFinite => write!(f, "is not finite (NaN or inf)"),
             InputErrorKind::NotContiguous => write!(f, "must be C-contiguous (got a strided view)"),
+            InputErrorKind::OutOfRange { bound } => write!(f, "{bound}"),
             InputErrorKind::WrongLength { expected, got } => {
                 write!(f, "has length {got}, expected {expected}")
             }

@@ -42,7 +42,7 @@ pub mod so3;
 #[cfg(feature = "urdf")]
 pub mod urdf;
 
-pub use controller::{Controller, ControllerState, Report, Variant};
+pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};
 pub use params::{Gain, Params};

@@ -120,10 +120,12 @@ impl Controller {
     /// ``out`` (a writable, C-contiguous float64 array of shape (7,), e.g. MuJoCo's
     /// ``data.qfrc_applied``) the torque is written into it and ``out`` is returned, without
     /// allocating a new array. Inputs may be any 1-D sequences or arrays, strided or not.
+    /// ``dt`` is the measured time since the previous step, s (``None``: the parameter ``dt``);
+    /// the observer, the admittance model and the energy books integrate over it.
     ///
-    /// Raises :class:`InputError` (wrong length, NaN/inf) or :class:`NumericalError`; then the
-    /// controller state is unchanged.
-    #[pyo3(signature = (q, dq, wrench = None, out = None))]
+    /// Raises :class:`InputError` (wrong length, NaN/inf; ``dt`` not finite, ≤ 0 or above 100 ×
+    /// the parameter ``dt``) or :class:`NumericalError`; then the controller state is unchanged.
+    #[pyo3(signature = (q, dq, wrench = None, out = None, dt = None))]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -131,16 +133,27 @@ impl Controller {
         dq: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
+        dt: Option<f64>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
         let wrench = wrench.map(|w| vector::<6>(w, "wrench")).transpose()?;
         // Check `out` before stepping, so a bad `out` leaves the state unchanged.
         let out = out.map(|o| out_array(o, "out", DOF)).transpose()?;
-        let report = match wrench {
-            Some(w) => self.inner.step_with_wrench(q.as_slice(), dq.as_slice(), w.as_slice())?,
-            None => self.inner.step(q.as_slice(), dq.as_slice())?,
+        let (q, dq) = (q.as_slice(), dq.as_slice());
+        let stepped = match (wrench, dt) {
+            (Some(w), Some(period)) => self.inner.step_with_wrench_and_period(q, dq, w.as_slice(), period),
+            (Some(w), None) => self.inner.step_with_wrench(q, dq, w.as_slice()),
+            (None, Some(period)) => self.inner.step_with_period(q, dq, period),
+            (None, None) => self.inner.step(q, dq),
         };
+        // The core names the measured period `period`; in Python it is the argument `dt`.
+        let report = stepped.map_err(|e| match e {
+            nsb_core::Error::Input { argument: "period", index, kind } => {
+                nsb_core::Error::Input { argument: "dt", index, kind }
+            }
+            e => e,
+        })?;
         match out {
             Some(array) => {
                 write_into(&array, report.torque.as_slice())?;

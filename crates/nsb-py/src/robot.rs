@@ -169,6 +169,14 @@ impl Robot {
         Ok(to_array1(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q)))
     }
 
+    /// Gravitational potential energy ``U(q) = −Σ m_b gᵀ c_b(q)``, J (zero with every centre of
+    /// mass at the world origin's height; ``∂U/∂q`` is :meth:`gravity`). The same constant as
+    /// Pinocchio's ``computePotentialEnergy`` and MuJoCo's ``data.energy[0]``.
+    fn potential_energy(&mut self, q: &Bound<'_, PyAny>) -> NsbResult<f64> {
+        let q = q_arg(q, "q")?;
+        Ok(dynamics::potential_energy(&self.model, &mut self.data, &q))
+    }
+
     /// TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes.
     fn jacobian<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;

@@ -10,7 +10,7 @@
 //! | [`forward_kinematics`], [`velocity_kinematics`], [`tcp_jacobian`], [`tcp_jacobian_dot`] | `kinematics.rs` | geometric Jacobian |
 //! | [`crba`] | `crba.rs` | Featherstone 2008 §6.2, Pinocchio's world-frame form |
 //! | [`coriolis_matrix`] | `coriolis.rs` | Echeandia & Wensing 2021 |
-//! | [`rnea`], [`generalized_gravity`] | `rnea.rs` | Luh, Walker & Paul 1980; Featherstone 2008 §5.3 |
+//! | [`rnea`], [`generalized_gravity`], [`potential_energy`] | `rnea.rs` | Luh, Walker & Paul 1980; Featherstone 2008 §5.3 |
 //! | [`compute_all_terms`] | here | all of the above, one kinematics pass |
 
 mod coriolis;
@@ -25,7 +25,8 @@ use crate::model::{Data, Model, VecN, DOF};
 pub use coriolis::coriolis_matrix;
 pub use crba::crba;
 pub use kinematics::{forward_kinematics, tcp_jacobian, tcp_jacobian_dot, velocity_kinematics};
-pub use rnea::{generalized_gravity, rnea};
+pub use rnea::{generalized_gravity, potential_energy, rnea};
+pub(crate) use rnea::gravitational_potential;
 
 /// Scratch space for the algorithms (spatial axes and their derivatives,
 /// composite inertias and momenta, RNEA forces). Its contents are meaningful only inside the

@@ -44,6 +44,26 @@ pub fn generalized_gravity<'a>(model: &Model, data: &'a mut Data, q: &VecN) -> &
     &data.gravity
 }
 
+/// `U = −Σ_b m_b gravityᵀ c_b` from the current centres of mass (after [`forward_kinematics`]).
+pub(crate) fn gravitational_potential(model: &Model, data: &Data) -> f64 {
+    let mut first = Vector3::<f64>::zeros();
+    for (body, com) in model.bodies.iter().zip(data.coms.iter()) {
+        first += com * body.mass;
+    }
+    -model.gravity.dot(&first)
+}
+
+/// `U(q) = −Σ_b m_b gravityᵀ c_b(q)`, the gravitational potential energy of the chain (J), zero
+/// when every centre of mass is at the world origin's height; its gradient is
+/// [`generalized_gravity`]: `∂U/∂q = g(q)`. The same quantity and constant as Pinocchio's
+/// `computePotentialEnergy(model, data, q)` and MuJoCo's `energy[0]` (`mj_energyPos`, no springs).
+///
+/// Runs [`forward_kinematics`] (so fills what it fills) and returns `U`. Allocation-free.
+pub fn potential_energy(model: &Model, data: &mut Data, q: &VecN) -> f64 {
+    forward_kinematics(model, data, q);
+    gravitational_potential(model, data)
+}
+
 /// `τ = M(q) ddq + C(q, dq) dq + g(q)` by the recursive Newton–Euler algorithm (Luh, Walker &
 /// Paul 1980; Featherstone 2008, §5.3).
 ///
