@@ -297,7 +297,7 @@ def franka_end_to_end(daemon, tmp, python):
         server = sim.output()
     print(r.stdout)
     print(r.stderr, file=sys.stderr)
-    assert r.returncode == 0, (r.returncode, r.stderr)
+    assert r.returncode == 0, (r.returncode, r.stderr, server[-3000:])
     assert "torque control started" in server, server
     assert not REFLEX.search(server), server
     assert not REFLEX.search(r.stderr), r.stderr
@@ -357,7 +357,7 @@ def franka_nan_state(daemon, tmp, python):
         r = run_daemon(daemon, "--config", FRANKA_CONFIG, "--address", "127.0.0.1:13372", "--duration", "5",
                        "--log", log, "--inject-nan-at", "1500", timeout=60)
         server = sim.output()
-    assert r.returncode == 1, (r.returncode, r.stderr)
+    assert r.returncode == 1, (r.returncode, r.stderr, server[-3000:])
     assert "FAULT: controller step 1500 refused the state" in r.stderr, r.stderr
     assert "safe torque (gravity only) reached" in r.stderr and "motion finished" in r.stderr, r.stderr
     assert not REFLEX.search(server), server

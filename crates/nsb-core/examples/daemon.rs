@@ -291,15 +291,14 @@ fn unix_time_ns() -> u64 {
 }
 
 /// The controller step with the period the robot measured (the nominal one for the first
-/// state). Until `Controller::step_with_period` is on this branch it steps with `params.dt`.
+/// state of a run).
 fn step_with_period<'c>(
     controller: &'c mut Controller,
     q: &VecN,
     dq: &VecN,
     period: f64,
 ) -> Result<&'c Report, nsb_core::Error> {
-    let _ = period;
-    controller.step(q.as_slice(), dq.as_slice())
+    controller.step_with_period(q.as_slice(), dq.as_slice(), period)
 }
 
 /// Why the loop ended.
@@ -482,6 +481,8 @@ fn run_loop<R: RobotInterface>(robot: &mut R, mut controller: Controller, setup:
     // After the other threads exist, so that they keep the normal scheduler.
     let applied = realtime::apply(setup.realtime)?;
 
+    // A robot that adds gravity itself checks the rate of τ − g: limit that (and book it).
+    controller.set_torque_rate_without_gravity(robot.compensates_gravity());
     // The controller starts its run at the robot's current pose (as on a real robot).
     controller.reset(q0.as_slice()).map_err(|e| e.to_string())?;
     println!(

@@ -39,6 +39,10 @@ pub struct ControllerState {
     pub observer: MomentumObserver,
     /// `τ_prev`, the last commanded torque.
     pub previous_torque: VecN,
+    /// `g(q)` of the last step: with [`Controller::set_torque_rate_without_gravity`] the rate
+    /// limit acts on `τ − g` around `τ_prev − g_prev`.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub previous_gravity: VecN,
     /// The last good null-space basis `Z` (orients the next one; used while singular).
     pub last_z: RowN,
     /// `Σ (period − params.dt)` over the measured periods of this run's steps after the first
@@ -142,6 +146,8 @@ pub struct Controller {
     params: Params,
     gains: Gains,
     variant: Variant,
+    /// Rate-limit `τ − g` (libfranka's convention) instead of `τ`.
+    torque_rate_without_gravity: bool,
     state: ControllerState,
     report: Report,
 }
@@ -153,7 +159,17 @@ impl Controller {
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
         let effort_limits = model.effort_limits();
-        Ok(Controller { model, effort_limits, data, params, gains, variant, state, report: Report::default() })
+        Ok(Controller {
+            model,
+            effort_limits,
+            data,
+            params,
+            gains,
+            variant,
+            torque_rate_without_gravity: false,
+            state,
+            report: Report::default(),
+        })
     }
 
     /// The robot model.
@@ -169,6 +185,14 @@ impl Controller {
     /// Which controller this is.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+
+    /// Applies the torque-rate limit (spec §4.9) to `τ − g(q)`, around `τ_prev − g(q_prev)`,
+    /// instead of to `τ`: for a robot that adds gravity compensation itself and checks the rate
+    /// of what it is sent (libfranka's torque command is `τ − g`). The books charge the clipping
+    /// either way (`power_clipping`). Off by default.
+    pub fn set_torque_rate_without_gravity(&mut self, on: bool) {
+        self.torque_rate_without_gravity = on;
     }
 
     /// The report of the last successful step.
@@ -344,9 +368,14 @@ impl Controller {
         let unclipped = data.gravity + task_torque + nullspace_torque + decoupling_torque;
 
         // 9. Limits.
+        let rate_reference = if self.torque_rate_without_gravity {
+            state.previous_torque - state.previous_gravity + data.gravity
+        } else {
+            state.previous_torque
+        };
         let mut torque = unclipped;
         let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * params.dt, &self.effort_limits);
+            limits::clip_torque(&mut torque, &rate_reference, params.torque_rate_max * params.dt, &self.effort_limits);
 
         // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
         let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
@@ -368,6 +397,7 @@ impl Controller {
         };
         let rules = state.books.update(self.variant, &powers, alpha, params.tank_max, dt);
         state.previous_torque = torque;
+        state.previous_gravity = data.gravity;
 
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
         let task_potential = 0.5 * pose_error.dot(&(gains.task_position_gain * pose_error));
@@ -466,6 +496,7 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: VecN::zeros(),
+            previous_gravity: VecN::zeros(),
             last_z: RowN::zeros(),
             period_excess: 0.0,
         }
@@ -486,6 +517,7 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: data.gravity,
+            previous_gravity: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
             period_excess: 0.0,
         }
@@ -499,6 +531,7 @@ impl ControllerState {
             && self.beta.is_finite()
             && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
             && self.previous_torque.iter().all(|v| v.is_finite())
+            && self.previous_gravity.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
             && self.period_excess.is_finite()
     }

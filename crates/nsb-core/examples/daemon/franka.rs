@@ -200,6 +200,10 @@ impl RobotInterface for FrankaArm {
         Err(RobotError(format!("the command was not down to zero after {max_cycles} cycles").into()))
     }
 
+    fn compensates_gravity(&self) -> bool {
+        true
+    }
+
     fn paces_the_loop(&self) -> bool {
         true
     }

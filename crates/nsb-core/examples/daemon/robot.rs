@@ -54,6 +54,12 @@ pub trait RobotInterface {
     /// after `max_cycles`, or at the first read or write that fails.
     fn safe_stop(&mut self, max_step: f64, max_cycles: u32) -> Result<u32, RobotError>;
 
+    /// `true` if the robot adds gravity compensation itself (libfranka): it is sent `τ − g`, and
+    /// the controller rate-limits that (`Controller::set_torque_rate_without_gravity`).
+    fn compensates_gravity(&self) -> bool {
+        false
+    }
+
     /// `true` if [`RobotInterface::read_state`] itself blocks until the robot's next cycle
     /// (libfranka's 1 kHz packets): the daemon then does not sleep. `false` (default): the
     /// daemon keeps the period with absolute deadlines.
