@@ -432,7 +432,7 @@ def main() -> int:
     failed = [r for r in RESULTS if not r[1]]
     for name, _, why in failed:
         print(f"FAILED: {name}: {why}")
-    print(f"daemon checks: {len(RESULTS) - len(failed)} passed, {len(failed)} failed")
+    print(f"daemon_checks: {len(RESULTS) - len(failed)} passed, {len(failed)} failed")
     return 1 if failed else 0
 
 

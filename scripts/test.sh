@@ -30,7 +30,7 @@ echo "== mypy --strict python/nsb (the package's own code, typed against the stu
 echo "== daemon: 10 s at 1 kHz on the simulated Panda, MCAP log read back"
 cd "$ROOT"
 DAEMON_LOG=$(mktemp -d)/daemon.mcap
-cargo run --release -q -p nsb-core --example daemon -- \
+cargo run --release -q -p nsb-core --features franka --example daemon -- \
     --config crates/nsb-core/examples/daemon.toml --duration 10 --log "$DAEMON_LOG"
 "$ROOT/.venv/bin/python" - "$DAEMON_LOG" <<'PY'
 import sys
@@ -39,6 +39,15 @@ log = nsb.read_log(sys.argv[1])
 assert log.complete and len(log.t) == 10000, (log.complete, len(log.t))
 print(f"daemon log: {len(log.t)} steps, tank {log.tank_energy[-1]:.3f} J, beta {log.beta[-1]:.3f}")
 PY
+
+echo "== daemon: errors, signals, faults; the franka backend against franka-sim on 127.0.0.1"
+# franka-sim pins numpy 1.26 and mujoco 3.2: it gets its own venv, with nsb's `franka` extra.
+FRANKA_VENV="$ROOT/.venv-franka"
+[ -x "$FRANKA_VENV/bin/python" ] || python3 -m venv "$FRANKA_VENV"
+"$FRANKA_VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-input \
+    -c constraints-franka.txt "$(ls dist/wheels/nsb-*.whl)[franka]"
+timeout 900 "$ROOT/.venv/bin/python" scripts/daemon_checks.py \
+    --daemon "$CARGO_TARGET_DIR/release/examples/daemon" --franka-python "$FRANKA_VENV/bin/python"
 
 echo "== fuzz: every cargo-fuzz target, ${NSB_FUZZ_SECONDS:-15} s each (skips if the toolchain cannot build them)"
 bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}"
