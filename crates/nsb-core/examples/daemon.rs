@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo run --release --example daemon -- --config crates/nsb-core/examples/daemon.toml \
-//!     --duration 10 --log /tmp/run.mcap
+//!     --duration 10 --log run.mcap
 //! cargo run --release --features franka --example daemon -- \
 //!     --config crates/nsb-core/examples/daemon_franka.toml --address 172.16.0.2 --log run.mcap
 //! ```
