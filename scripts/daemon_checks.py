@@ -378,7 +378,11 @@ def franka_server_killed(daemon, tmp, python):
             text=True,
         )
         try:
-            time.sleep(4.0)
+            # Kill it once the motion runs (and has logged a while: the log's first chunk).
+            deadline = time.monotonic() + 60
+            while "torque control started" not in sim.output() and time.monotonic() < deadline:
+                time.sleep(0.1)
+            time.sleep(2.0)
             assert process.poll() is None, process.communicate()
             sim.kill()
             killed = time.monotonic()
@@ -392,7 +396,7 @@ def franka_server_killed(daemon, tmp, python):
     stop = stop_record(log)
     assert stop["kind"] == "fault" and "communication" in stop["reason"], stop
     steps = len(read_complete(log).t)
-    assert steps > 1000, steps
+    assert steps == int(stop["steps"]) > 100, (steps, stop)
     TIMING["killed"] = f"daemon stopped {reaction:.2f} s after the server was killed: {stderr.strip().splitlines()[-1]}"
 
 
