@@ -263,7 +263,10 @@ fn check_daemon_config(daemon: &DaemonConfig, params: &Params) -> Result<(), Str
         return Err(format!("[daemon] period_us must be in 1 ..= 1000000, not {}", daemon.period_us));
     }
     if daemon.backend == Backend::Franka && daemon.period_us != 1000 {
-        return Err(format!("[daemon] period_us must be 1000 for the franka backend (FCI runs at 1 kHz), not {}", daemon.period_us));
+        return Err(format!(
+            "[daemon] period_us must be 1000 for the franka backend (FCI runs at 1 kHz), not {}",
+            daemon.period_us
+        ));
     }
     // dt is the nominal period: the controller is tuned and its limits scaled for it, and each
     // step uses the measured period around it. A dt that is not the loop's period is a mistake.
@@ -396,7 +399,14 @@ fn run() -> Result<i32, String> {
         Some(p) => Some(base.join(p)),
         None => default,
     };
-    let setup = Setup { config_path: &config_path, daemon: &daemon, realtime: &realtime, log: cli.log.as_deref(), duration, inject_nan_at: cli.inject_nan_at };
+    let setup = Setup {
+        config_path: &config_path,
+        daemon: &daemon,
+        realtime: &realtime,
+        log: cli.log.as_deref(),
+        duration,
+        inject_nan_at: cli.inject_nan_at,
+    };
 
     match daemon.backend {
         Backend::Simulation => {
@@ -416,7 +426,8 @@ fn run() -> Result<i32, String> {
                 })
                 .collect();
             let period = daemon.period_us as f64 * 1e-6;
-            let mut robot = SimulatedPanda::new(model, q_start, period, simulation.substeps, simulation.damping, pushes);
+            let mut robot =
+                SimulatedPanda::new(model, q_start, period, simulation.substeps, simulation.damping, pushes);
             let outcome = run_loop(&mut robot, controller, &setup, q_start)?;
             println!("simulation: integration failures {}", robot.failures);
             Ok(outcome)
@@ -444,7 +455,9 @@ fn run() -> Result<i32, String> {
             outcome
         }
         #[cfg(not(feature = "franka"))]
-        Backend::Franka => Err("this daemon was built without the `franka` feature (cargo run --features franka ...)".into()),
+        Backend::Franka => {
+            Err("this daemon was built without the `franka` feature (cargo run --features franka ...)".into())
+        }
     }
 }
 
@@ -458,7 +471,12 @@ struct Setup<'a> {
 }
 
 /// The control loop and its ending; returns the exit code.
-fn run_loop<R: RobotInterface>(robot: &mut R, mut controller: Controller, setup: &Setup, q0: VecN) -> Result<i32, String> {
+fn run_loop<R: RobotInterface>(
+    robot: &mut R,
+    mut controller: Controller,
+    setup: &Setup,
+    q0: VecN,
+) -> Result<i32, String> {
     let daemon = setup.daemon;
     let period_ns = daemon.period_us * 1000;
     let nominal_period = daemon.period_us as f64 * 1e-6;

@@ -119,7 +119,8 @@ pub fn now_ns() -> u64 {
 pub fn sleep_until_ns(deadline_ns: u64, spin_ns: u64) {
     let wake = deadline_ns.saturating_sub(spin_ns);
     if wake > now_ns() {
-        let ts = libc::timespec { tv_sec: (wake / 1_000_000_000) as libc::time_t, tv_nsec: (wake % 1_000_000_000) as _ };
+        let ts =
+            libc::timespec { tv_sec: (wake / 1_000_000_000) as libc::time_t, tv_nsec: (wake % 1_000_000_000) as _ };
         // SAFETY: valid timespec; EINTR (a signal) just ends the sleep early, then we spin/loop.
         while unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) }
             == libc::EINTR

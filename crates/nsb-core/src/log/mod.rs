@@ -217,7 +217,8 @@ pub struct LogStats {
 const FINISH: u8 = 1;
 const ABORT: u8 = 2;
 
-/// State shared by the producer, the handle and the writer thread; atomics only.
+/// State shared by the producer, the handle and the writer thread: atomics, and one mutex that
+/// only `finish_with_metadata` and the finishing writer touch (never the control thread).
 #[derive(Debug, Default)]
 struct Shared {
     pushed: AtomicU64,
@@ -527,11 +528,7 @@ impl LogWriterHandle {
 
     /// [`LogWriterHandle::finish`], writing one more metadata record `name` (after the last
     /// step, before the summary): how a run ended, say (the daemon's `nsb.stop`).
-    pub fn finish_with_metadata(
-        mut self,
-        name: &str,
-        entries: BTreeMap<String, String>,
-    ) -> Result<LogStats, Error> {
+    pub fn finish_with_metadata(mut self, name: &str, entries: BTreeMap<String, String>) -> Result<LogStats, Error> {
         if let Ok(mut slot) = self.shared.closing_metadata.lock() {
             *slot = Some(mcap::records::Metadata { name: name.into(), metadata: entries });
         }
