@@ -39,15 +39,24 @@ pub struct ControllerState {
     pub observer: MomentumObserver,
     /// `τ_prev`, the last commanded torque.
     pub previous_torque: VecN,
+    /// `g(q)` of the last step: with [`Controller::set_torque_rate_without_gravity`] the rate
+    /// limit acts on `τ − g` around `τ_prev − g_prev`.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub previous_gravity: VecN,
     /// The last good null-space basis `Z` (orients the next one; used while singular).
     pub last_z: RowN,
+    /// `Σ (period − params.dt)` over the measured periods of this run's steps after the first
+    /// (see [`Controller::step_with_period`]): the report's time is `step_index · dt` plus this,
+    /// which stays exactly `0.0` while every period is `params.dt`.
+    pub period_excess: f64,
 }
 
 /// Every quantity of one step that the spec names (§4, §5), for logging, plots and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct Report {
-    /// Control time of this step, `step_index · dt`, s.
+    /// Control time of this step, s: the sum of the periods since the run's first step
+    /// (`step_index · dt` while every period is `params.dt`).
     pub time: f64,
     /// Step number in this run, from 0.
     pub step_index: u64,
@@ -137,6 +146,8 @@ pub struct Controller {
     params: Params,
     gains: Gains,
     variant: Variant,
+    /// Rate-limit `τ − g` (libfranka's convention) instead of `τ`.
+    torque_rate_without_gravity: bool,
     state: ControllerState,
     report: Report,
 }
@@ -148,7 +159,17 @@ impl Controller {
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
         let effort_limits = model.effort_limits();
-        Ok(Controller { model, effort_limits, data, params, gains, variant, state, report: Report::default() })
+        Ok(Controller {
+            model,
+            effort_limits,
+            data,
+            params,
+            gains,
+            variant,
+            torque_rate_without_gravity: false,
+            state,
+            report: Report::default(),
+        })
     }
 
     /// The robot model.
@@ -164,6 +185,14 @@ impl Controller {
     /// Which controller this is.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+
+    /// Applies the torque-rate limit (spec §4.9) to `τ − g(q)`, around `τ_prev − g(q_prev)`,
+    /// instead of to `τ`: for a robot that adds gravity compensation itself and checks the rate
+    /// of what it is sent (libfranka's torque command is `τ − g`). The books charge the clipping
+    /// either way (`power_clipping`). Off by default.
+    pub fn set_torque_rate_without_gravity(&mut self, on: bool) {
+        self.torque_rate_without_gravity = on;
     }
 
     /// The report of the last successful step.
@@ -203,18 +232,52 @@ impl Controller {
     }
 
     /// One control step from the measured `q`, `dq` (rad, rad/s), with the external wrench
-    /// estimated by the momentum observer. Returns the report; the torque is `report.torque`.
+    /// estimated by the momentum observer, a period `params.dt` after the previous step.
+    /// Returns the report; the torque is `report.torque`.
     pub fn step(&mut self, q: &[f64], dq: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, None)
+        self.step_impl(q, dq, None, None)
     }
 
     /// One control step with a measured TCP wrench `[f; m]` (world axes, at the TCP), which
     /// replaces the observer's estimate as `F_e` (the observer still runs).
     pub fn step_with_wrench(&mut self, q: &[f64], dq: &[f64], wrench: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, Some(wrench))
+        self.step_impl(q, dq, Some(wrench), None)
     }
 
-    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<&Report, Error> {
+    /// [`Controller::step`] `period` seconds after the previous step: the measured control
+    /// period (libfranka and ros2_control hand one to every update). The momentum observer, the
+    /// admittance model and the energy books integrate over `period` instead of `params.dt`, so
+    /// a late cycle (the torque was held longer) is booked as it happened. The torque-rate limit
+    /// stays per command, `τ_rate_max · params.dt` (the robot checks each command against the
+    /// last one it received). The report's `time` is the sum of the periods after the run's
+    /// first step (which is at time 0).
+    ///
+    /// A non-finite period, one ≤ 0 or one above [`MAX_PERIOD_RATIO`] `× params.dt` is
+    /// `Error::Input` naming `period`, and the state is untouched. With `period == params.dt`
+    /// this is bit for bit [`Controller::step`].
+    pub fn step_with_period(&mut self, q: &[f64], dq: &[f64], period: f64) -> Result<&Report, Error> {
+        self.step_impl(q, dq, None, Some(period))
+    }
+
+    /// [`Controller::step_with_wrench`] `period` seconds after the previous step (see
+    /// [`Controller::step_with_period`]).
+    pub fn step_with_wrench_and_period(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: &[f64],
+        period: f64,
+    ) -> Result<&Report, Error> {
+        self.step_impl(q, dq, Some(wrench), Some(period))
+    }
+
+    fn step_impl(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: Option<&[f64]>,
+        period: Option<f64>,
+    ) -> Result<&Report, Error> {
         check_input("q", q, DOF)?;
         check_input("dq", dq, DOF)?;
         let measured_wrench = match wrench {
@@ -224,11 +287,14 @@ impl Controller {
             }
             None => None,
         };
+        let params = &self.params;
+        let dt = match period {
+            Some(period) => check_period(period, params.dt)?,
+            None => params.dt,
+        };
         let q = VecN::from_column_slice(q);
         let dq = VecN::from_column_slice(dq);
         let gains = &self.gains;
-        let params = &self.params;
-        let dt = params.dt;
 
         // 1. Model terms.
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
@@ -302,9 +368,14 @@ impl Controller {
         let unclipped = data.gravity + task_torque + nullspace_torque + decoupling_torque;
 
         // 9. Limits.
+        let rate_reference = if self.torque_rate_without_gravity {
+            state.previous_torque - state.previous_gravity + data.gravity
+        } else {
+            state.previous_torque
+        };
         let mut torque = unclipped;
         let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * dt, &self.effort_limits);
+            limits::clip_torque(&mut torque, &rate_reference, params.torque_rate_max * params.dt, &self.effort_limits);
 
         // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
         let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
@@ -326,6 +397,7 @@ impl Controller {
         };
         let rules = state.books.update(self.variant, &powers, alpha, params.tank_max, dt);
         state.previous_torque = torque;
+        state.previous_gravity = data.gravity;
 
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
         let task_potential = 0.5 * pose_error.dot(&(gains.task_position_gain * pose_error));
@@ -333,8 +405,11 @@ impl Controller {
             Variant::Bypass => state.books.budget,
             Variant::ConstantGain => 0.5 * modulated_error.dot(&(gains.nullspace_stiffness * modulated_error)),
         };
+        if state.step_index > 0 {
+            state.period_excess += dt - params.dt;
+        }
         let report = Report {
-            time: state.step_index as f64 * dt,
+            time: state.step_index as f64 * params.dt + state.period_excess,
             step_index: state.step_index,
             torque,
             tank_energy: state.books.tank_energy,
@@ -391,6 +466,24 @@ impl Controller {
     }
 }
 
+/// The largest accepted measured period, in units of `params.dt`
+/// ([`Controller::step_with_period`]): a longer gap is a stalled loop, not a late cycle, and
+/// integrating the observer or the admittance model over it would be meaningless.
+pub const MAX_PERIOD_RATIO: f64 = 100.0;
+
+/// The measured period, if it is finite, positive and at most [`MAX_PERIOD_RATIO`] `× dt`; else
+/// the `Error::Input` naming `period`.
+fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
+    if !period.is_finite() {
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::NonFinite });
+    }
+    if !(period > 0.0 && period <= MAX_PERIOD_RATIO * dt) {
+        let bound = "must be > 0 and at most 100 × params.dt";
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { bound } });
+    }
+    Ok(period)
+}
+
 impl ControllerState {
     /// A state whose next step starts a run.
     fn unstarted(params: &Params) -> Self {
@@ -403,7 +496,9 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: VecN::zeros(),
+            previous_gravity: VecN::zeros(),
             last_z: RowN::zeros(),
+            period_excess: 0.0,
         }
     }
 
@@ -422,7 +517,9 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: data.gravity,
+            previous_gravity: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
+            period_excess: 0.0,
         }
     }
 
@@ -434,7 +531,9 @@ impl ControllerState {
             && self.beta.is_finite()
             && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
             && self.previous_torque.iter().all(|v| v.is_finite())
+            && self.previous_gravity.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
+            && self.period_excess.is_finite()
     }
 }
 
