@@ -78,6 +78,8 @@ def _param(text: str) -> tuple[str, object]:
     name, sep, value = text.partition("=")
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected name=value, got {text!r}")
+    if name.strip() == "books":  # a name, not a number: books=paper or books=sampled
+        return "books", value.strip()
     try:
         parsed: object = float(value)
     except ValueError:

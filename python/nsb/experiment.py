@@ -27,7 +27,7 @@ import math
 import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,9 @@ Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
 
 VARIANTS = ("constant", "bypass")
 """The two controllers, in the order they run."""
+
+BOOKS = ("paper", "sampled")
+"""The two ways to keep the energy books (the controller parameter ``books``, spec §5b)."""
 
 PAPER = {
     "tank_end": {"constant": 11.18, "bypass": 11.02},
@@ -99,6 +102,14 @@ class Config:
     """Controller parameters (``nsb.Controller`` keyword arguments) for both runs."""
     variants: tuple[str, ...] = VARIANTS
     """Which controllers to run."""
+    compare_books: bool = True
+    """Also run every variant with the other energy books (``books`` = ``"paper"`` /
+    ``"sampled"``, spec §5b) and put both side by side in the summary (``summary["books"]``)."""
+
+    @property
+    def books(self) -> str:
+        """The book-keeping mode of the main runs (the parameter ``books``, default paper)."""
+        return str(self.params.get("books", "paper"))
 
     @property
     def contact_interval(self) -> tuple[float, float]:
@@ -114,6 +125,9 @@ class Result:
     config: Config
     recordings: dict[str, Recording]
     summary: dict[str, Any] = field(default_factory=dict)
+    other_books: dict[str, dict[str, Recording]] = field(default_factory=dict)
+    """With ``Config.compare_books``: the runs with the other book-keeping mode, by mode and
+    variant (not logged or written; their figures are in ``summary["books"]``)."""
     logs: dict[str, Path] = field(default_factory=dict)
     """The MCAP log of each run (``<variant>.mcap``), if the runs were logged."""
     _tmp: Any = field(default=None, repr=False, compare=False)
@@ -135,6 +149,7 @@ def run_variant(
     config = config or Config()
     robot = nsb.Robot()
     controller = nsb.Controller(robot, variant=variant, **config.params)
+    books = str(controller.params["books"])
     plant = Plant(timestep=float(controller.dt))
     q0 = np.array(config.q0, dtype=float)
     p0, _ = robot.tcp_pose(q0)
@@ -151,8 +166,9 @@ def run_variant(
         rotational_stiffness=config.hand_rotational_stiffness,
         rotational_damping=config.hand_rotational_damping,
     )
-    report = None if progress is None else (lambda done, total: progress(variant, done, total))
-    meta: dict[str, Any] = {"variant": variant, "params": _jsonable(controller.params)}
+    label = variant if books == config.books else f"{variant}/{books}"
+    report = None if progress is None else (lambda done, total: progress(label, done, total))
+    meta: dict[str, Any] = {"variant": variant, "books": books, "params": _jsonable(controller.params)}
     if log_path is None:
         return simulate(
             controller, plant, person, duration=config.duration, q0=q0, progress=report, meta=meta
@@ -205,8 +221,18 @@ def run(
         for v in config.variants
     }
     logs = {v: Path(r.meta["mcap"]) for v, r in recordings.items() if "mcap" in r.meta}
-    result = Result(config, recordings, logs=logs, _tmp=tmp)
+    other: dict[str, dict[str, Recording]] = {}
+    if config.compare_books:
+        for mode in BOOKS:
+            if mode != config.books:
+                alt = replace(config, params={**config.params, "books": mode})
+                other[mode] = {v: run_variant(v, alt, progress) for v in config.variants}
+    result = Result(config, recordings, logs=logs, _tmp=tmp, other_books=other)
     result.summary = summarize(recordings, config.contact_interval)
+    if other:
+        result.summary["books"] = compare_books(
+            {config.books: recordings, **other}, config.contact_interval
+        )
     return result
 
 
@@ -276,6 +302,98 @@ def summarize_run(rec: Recording, interval: tuple[float, float]) -> dict[str, An
     out["regulated_error_max"] = float(reg.max())
     out["regulated_error_mean"] = float(reg.mean())
     return out
+
+
+def energy_excess(rec: Recording) -> Array:
+    """``S(k) − S(0) − W_h(k)`` per step, J: the robot's kinetic energy plus the controller's
+    ``H_c`` against the human's work, which must never grow for a passive controller.
+
+    ``W_h`` is the work the person's held wrench did, ``Σ_j τ_h,jᵀ(q_{j+1} − q_j)`` (exact for
+    a force held over the step, as the plant holds it), ``T = ½dqᵀM(q)dq`` at the plant's state.
+    The pairing follows what each book mode has booked by report ``k``: the sampled books, the
+    energy delivered up to ``t_k`` (so ``H_c[k]`` goes with the state at ``t_k``); the paper's,
+    the power of step ``k`` times ``dt``, up to ``t_{k+1}`` (with the state at ``t_{k+1}``).
+    """
+    robot = nsb.Robot()
+    q_all = np.vstack([rec.q, rec.q_end])
+    dq_all = np.vstack([rec.dq, rec.dq_end])
+    kinetic = np.array([0.5 * v @ robot.mass_matrix(q) @ v for q, v in zip(q_all, dq_all)])
+    held = np.einsum("ki,ki->k", rec.tau_h, np.diff(q_all, axis=0))
+    work = np.concatenate([[0.0], np.cumsum(held)])  # W_h(t_k), k = 0..n
+    h = rec["controller_energy"]
+    if rec.meta.get("books", "paper") == "sampled":
+        storage = kinetic[:-1] + h
+        excess = storage - storage[0] - (work[:-1] - work[0])
+    else:
+        storage = kinetic[1:] + h
+        excess = storage - storage[0] - (work[1:] - work[1])
+    out: Array = excess
+    return out
+
+
+FIGURES = (
+    ("non_passive_energy", "non-passive energy (tank drawdown) [J]"),
+    ("stored_energy_swing", "stored-energy swing [J]"),
+    ("beta_min", "β min"),
+    ("beta_max", "β max"),
+    ("beta_end", "β end"),
+    ("human_work_end", "human work at the end [J]"),
+    ("tank_end", "tank at the end [J]"),
+    ("energy_excess_max", "max_k [S(k) − S(0) − W_h(k)] [J]"),
+)
+"""The figures compared between the book-keeping modes (:func:`compare_books`)."""
+
+
+def compare_books(
+    runs: Mapping[str, Mapping[str, Recording]], interval: tuple[float, float]
+) -> dict[str, Any]:
+    """The figures of :data:`FIGURES` per book mode and variant, and their relative change from
+    the paper's books to the sampled ones (the rule for the default mode: below 1 %)."""
+    out: dict[str, Any] = {}
+    for mode, recs in runs.items():
+        out[mode] = {}
+        for variant, rec in recs.items():
+            figures = summarize_run(rec, interval)
+            row = {key: figures[key] for key, _ in FIGURES if key in figures}
+            row["energy_excess_max"] = float(np.max(energy_excess(rec)))
+            out[mode][variant] = row
+    if "paper" in out and "sampled" in out:
+        change: dict[str, Any] = {}
+        for variant in out["paper"]:
+            p, s_ = out["paper"][variant], out["sampled"].get(variant)
+            if s_ is None:
+                continue
+            change[variant] = {
+                key: abs(s_[key] - p[key]) / max(abs(p[key]), 1e-12)
+                for key, _ in FIGURES if key != "energy_excess_max"
+            }  # fmt: skip
+        out["relative_change"] = change
+        out["max_relative_change"] = max(
+            (v for c in change.values() for v in c.values()), default=0.0
+        )
+    return out
+
+
+def format_books(books: Mapping[str, Any]) -> str:
+    """The book-keeping comparison (``summary["books"]``) as aligned text."""
+    modes = [m for m in BOOKS if m in books]
+    variants = [v for v in VARIANTS if any(v in books[m] for m in modes)]
+    header = ["figure (contact interval unless 'end')"] + [f"{v} / {m}" for v in variants for m in modes]
+    rows = [header]
+    for key, name in FIGURES:
+        cells = [name]
+        for v in variants:
+            for m in modes:
+                x = books[m].get(v, {}).get(key)
+                cells.append("–" if x is None else (f"{x:.3e}" if key == "energy_excess_max" else f"{x:.4f}"))
+        rows.append(cells)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = ["  ".join(r[i].ljust(widths[i]) for i in range(len(header))).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    if "max_relative_change" in books:
+        lines.append(f"largest relative change of a figure, paper → sampled: "
+                     f"{100 * books['max_relative_change']:.2f} %")  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 def _diff(a: Array, b: Array) -> tuple[float, float]:
@@ -471,8 +589,12 @@ def write(
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     summary = result.summary or summarize(result.recordings, result.config.contact_interval)
-    (out / "summary.txt").write_text(format_table(summary))
-    (out / "summary.md").write_text(format_table(summary, markdown=True))
+    books = summary.get("books")
+    extra = "" if not books else "\nEnergy books, paper vs sampled (spec §5b):\n" + format_books(books)
+    (out / "summary.txt").write_text(format_table(summary) + extra)
+    (out / "summary.md").write_text(
+        format_table(summary, markdown=True) + ("" if not books else "\n```\n" + extra.lstrip("\n") + "```\n")
+    )
     doc = {"config": _jsonable(asdict(result.config)), **_jsonable(summary)}
     (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
     for name in ("summary.txt", "summary.md", "summary.json"):

@@ -2,7 +2,11 @@
 //! the adaptive gain β and the coefficients α, σ, ψ, with their edge rules.
 //!
 //! These are pure functions of a few scalars, so that they can be fuzzed and property-tested
-//! alone; [`crate::controller`] calls them in the order of spec §4.
+//! alone; [`crate::controller`] calls them in the order of spec §4. Two ways to keep them
+//! ([`BookKeeping`]): the paper's ([`Books::update`]) and the exact sampled-data books
+//! ([`Books::update_sampled`], with the [`Ledger`] they carry between steps).
+
+use crate::model::VecN;
 
 /// Which controller the books are kept for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -14,6 +18,79 @@ pub enum Variant {
     Bypass,
     /// The paper's baseline: β = 1, the tank pays for everything (eq. 24).
     ConstantGain,
+}
+
+/// How the energy books are kept (the parameter `books`, spec §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum BookKeeping {
+    /// The paper's books (eq. 11–24): each power times the period (rectangle rule). Passive in
+    /// continuous time; in the sampled loop they leak what the held torque does beyond the
+    /// rectangle rule (spec §5, *Sampled books*).
+    #[default]
+    Paper,
+    /// Exact discrete-time books: `H_c` changes by exactly `−e_{k−1}`, the energy the held torque
+    /// delivered over the last period, `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`,
+    /// less what a full tank refuses; the tank is the closing entry `E_t = H_c − T_adm − V_pi − V_n`.
+    Sampled,
+}
+
+impl BookKeeping {
+    /// The parameter's value names, as in TOML and Python.
+    pub const NAMES: [&'static str; 2] = ["paper", "sampled"];
+
+    /// The value named `name` ([`BookKeeping::NAMES`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(BookKeeping::Paper),
+            "sampled" => Some(BookKeeping::Sampled),
+            _ => None,
+        }
+    }
+
+    /// This value's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BookKeeping::Paper => "paper",
+            BookKeeping::Sampled => "sampled",
+        }
+    }
+}
+
+/// What the sampled books carry from one step to the next: the last step's `q`, `U(q)` and
+/// `H_c` (spec §5, *Sampled books*).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Ledger {
+    /// `q_{k−1}`, rad.
+    pub previous_q: VecN,
+    /// `U(q_{k−1})`, the gravitational potential there, J.
+    pub previous_potential: f64,
+    /// `H_c(k−1)`, the controller's energy after the last step (before any step: `E_t,init + w1`), J.
+    pub controller_energy: f64,
+}
+
+impl Ledger {
+    /// The ledger of a run that starts at `q` with potential `potential` and energy `controller_energy`.
+    pub fn start(q: &VecN, potential: f64, controller_energy: f64) -> Self {
+        Ledger { previous_q: *q, previous_potential: potential, controller_energy }
+    }
+
+    /// `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`: the energy the torque
+    /// `previous_torque`, held from the last step to this one, delivered to the robot. Exact for
+    /// any robot and any motion, since a held generalised force does work `τᵀΔq`.
+    #[inline]
+    pub fn delivered(&self, previous_torque: &VecN, q: &VecN, potential: f64) -> f64 {
+        previous_torque.dot(&(q - self.previous_q)) - (potential - self.previous_potential)
+    }
+
+    /// Whether every field is finite (a restored state must be).
+    pub fn is_finite(&self) -> bool {
+        self.previous_q.iter().all(|v| v.is_finite())
+            && self.previous_potential.is_finite()
+            && self.controller_energy.is_finite()
+    }
 }
 
 /// `σ`, eq. 16: the tank valve, 1 while `E_t > 0`.
@@ -195,6 +272,52 @@ impl Books {
         // above the capacity (nor above where it already was).
         if tank_delta + deficit > 0.0 && self.tank_energy > tank_max {
             self.tank_energy = tank_max.max(before);
+        }
+        rules
+    }
+
+    /// One update of the sampled books (spec §5, *Sampled books*), after this step's storages
+    /// are known: `available = H_c(k−1) − e_{k−1}` is what the controller holds once the energy
+    /// delivered over the last period is booked, `storage` is `T_adm + V_pi` (plus
+    /// `V_n = ½q̃ᵀK_np q̃` for the constant-gain controller).
+    ///
+    /// `w2` follows the paper's rule (bypass: `Δw2 = dt(−B + (1 − α)D)`, at least 0: an empty
+    /// budget's deficit is taken by the tank below); the tank is the closing entry,
+    /// `E_t = available − storage − w2`, so `H_c` changes by exactly `−e_{k−1}`, and the β cap's
+    /// excess (already taken off `w2`) returns to the tank rather than being lost. A full tank
+    /// refuses the part of a charge that would leave `E_t` above `max(E_t,max, E_t(k−1))` (the
+    /// only energy these books remove); a draw is never refused.
+    pub fn update_sampled(
+        &mut self,
+        variant: Variant,
+        powers: &Powers,
+        alpha: f64,
+        tank_max: f64,
+        dt: f64,
+        available: f64,
+        storage: f64,
+    ) -> BookRules {
+        let mut rules = BookRules::default();
+        let held = match variant {
+            Variant::Bypass => {
+                let budget = self.budget + dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation());
+                if budget < 0.0 {
+                    rules.budget_empty = true;
+                    self.budget = 0.0;
+                } else {
+                    self.budget = budget;
+                }
+                storage + self.budget
+            }
+            Variant::ConstantGain => storage,
+        };
+        let tank = available - held;
+        let limit = tank_max.max(self.tank_energy);
+        if tank > limit {
+            rules.tank_full = true;
+            self.tank_energy = limit;
+        } else {
+            self.tank_energy = tank;
         }
         rules
     }

@@ -9,7 +9,7 @@ use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
 pub use crate::books::Variant;
-use crate::books::{self, Books, Powers};
+use crate::books::{self, BookKeeping, Books, Ledger, Powers};
 use crate::dynamics;
 use crate::error::{check_input, Error, InputErrorKind};
 use crate::limits;
@@ -45,6 +45,9 @@ pub struct ControllerState {
     /// (see [`Controller::step_with_period`]): the report's time is `step_index · dt` plus this,
     /// which stays exactly `0.0` while every period is `params.dt`.
     pub period_excess: f64,
+    /// The sampled books' `q_{k−1}`, `U(q_{k−1})` and `H_c(k−1)` (kept only with
+    /// `books = "sampled"`; with the paper's books it stays at the run's start).
+    pub ledger: Ledger,
 }
 
 /// Every quantity of one step that the spec names (§4, §5), for logging, plots and tests.
@@ -198,7 +201,7 @@ impl Controller {
         check_input("q", q, DOF)?;
         let q = VecN::from_column_slice(q);
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &VecN::zeros());
-        let state = ControllerState::started_at(&self.data, &self.gains, &self.params, &q);
+        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &q);
         if !state.is_finite() {
             return Err(Error::Numerical { quantity: "initial state" });
         }
@@ -277,8 +280,21 @@ impl Controller {
         let data = &self.data;
         let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
 
-        let mut state =
-            if self.state.started { self.state } else { ControllerState::started_at(data, gains, params, &q) };
+        let mut state = if self.state.started {
+            self.state
+        } else {
+            ControllerState::started_at(&self.model, data, gains, params, &q)
+        };
+        // Sampled books (spec §5): e_{k−1}, the energy τ_{k−1} delivered while it was held from the
+        // last step to this one (none before a run's first step).
+        let sampled = params.books == BookKeeping::Sampled;
+        let (potential, delivered) = if sampled {
+            let potential = dynamics::gravitational_potential(&self.model, data);
+            let first = !state.observer_started;
+            (potential, if first { 0.0 } else { state.ledger.delivered(&state.previous_torque, &q, potential) })
+        } else {
+            (0.0, 0.0)
+        };
 
         // 2. Momentum observer (eq. 25) and the external wrench.
         let external_torque = if state.observer_started {
@@ -304,8 +320,9 @@ impl Controller {
         let external_wrench =
             measured_wrench.unwrap_or_else(|| nullspace.lambda_x * (nullspace.minv_jt.transpose() * external_torque));
 
-        // 3. Tank valve (eq. 16).
-        let tank_before = state.books.tank_energy;
+        // 3. Tank valve (eq. 16). The sampled books judge the tank with the delivered energy
+        // already booked, `E_t(k−1) − e_{k−1}`.
+        let tank_before = if sampled { state.books.tank_energy - delivered } else { state.books.tank_energy };
         let sigma = books::tank_valve(tank_before);
 
         // 4. Admittance model (eq. 8).
@@ -339,7 +356,10 @@ impl Controller {
             (VecN::zeros(), VecN::zeros())
         } else {
             let projected = (nullspace.z * nullspace_force)[0] * sigma; // Z σF_n
-            (nullspace.n.transpose() * projected, nullspace.decoupling_torque(&data.jacobian, &dq))
+            let decoupling = nullspace.decoupling_torque(&data.jacobian, &dq);
+            // Held over a period, τ_μ does work τ_μᵀΔq ≠ 0 (its power dqᵀτ_μ is zero only in
+            // continuous time): with the sampled books an empty tank cannot pay for it.
+            (nullspace.n.transpose() * projected, if sampled && sigma == 0.0 { VecN::zeros() } else { decoupling })
         };
         let unclipped = data.gravity + task_torque + nullspace_torque + decoupling_torque;
 
@@ -366,15 +386,28 @@ impl Controller {
             Variant::Bypass => books::tank_share(beta, tank_before, params.tank_max),
             Variant::ConstantGain => 1.0,
         };
-        let rules = state.books.update(self.variant, &powers, alpha, params.tank_max, dt);
-        state.previous_torque = torque;
-
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
         let task_potential = 0.5 * pose_error.dot(&(gains.task_position_gain * pose_error));
-        let nullspace_potential = match self.variant {
-            Variant::Bypass => state.books.budget,
+        let constant_nullspace_potential = match self.variant {
+            Variant::Bypass => 0.0,
             Variant::ConstantGain => 0.5 * modulated_error.dot(&(gains.nullspace_stiffness * modulated_error)),
         };
+        let rules = if sampled {
+            let available = state.ledger.controller_energy - delivered;
+            let storage = admittance_energy + task_potential + constant_nullspace_potential;
+            state.books.update_sampled(self.variant, &powers, alpha, params.tank_max, dt, available, storage)
+        } else {
+            state.books.update(self.variant, &powers, alpha, params.tank_max, dt)
+        };
+        state.previous_torque = torque;
+        let nullspace_potential = match self.variant {
+            Variant::Bypass => state.books.budget,
+            Variant::ConstantGain => constant_nullspace_potential,
+        };
+        let controller_energy = admittance_energy + task_potential + nullspace_potential + state.books.tank_energy;
+        if sampled {
+            state.ledger = Ledger::start(&q, potential, controller_energy);
+        }
         if state.step_index > 0 {
             state.period_excess += dt - params.dt;
         }
@@ -399,7 +432,7 @@ impl Controller {
             admittance_energy,
             task_potential,
             nullspace_potential,
-            controller_energy: admittance_energy + task_potential + nullspace_potential + state.books.tank_energy,
+            controller_energy,
             external_wrench,
             external_torque,
             pose_error,
@@ -468,11 +501,12 @@ impl ControllerState {
             previous_torque: VecN::zeros(),
             last_z: RowN::zeros(),
             period_excess: 0.0,
+            ledger: Ledger::start(&VecN::zeros(), 0.0, params.tank_initial),
         }
     }
 
     /// The initial state of spec §3 at `q`, from `data` filled at `q`.
-    fn started_at(data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
+    fn started_at(model: &Model, data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
         let joint_error = gains.q_desired - q;
         let w1 = 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error));
         let z = crate::nullspace::generalized_cross_product(&data.jacobian);
@@ -488,6 +522,9 @@ impl ControllerState {
             previous_torque: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
             period_excess: 0.0,
+            // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
+            // (constant gain, β = 1); T_adm = V_pi = 0.
+            ledger: Ledger::start(q, dynamics::gravitational_potential(model, data), params.tank_initial + w1),
         }
     }
 
@@ -501,6 +538,7 @@ impl ControllerState {
             && self.previous_torque.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
             && self.period_excess.is_finite()
+            && self.ledger.is_finite()
     }
 }
 

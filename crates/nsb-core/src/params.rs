@@ -6,6 +6,7 @@
 
 use nalgebra::{Cholesky, SMatrix, SVector};
 
+use crate::books::BookKeeping;
 use crate::error::Error;
 use crate::model::{Mat6, MatN, VecN, DOF};
 
@@ -102,6 +103,10 @@ pub struct Params {
     /// Below this manipulability `‖z‖ = √det(J Jᵀ)` the pose counts as singular (spec §7):
     /// `Z` is frozen, and `τ_μ` and the null-space torque are dropped. Default 1e-4.
     pub manipulability_min: f64,
+    /// How the energy books are kept: `"paper"` (eq. 11–24, rectangle rule; the default) or
+    /// `"sampled"` (exact in discrete time: `H_c` changes by the energy the held torque
+    /// delivered, spec §5 *Sampled books*).
+    pub books: BookKeeping,
 }
 
 impl Default for Params {
@@ -122,6 +127,7 @@ impl Default for Params {
             dt: 0.001,
             torque_rate_max: 1000.0,
             manipulability_min: 1e-4,
+            books: BookKeeping::Paper,
         }
     }
 }
@@ -135,10 +141,12 @@ pub enum ParamValue {
     Vector(Vec<f64>),
     /// A 2-D sequence (rows).
     Matrix(Vec<Vec<f64>>),
+    /// A string (`books`).
+    Text(String),
 }
 
 /// The names of every field of [`Params`], in declaration order.
-pub const PARAM_NAMES: [&str; 14] = [
+pub const PARAM_NAMES: [&str; 15] = [
     "virtual_mass",
     "virtual_damping",
     "observer_gain",
@@ -153,7 +161,11 @@ pub const PARAM_NAMES: [&str; 14] = [
     "dt",
     "torque_rate_max",
     "manipulability_min",
+    "books",
 ];
+
+/// The parameters whose value is a name ([`ParamValue::Text`]) rather than a number.
+pub const TEXT_PARAM_NAMES: [&str; 1] = ["books"];
 
 /// Validated, fixed-size parameters: what the step uses.
 #[derive(Debug, Clone, PartialEq)]
@@ -183,28 +195,37 @@ impl Params {
     /// shape is an error naming the parameter. Values are range-checked by [`Params::resolve`].
     pub fn set(&mut self, name: &str, value: ParamValue) -> Result<(), Error> {
         let gain = |value: ParamValue| match value {
-            ParamValue::Scalar(k) => Gain::Scalar(k),
-            ParamValue::Vector(d) => Gain::Diagonal(d),
-            ParamValue::Matrix(m) => Gain::Full(m),
+            ParamValue::Scalar(k) => Ok(Gain::Scalar(k)),
+            ParamValue::Vector(d) => Ok(Gain::Diagonal(d)),
+            ParamValue::Matrix(m) => Ok(Gain::Full(m)),
+            ParamValue::Text(_) => Err(Error::parameter(name, "must be a number or a sequence of numbers")),
         };
         let scalar = |value: ParamValue| match value {
             ParamValue::Scalar(k) => Ok(k),
             _ => Err(Error::parameter(name, "must be a number")),
         };
         match name {
-            "virtual_mass" => self.virtual_mass = gain(value),
-            "virtual_damping" => self.virtual_damping = gain(value),
-            "observer_gain" => self.observer_gain = gain(value),
-            "task_velocity_gain" => self.task_velocity_gain = gain(value),
-            "task_position_gain" => self.task_position_gain = gain(value),
-            "nullspace_stiffness" => self.nullspace_stiffness = gain(value),
-            "nullspace_damping" => self.nullspace_damping = gain(value),
+            "virtual_mass" => self.virtual_mass = gain(value)?,
+            "virtual_damping" => self.virtual_damping = gain(value)?,
+            "observer_gain" => self.observer_gain = gain(value)?,
+            "task_velocity_gain" => self.task_velocity_gain = gain(value)?,
+            "task_position_gain" => self.task_position_gain = gain(value)?,
+            "nullspace_stiffness" => self.nullspace_stiffness = gain(value)?,
+            "nullspace_damping" => self.nullspace_damping = gain(value)?,
             "tank_initial" => self.tank_initial = scalar(value)?,
             "tank_max" => self.tank_max = scalar(value)?,
             "beta_max" => self.beta_max = scalar(value)?,
             "dt" => self.dt = scalar(value)?,
             "torque_rate_max" => self.torque_rate_max = scalar(value)?,
             "manipulability_min" => self.manipulability_min = scalar(value)?,
+            "books" => match value {
+                ParamValue::Text(text) => {
+                    self.books = BookKeeping::from_name(&text).ok_or_else(|| {
+                        Error::parameter(name, format!("must be one of {:?}, got {text:?}", BookKeeping::NAMES))
+                    })?
+                }
+                _ => return Err(Error::parameter(name, format!("must be one of {:?}", BookKeeping::NAMES))),
+            },
             "q_desired" => match value {
                 ParamValue::Vector(v) if v.len() == DOF => self.q_desired.copy_from_slice(&v),
                 _ => return Err(Error::parameter(name, format!("must be a sequence of {DOF} numbers"))),

@@ -45,6 +45,12 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
     if value.is_instance_of::<pyo3::types::PyBool>() {
         return Err(type_error());
     }
+    if let Ok(text) = value.cast::<pyo3::types::PyString>() {
+        if !nsb_core::params::TEXT_PARAM_NAMES.contains(&name) {
+            return Err(type_error());
+        }
+        return Ok(ParamValue::Text(text.to_str()?.to_string()));
+    }
     let numpy = py.import("numpy")?;
     let array = numpy.call_method1("asarray", (value,)).map_err(|_| type_error())?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
@@ -79,7 +85,8 @@ fn gain_to_py<'py>(py: Python<'py>, gain: &Gain) -> PyResult<Bound<'py, PyAny>> 
 /// ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
 /// ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
 /// diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-/// ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
+/// ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``,
+/// ``books`` (``"paper"``, the default, or ``"sampled"``: exact discrete-time energy books).
 /// Invalid values raise :class:`ParameterError` naming the parameter.
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the
@@ -221,6 +228,7 @@ impl Controller {
         dict.set_item("dt", p.dt)?;
         dict.set_item("torque_rate_max", p.torque_rate_max)?;
         dict.set_item("manipulability_min", p.manipulability_min)?;
+        dict.set_item("books", p.books.name())?;
         Ok(dict)
     }
 
