@@ -102,3 +102,14 @@ def test_outputs_are_written(result: experiment.Result, written: dict[str, Path]
         np.testing.assert_array_equal(back.report, rec.report)
         np.testing.assert_array_equal(back.work_h, rec.work_h)
         assert back.meta["variant"] == variant
+
+
+def test_the_sampled_books_are_passive_in_the_experiment(result: experiment.Result) -> None:
+    """Both book modes side by side (summary["books"]): robot + controller energy never exceeds
+    the human's work in the sampled mode (to rounding), while the paper's books leak several mJ;
+    the figures move by at most a few percent (measured: 1.5 %, the bypass's drawdown)."""
+    books = result.summary["books"]
+    for variant in experiment.VARIANTS:
+        assert books["sampled"][variant]["energy_excess_max"] <= 1e-9, experiment.format_books(books)
+        assert books["paper"][variant]["energy_excess_max"] > 1e-3, experiment.format_books(books)
+    assert books["max_relative_change"] < 0.05, experiment.format_books(books)

@@ -116,8 +116,12 @@ def _experiment(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     paths = experiment.write(result, args.out, plots=not args.no_plots)
     print(experiment.format_table(result.summary))
+    if "books" in result.summary:
+        print("Energy books, paper vs sampled (spec §5b):")
+        print(experiment.format_books(result.summary["books"]))
     pngs = sorted(str(p) for name, p in paths.items() if name.endswith(".png"))
-    print(f"simulated {len(result.recordings)} × {config.duration:g} s in {elapsed:.1f} s wall time")
+    runs = len(result.recordings) + sum(len(r) for r in result.other_books.values())
+    print(f"simulated {runs} × {config.duration:g} s in {elapsed:.1f} s wall time")
     print(f"summary: {paths['summary.txt']} (.md, .json)")
     if pngs:
         print(f"figures: {', '.join(pngs)}")

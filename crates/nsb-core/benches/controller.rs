@@ -1,4 +1,5 @@
-//! One full `Controller::step` (dynamics included) for both variants, on a moving arm.
+//! One full `Controller::step` (dynamics included) for both variants, on a moving arm, with the
+//! paper's books (the default) and the sampled ones.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use nsb_core::{Controller, Params, Variant};
@@ -9,8 +10,14 @@ fn panda() -> nsb_core::Model {
 }
 
 fn step(c: &mut Criterion) {
-    for (name, variant) in [("step_bypass", Variant::Bypass), ("step_constant_gain", Variant::ConstantGain)] {
-        let mut controller = Controller::new(panda(), Params::default(), variant).unwrap();
+    let sampled = Params { books: nsb_core::books::BookKeeping::Sampled, ..Params::default() };
+    for (name, variant, params) in [
+        ("step_bypass", Variant::Bypass, Params::default()),
+        ("step_constant_gain", Variant::ConstantGain, Params::default()),
+        ("step_bypass_sampled", Variant::Bypass, sampled.clone()),
+        ("step_constant_gain_sampled", Variant::ConstantGain, sampled),
+    ] {
+        let mut controller = Controller::new(panda(), params, variant).unwrap();
         let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
         let dq = [0.1, -0.2, 0.15, 0.1, -0.05, 0.2, 0.1];
         controller.step(&q, &dq).unwrap();

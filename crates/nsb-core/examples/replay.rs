@@ -3,7 +3,7 @@
 //! re-run a recorded input sequence without Python.
 //!
 //! ```text
-//! cargo run --release --example replay -- [--variant bypass|constant] < inputs.txt
+//! cargo run --release --example replay -- [--variant bypass|constant] [--books paper|sampled] < inputs.txt
 //! ```
 //!
 //! Each input line holds 14 or 20 whitespace-separated numbers: `q` (7), `dq` (7) and
@@ -24,7 +24,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
     let model = nsb_core::urdf::model_from_urdf_file(path, nsb_core::urdf::PANDA_TCP)?;
-    let mut controller = Controller::new(model, Params::default(), variant)?;
+    let books = match args.iter().position(|a| a == "--books").and_then(|i| args.get(i + 1)) {
+        None => nsb_core::books::BookKeeping::Paper,
+        Some(name) => nsb_core::books::BookKeeping::from_name(name).ok_or(format!("unknown books {name:?}"))?,
+    };
+    let mut controller = Controller::new(model, Params { books, ..Params::default() }, variant)?;
     let stdout = io::stdout();
     let mut out = stdout.lock();
     for line in io::stdin().lock().lines() {
