@@ -19,7 +19,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import nsb
-from nsb.sim import compile_urdf
+from nsb.sim import TCP_SITE, Plant, compile_urdf
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
 
@@ -262,43 +262,34 @@ MJ_MODEL = compile_urdf()
 
 
 class ClosedLoop:
-    """The controller against the MuJoCo Panda with a wrench at the TCP; each step lasts its own
-    period (the plant's timestep is set to it), which the controller is told. Records ``q``
-    (MuJoCo's), the applied ``τ``, ``H_c``, ``σ``, the observer's ``τ̂_h``, the true ``τ_h`` and
-    ``U`` (MuJoCo's ``mj_energyPos``)."""
+    """The controller against the MuJoCo Panda (:class:`nsb.sim.Plant`, RK4) with a wrench at the
+    TCP; each step lasts its own period (the plant's timestep is set to it), which the controller
+    is told. Records ``q`` (MuJoCo's), the applied ``τ``, ``H_c``, ``σ``, the observer's ``τ̂_h``,
+    the true ``τ_h = Jᵀw`` and ``U`` (MuJoCo's ``mj_energyPos``)."""
 
     def __init__(self, controller: nsb.Controller, q0: np.ndarray) -> None:
         self.c = controller
-        self.model = MJ_MODEL.__copy__()
-        self.data = mujoco.MjData(self.model)
-        self.data.qpos[:] = q0
-        mujoco.mj_forward(self.model, self.data)
-        self.site = self.model.site("nsb_tcp").id
-        self.jacp, self.jacr = np.zeros((3, 7)), np.zeros((3, 7))
+        self.plant = Plant.from_model(MJ_MODEL.__copy__(), TCP_SITE)
+        self.plant.reset(q0)
         self.rows: dict[str, list[Any]] = {k: [] for k in ("q", "tau", "h", "sigma", "r", "tau_h", "u")}
-        controller.reset(self.data.qpos.copy())
+        controller.reset(self.plant.q.copy())
 
-    def twist_and_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
-        mujoco.mj_jacSite(self.model, self.data, self.jacp, self.jacr, self.site)
-        j = np.vstack([self.jacp, self.jacr])
-        return j @ self.data.qvel, j
+    def twist(self) -> np.ndarray:
+        twist: np.ndarray = self.plant.jacobian @ self.plant.dq
+        return twist
 
     def step(self, wrench: np.ndarray, period: float, first: bool) -> None:
-        d = self.data
-        mujoco.mj_energyPos(self.model, d)
-        q = d.qpos.copy()
-        _, j = self.twist_and_jacobian()
-        tau_h = j.T @ wrench
-        tau = self.c.step(q, d.qvel.copy(), dt=None if first else period)
+        p = self.plant
+        mujoco.mj_energyPos(p.model, p.data)
+        tau_h = p.jacobian.T @ wrench
+        tau = self.c.step(p.q, p.dq, dt=None if first else period)
         r = self.c.report
-        for key, value in (("q", q), ("tau", tau), ("h", r.controller_energy), ("sigma", r.sigma),
-                           ("r", r.external_torque), ("tau_h", tau_h), ("u", d.energy[0])):  # fmt: skip
+        for key, value in (("q", p.q.copy()), ("tau", tau), ("h", r.controller_energy),
+                           ("sigma", r.sigma), ("r", r.external_torque), ("tau_h", tau_h),
+                           ("u", p.data.energy[0])):  # fmt: skip
             self.rows[key].append(value)
-        self.model.opt.timestep = period
-        d.qfrc_applied[:] = tau + tau_h
-        mujoco.mj_step(self.model, d)
-        mujoco.mj_kinematics(self.model, d)
-        mujoco.mj_comPos(self.model, d)
+        p.model.opt.timestep = period
+        p.step(tau + tau_h)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.array(v) for k, v in self.rows.items()}
@@ -316,7 +307,9 @@ class Adversary:
 
 
 @dataclass(frozen=True)
-class ClosedCase:
+class AdversaryCase:
+    """One closed-loop run: parameters, who pushes, duration (s), jittering periods or 1 ms."""
+
     params: dict[str, Any]
     adversary: Adversary
     duration: float
@@ -324,14 +317,14 @@ class ClosedCase:
 
 
 closed = st.builds(
-    ClosedCase, table_i_params(),
+    AdversaryCase, table_i_params(),
     st.builds(Adversary, st.sampled_from(["sines", "shoves", "damper"]), st.floats(1.0, 40.0),
               st.integers(0, 2**32 - 1)),
     st.floats(0.3, 0.8), st.booleans(),
 )  # fmt: skip
 
 
-def run_closed(case: ClosedCase, variant: str, books: str = "sampled") -> dict[str, np.ndarray]:
+def run_closed(case: AdversaryCase, variant: str, books: str = "sampled") -> dict[str, np.ndarray]:
     loop = ClosedLoop(nsb.Controller(variant=variant, books=books, **case.params), Q0)
     rng = np.random.default_rng(case.adversary.seed)
     a = case.adversary
@@ -339,7 +332,7 @@ def run_closed(case: ClosedCase, variant: str, books: str = "sampled") -> dict[s
     t, k = 0.0, 0
     while t < case.duration:
         period = rng.uniform(0.5e-3, 3e-3) if case.jitter else 1e-3
-        twist, _ = loop.twist_and_jacobian()
+        twist = loop.twist()
         if a.kind == "sines":
             w = a.force * np.sin(2 * np.pi * 8.0 * t) * direction
         elif a.kind == "shoves":
@@ -354,13 +347,13 @@ def run_closed(case: ClosedCase, variant: str, books: str = "sampled") -> dict[s
 
 @settings(max_examples=8, deadline=None)
 @given(case=closed)
-def test_closed_loop_sampled_books_are_exact(case: ClosedCase) -> None:
+def test_closed_loop_sampled_books_are_exact(case: AdversaryCase) -> None:
     for variant in VARIANTS:
         rec = run_closed(case, variant)
         check_sampled(rec["q"], rec["tau"], rec["h"], rec["sigma"], rec["u"], variant)
 
 
-SHOVES = ClosedCase(dict(TABLE_I, tank_max=20.0, tank_initial=10.0), Adversary("shoves", 40.0, 3), 1.0, False)
+SHOVES = AdversaryCase(dict(TABLE_I, tank_max=20.0, tank_initial=10.0), Adversary("shoves", 40.0, 3), 1.0, False)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -415,3 +408,14 @@ def test_jitter_and_a_late_cycle(timing: str, books: str) -> None:
     for r, what in ((rec, timing), (ref, "steady")):
         est, true = r["r"][-1], r["tau_h"][-1]
         assert np.linalg.norm(est - true) <= 0.005 * np.linalg.norm(true), (what, est, true)
+
+
+def test_the_books_parameter() -> None:
+    assert nsb.Controller().params["books"] == "paper"
+    assert nsb.Controller(books="sampled").params["books"] == "sampled"
+    with pytest.raises(nsb.ParameterError, match="`books`"):
+        nsb.Controller(books="exact")
+    with pytest.raises(nsb.ParameterError, match="`books`"):
+        nsb.Controller(books=1.0)
+    with pytest.raises(TypeError, match="`beta_max`"):
+        nsb.Controller(beta_max="sampled")

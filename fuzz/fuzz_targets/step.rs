@@ -3,7 +3,8 @@
 //! `restore` of a non-finite state return `Err`; every `Ok` torque is finite and within the
 //! effort limits (and within the rate limit of a previous torque that was within them); every
 //! `Ok` report has β ∈ [0, β_max] (bypass), α ∈ [0, 1], w2 ≥ 0, and E_t ≤ E_t,max when it started
-//! there; every `Err` leaves `state()` unchanged.
+//! there; every `Err` leaves `state()` unchanged. Both book modes (`books`), with and without
+//! a measured period (any `f64`, valid or not).
 #![no_main]
 
 #[path = "common.rs"]
@@ -172,12 +173,16 @@ struct FuzzStep {
     truncate: Option<(u8, u8, u8)>,
     /// `reset(q)` before this step.
     reset: bool,
+    /// A measured period (`step_with_period`), valid or not.
+    period: Option<Num>,
 }
 
 #[derive(Arbitrary, Debug)]
 struct Input {
     params: FuzzParams,
     constant_gain: bool,
+    /// `books = "sampled"`.
+    sampled: bool,
     warm_up: bool,
     state: Option<FuzzState>,
     steps: Vec<FuzzStep>,
@@ -207,7 +212,10 @@ fn q_of(q: &FuzzQ, model: &Model, params: &Params) -> [f64; DOF] {
 
 fuzz_target!(|input: Input| {
     let model = model();
-    let params = input.params.build();
+    let mut params = input.params.build();
+    if input.sampled {
+        params.books = nsb_core::books::BookKeeping::Sampled;
+    }
     let variant = if input.constant_gain { Variant::ConstantGain } else { Variant::Bypass };
     let valid = params.resolve().is_ok();
     let mut controller = match Controller::new(model.clone(), params.clone(), variant) {
@@ -258,9 +266,11 @@ fuzz_target!(|input: Input| {
             }
         }
         let before = controller.state();
-        let result = match &wrench {
-            Some(w) => controller.step_with_wrench(&q[..lq], &dq[..ldq], &w[..lw]),
-            None => controller.step(&q[..lq], &dq[..ldq]),
+        let result = match (&wrench, s.period) {
+            (Some(w), Some(p)) => controller.step_with_wrench_and_period(&q[..lq], &dq[..ldq], &w[..lw], p.get()),
+            (Some(w), None) => controller.step_with_wrench(&q[..lq], &dq[..ldq], &w[..lw]),
+            (None, Some(p)) => controller.step_with_period(&q[..lq], &dq[..ldq], p.get()),
+            (None, None) => controller.step(&q[..lq], &dq[..ldq]),
         };
         match result {
             Ok(report) => {

@@ -321,7 +321,8 @@ class Controller:
     ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
     ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
     diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
+    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``,
+    ``books`` (``"paper"``, the default, or ``"sampled"``: exact discrete-time energy books).
     Invalid values raise :class:`ParameterError` naming the parameter.
     """
 

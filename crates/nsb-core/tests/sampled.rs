@@ -361,3 +361,17 @@ fn an_emptied_tank_keeps_the_floor() {
         println!("{variant:?}: {empty} steps with σ = 0, lowest H_c {lowest:.3e} J");
     }
 }
+
+#[test]
+fn the_books_parameter_from_toml_and_by_name() {
+    assert_eq!(Params::default().books, BookKeeping::Paper);
+    assert_eq!(Params::from_toml_str("books = \"sampled\"").unwrap().books, BookKeeping::Sampled);
+    assert!(matches!(Params::from_toml_str("books = \"exact\""), Err(Error::Parameter { .. })));
+    let mut p = Params::default();
+    p.set("books", nsb_core::params::ParamValue::Text("sampled".into())).unwrap();
+    assert_eq!(p.books, BookKeeping::Sampled);
+    let err = p.set("books", nsb_core::params::ParamValue::Scalar(1.0)).unwrap_err();
+    assert!(matches!(err, Error::Parameter { ref name, .. } if name == "books"), "{err:?}");
+    let err = p.set("dt", nsb_core::params::ParamValue::Text("1 ms".into())).unwrap_err();
+    assert!(matches!(err, Error::Parameter { ref name, .. } if name == "dt"), "{err:?}");
+}
