@@ -1,5 +1,5 @@
 """The measured control period, the gravitational potential and the sampled energy books
-(issue 11; ``docs/spec/controller.md`` §5, *Sampled books*), through the installed wheel.
+(issue 11; ``docs/spec/controller.md`` §5b), through the installed wheel.
 
 Oracles: Pinocchio's ``computePotentialEnergy`` and MuJoCo's ``data.energy[0]`` for
 ``Robot.potential_energy``; the plain step's bit patterns for ``dt=None`` vs the nominal

@@ -27,7 +27,7 @@ pub enum Variant {
 pub enum BookKeeping {
     /// The paper's books (eq. 11–24): each power times the period (rectangle rule). Passive in
     /// continuous time; in the sampled loop they leak what the held torque does beyond the
-    /// rectangle rule (spec §5, *Sampled books*).
+    /// rectangle rule (spec §5b).
     #[default]
     Paper,
     /// Exact discrete-time books: `H_c` changes by exactly `−e_{k−1}`, the energy the held torque
@@ -59,7 +59,7 @@ impl BookKeeping {
 }
 
 /// What the sampled books carry from one step to the next: the last step's `q`, `U(q)` and
-/// `H_c` (spec §5, *Sampled books*).
+/// `H_c` (spec §5b).
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct Ledger {
@@ -276,14 +276,14 @@ impl Books {
         rules
     }
 
-    /// One update of the sampled books (spec §5, *Sampled books*), after this step's storages
-    /// are known: `available = H_c(k−1) − e_{k−1}` is what the controller holds once the energy
-    /// delivered over the last period is booked, `storage` is `T_adm + V_pi` (plus
-    /// `V_n = ½q̃ᵀK_np q̃` for the constant-gain controller).
+    /// One update of the sampled books (spec §5b), after this step's storages are known:
+    /// `tank_and_budget = H_c(k−1) − e_{k−1} − T_adm − V_pi` (and `− V_n`, `V_n = ½q̃ᵀK_np q̃`, for
+    /// the constant-gain controller) is what the controller holds, once the energy delivered over
+    /// the last period is booked, in its tank and budget together.
     ///
     /// `w2` follows the paper's rule (bypass: `Δw2 = dt(−B + (1 − α)D)`, at least 0: an empty
     /// budget's deficit is taken by the tank below); the tank is the closing entry,
-    /// `E_t = available − storage − w2`, so `H_c` changes by exactly `−e_{k−1}`, and the β cap's
+    /// `E_t = tank_and_budget − w2`, so `H_c` changes by exactly `−e_{k−1}`, and the β cap's
     /// excess (already taken off `w2`) returns to the tank rather than being lost. A full tank
     /// refuses the part of a charge that would leave `E_t` above `max(E_t,max, E_t(k−1))` (the
     /// only energy these books remove); a draw is never refused.
@@ -294,11 +294,10 @@ impl Books {
         alpha: f64,
         tank_max: f64,
         dt: f64,
-        available: f64,
-        storage: f64,
+        tank_and_budget: f64,
     ) -> BookRules {
         let mut rules = BookRules::default();
-        let held = match variant {
+        let tank = match variant {
             Variant::Bypass => {
                 let budget = self.budget + dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation());
                 if budget < 0.0 {
@@ -307,11 +306,10 @@ impl Books {
                 } else {
                     self.budget = budget;
                 }
-                storage + self.budget
+                tank_and_budget - self.budget
             }
-            Variant::ConstantGain => storage,
+            Variant::ConstantGain => tank_and_budget,
         };
-        let tank = available - held;
         let limit = tank_max.max(self.tank_energy);
         if tank > limit {
             rules.tank_full = true;

@@ -285,7 +285,7 @@ impl Controller {
         } else {
             ControllerState::started_at(&self.model, data, gains, params, &q)
         };
-        // Sampled books (spec §5): e_{k−1}, the energy τ_{k−1} delivered while it was held from the
+        // Sampled books (spec §5b): e_{k−1}, the energy τ_{k−1} delivered while it was held from the
         // last step to this one (none before a run's first step).
         let sampled = params.books == BookKeeping::Sampled;
         let (potential, delivered) = if sampled {
@@ -365,8 +365,12 @@ impl Controller {
 
         // 9. Limits.
         let mut torque = unclipped;
-        let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * params.dt, &self.effort_limits);
+        let clipped = limits::clip_torque(
+            &mut torque,
+            &state.previous_torque,
+            params.torque_rate_max * params.dt,
+            &self.effort_limits,
+        );
 
         // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
         let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
@@ -393,9 +397,9 @@ impl Controller {
             Variant::ConstantGain => 0.5 * modulated_error.dot(&(gains.nullspace_stiffness * modulated_error)),
         };
         let rules = if sampled {
-            let available = state.ledger.controller_energy - delivered;
             let storage = admittance_energy + task_potential + constant_nullspace_potential;
-            state.books.update_sampled(self.variant, &powers, alpha, params.tank_max, dt, available, storage)
+            let tank_and_budget = state.ledger.controller_energy - delivered - storage;
+            state.books.update_sampled(self.variant, &powers, alpha, params.tank_max, dt, tank_and_budget)
         } else {
             state.books.update(self.variant, &powers, alpha, params.tank_max, dt)
         };

@@ -105,7 +105,7 @@ pub struct Params {
     pub manipulability_min: f64,
     /// How the energy books are kept: `"paper"` (eq. 11–24, rectangle rule; the default) or
     /// `"sampled"` (exact in discrete time: `H_c` changes by the energy the held torque
-    /// delivered, spec §5 *Sampled books*).
+    /// delivered, spec §5b).
     pub books: BookKeeping,
 }
 

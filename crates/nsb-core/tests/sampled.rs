@@ -99,7 +99,10 @@ fn a_bad_period_is_an_input_error_and_leaves_the_state_unchanged() {
         for period in [0.0, -1e-3, -0.0, 100.0 * dt * (1.0 + 1e-12), 1.0, 1e300] {
             let err = c.step_with_period(&Q0, &[0.0; 7], period).unwrap_err();
             assert!(
-                matches!(err, Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { .. } }),
+                matches!(
+                    err,
+                    Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { .. } }
+                ),
                 "period {period}: {err:?}"
             );
             assert!(err.to_string().contains("`period`"), "{err}");
@@ -189,9 +192,33 @@ fn case() -> impl Strategy<Value = Case> {
         any::<u64>(),
         2usize..300,
     )
-        .prop_map(|(variant, gain_factors, tank_max, tank_fraction, beta_max, (step, speed), (wrench_kind, force), seed, steps)| {
-            Case { variant, gain_factors, tank_max, tank_fraction, beta_max, step, speed, wrench_kind, force, seed, steps }
-        })
+        .prop_map(
+            |(
+                variant,
+                gain_factors,
+                tank_max,
+                tank_fraction,
+                beta_max,
+                (step, speed),
+                (wrench_kind, force),
+                seed,
+                steps,
+            )| {
+                Case {
+                    variant,
+                    gain_factors,
+                    tank_max,
+                    tank_fraction,
+                    beta_max,
+                    step,
+                    speed,
+                    wrench_kind,
+                    force,
+                    seed,
+                    steps,
+                }
+            },
+        )
 }
 
 /// What a run recorded: per step `q_k`, the torque `τ_k`, `H_c(k)` and `σ_k`.
@@ -225,9 +252,14 @@ fn run(case: &Case, books: BookKeeping) -> Run {
                 let s = (2.0 * std::f64::consts::PI * 8.0 * t).sin();
                 Some([case.force * s, -0.7 * case.force * s, 0.5 * case.force * s, 0.1 * s, -0.1 * s, 0.05 * s])
             }
-            2 if rng.uniform() < 0.1 => {
-                Some([case.force * rng.range(-1.0, 1.0), case.force * rng.range(-1.0, 1.0), case.force * rng.range(-1.0, 1.0), 0.0, 0.0, 0.0])
-            }
+            2 if rng.uniform() < 0.1 => Some([
+                case.force * rng.range(-1.0, 1.0),
+                case.force * rng.range(-1.0, 1.0),
+                case.force * rng.range(-1.0, 1.0),
+                0.0,
+                0.0,
+                0.0,
+            ]),
             2 => Some([0.0; 6]),
             _ => None,
         };

@@ -25,8 +25,8 @@ use crate::model::{Data, Model, VecN, DOF};
 pub use coriolis::coriolis_matrix;
 pub use crba::crba;
 pub use kinematics::{forward_kinematics, tcp_jacobian, tcp_jacobian_dot, velocity_kinematics};
-pub use rnea::{generalized_gravity, potential_energy, rnea};
 pub(crate) use rnea::gravitational_potential;
+pub use rnea::{generalized_gravity, potential_energy, rnea};
 
 /// Scratch space for the algorithms (spatial axes and their derivatives,
 /// composite inertias and momenta, RNEA forces). Its contents are meaningful only inside the
