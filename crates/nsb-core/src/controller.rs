@@ -9,7 +9,7 @@ use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
 pub use crate::books::Variant;
-use crate::books::{self, Books, Powers};
+use crate::books::{self, BookKeeping, Books, Ledger, Powers};
 use crate::dynamics;
 use crate::error::{check_input, Error, InputErrorKind};
 use crate::limits;
@@ -39,15 +39,27 @@ pub struct ControllerState {
     pub observer: MomentumObserver,
     /// `τ_prev`, the last commanded torque.
     pub previous_torque: VecN,
+    /// `g(q)` of the last step: with [`Controller::set_torque_rate_without_gravity`] the rate
+    /// limit acts on `τ − g` around `τ_prev − g_prev`.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub previous_gravity: VecN,
     /// The last good null-space basis `Z` (orients the next one; used while singular).
     pub last_z: RowN,
+    /// `Σ (period − params.dt)` over the measured periods of this run's steps after the first
+    /// (see [`Controller::step_with_period`]): the report's time is `step_index · dt` plus this,
+    /// which stays exactly `0.0` while every period is `params.dt`.
+    pub period_excess: f64,
+    /// The sampled books' `q_{k−1}`, `U(q_{k−1})` and `H_c(k−1)` (kept only with
+    /// `books = "sampled"`; with the paper's books it stays at the run's start).
+    pub ledger: Ledger,
 }
 
 /// Every quantity of one step that the spec names (§4, §5), for logging, plots and tests.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct Report {
-    /// Control time of this step, `step_index · dt`, s.
+    /// Control time of this step, s: the sum of the periods since the run's first step
+    /// (`step_index · dt` while every period is `params.dt`).
     pub time: f64,
     /// Step number in this run, from 0.
     pub step_index: u64,
@@ -137,6 +149,8 @@ pub struct Controller {
     params: Params,
     gains: Gains,
     variant: Variant,
+    /// Rate-limit `τ − g` (libfranka's convention) instead of `τ`.
+    torque_rate_without_gravity: bool,
     state: ControllerState,
     report: Report,
 }
@@ -148,7 +162,17 @@ impl Controller {
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
         let effort_limits = model.effort_limits();
-        Ok(Controller { model, effort_limits, data, params, gains, variant, state, report: Report::default() })
+        Ok(Controller {
+            model,
+            effort_limits,
+            data,
+            params,
+            gains,
+            variant,
+            torque_rate_without_gravity: false,
+            state,
+            report: Report::default(),
+        })
     }
 
     /// The robot model.
@@ -164,6 +188,14 @@ impl Controller {
     /// Which controller this is.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+
+    /// Applies the torque-rate limit (spec §4.9) to `τ − g(q)`, around `τ_prev − g(q_prev)`,
+    /// instead of to `τ`: for a robot that adds gravity compensation itself and checks the rate
+    /// of what it is sent (libfranka's torque command is `τ − g`). The books charge the clipping
+    /// either way (`power_clipping`). Off by default.
+    pub fn set_torque_rate_without_gravity(&mut self, on: bool) {
+        self.torque_rate_without_gravity = on;
     }
 
     /// The report of the last successful step.
@@ -193,7 +225,7 @@ impl Controller {
         check_input("q", q, DOF)?;
         let q = VecN::from_column_slice(q);
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &VecN::zeros());
-        let state = ControllerState::started_at(&self.data, &self.gains, &self.params, &q);
+        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &q);
         if !state.is_finite() {
             return Err(Error::Numerical { quantity: "initial state" });
         }
@@ -203,18 +235,52 @@ impl Controller {
     }
 
     /// One control step from the measured `q`, `dq` (rad, rad/s), with the external wrench
-    /// estimated by the momentum observer. Returns the report; the torque is `report.torque`.
+    /// estimated by the momentum observer, a period `params.dt` after the previous step.
+    /// Returns the report; the torque is `report.torque`.
     pub fn step(&mut self, q: &[f64], dq: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, None)
+        self.step_impl(q, dq, None, None)
     }
 
     /// One control step with a measured TCP wrench `[f; m]` (world axes, at the TCP), which
     /// replaces the observer's estimate as `F_e` (the observer still runs).
     pub fn step_with_wrench(&mut self, q: &[f64], dq: &[f64], wrench: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, Some(wrench))
+        self.step_impl(q, dq, Some(wrench), None)
     }
 
-    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<&Report, Error> {
+    /// [`Controller::step`] `period` seconds after the previous step: the measured control
+    /// period (libfranka and ros2_control hand one to every update). The momentum observer, the
+    /// admittance model and the energy books integrate over `period` instead of `params.dt`, so
+    /// a late cycle (the torque was held longer) is booked as it happened. The torque-rate limit
+    /// stays per command, `τ_rate_max · params.dt` (the robot checks each command against the
+    /// last one it received). The report's `time` is the sum of the periods after the run's
+    /// first step (which is at time 0).
+    ///
+    /// A non-finite period, one ≤ 0 or one above [`MAX_PERIOD_RATIO`] `× params.dt` is
+    /// `Error::Input` naming `period`, and the state is untouched. With `period == params.dt`
+    /// this is bit for bit [`Controller::step`].
+    pub fn step_with_period(&mut self, q: &[f64], dq: &[f64], period: f64) -> Result<&Report, Error> {
+        self.step_impl(q, dq, None, Some(period))
+    }
+
+    /// [`Controller::step_with_wrench`] `period` seconds after the previous step (see
+    /// [`Controller::step_with_period`]).
+    pub fn step_with_wrench_and_period(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: &[f64],
+        period: f64,
+    ) -> Result<&Report, Error> {
+        self.step_impl(q, dq, Some(wrench), Some(period))
+    }
+
+    fn step_impl(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: Option<&[f64]>,
+        period: Option<f64>,
+    ) -> Result<&Report, Error> {
         check_input("q", q, DOF)?;
         check_input("dq", dq, DOF)?;
         let measured_wrench = match wrench {
@@ -224,19 +290,35 @@ impl Controller {
             }
             None => None,
         };
+        let params = &self.params;
+        let dt = match period {
+            Some(period) => check_period(period, params.dt)?,
+            None => params.dt,
+        };
         let q = VecN::from_column_slice(q);
         let dq = VecN::from_column_slice(dq);
         let gains = &self.gains;
-        let params = &self.params;
-        let dt = params.dt;
 
         // 1. Model terms.
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
         let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
 
-        let mut state =
-            if self.state.started { self.state } else { ControllerState::started_at(data, gains, params, &q) };
+        let mut state = if self.state.started {
+            self.state
+        } else {
+            ControllerState::started_at(&self.model, data, gains, params, &q)
+        };
+        // Sampled books (spec §5b): e_{k−1}, the energy τ_{k−1} delivered while it was held from the
+        // last step to this one (none before a run's first step).
+        let sampled = params.books == BookKeeping::Sampled;
+        let (potential, delivered) = if sampled {
+            let potential = dynamics::gravitational_potential(&self.model, data);
+            let first = !state.observer_started;
+            (potential, if first { 0.0 } else { state.ledger.delivered(&state.previous_torque, &q, potential) })
+        } else {
+            (0.0, 0.0)
+        };
 
         // 2. Momentum observer (eq. 25) and the external wrench.
         let external_torque = if state.observer_started {
@@ -262,8 +344,9 @@ impl Controller {
         let external_wrench =
             measured_wrench.unwrap_or_else(|| nullspace.lambda_x * (nullspace.minv_jt.transpose() * external_torque));
 
-        // 3. Tank valve (eq. 16).
-        let tank_before = state.books.tank_energy;
+        // 3. Tank valve (eq. 16). The sampled books judge the tank with the delivered energy
+        // already booked, `E_t(k−1) − e_{k−1}`.
+        let tank_before = if sampled { state.books.tank_energy - delivered } else { state.books.tank_energy };
         let sigma = books::tank_valve(tank_before);
 
         // 4. Admittance model (eq. 8).
@@ -297,14 +380,26 @@ impl Controller {
             (VecN::zeros(), VecN::zeros())
         } else {
             let projected = (nullspace.z * nullspace_force)[0] * sigma; // Z σF_n
-            (nullspace.n.transpose() * projected, nullspace.decoupling_torque(&data.jacobian, &dq))
+            let decoupling = nullspace.decoupling_torque(&data.jacobian, &dq);
+            // Held over a period, τ_μ does work τ_μᵀΔq ≠ 0 (its power dqᵀτ_μ is zero only in
+            // continuous time): with the sampled books an empty tank cannot pay for it.
+            (nullspace.n.transpose() * projected, if sampled && sigma == 0.0 { VecN::zeros() } else { decoupling })
         };
         let unclipped = data.gravity + task_torque + nullspace_torque + decoupling_torque;
 
         // 9. Limits.
+        let rate_reference = if self.torque_rate_without_gravity {
+            state.previous_torque - state.previous_gravity + data.gravity
+        } else {
+            state.previous_torque
+        };
         let mut torque = unclipped;
-        let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * dt, &self.effort_limits);
+        let clipped = limits::clip_torque(
+            &mut torque,
+            &rate_reference,
+            params.torque_rate_max * params.dt,
+            &self.effort_limits,
+        );
 
         // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
         let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
@@ -324,17 +419,34 @@ impl Controller {
             Variant::Bypass => books::tank_share(beta, tank_before, params.tank_max),
             Variant::ConstantGain => 1.0,
         };
-        let rules = state.books.update(self.variant, &powers, alpha, params.tank_max, dt);
-        state.previous_torque = torque;
-
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
         let task_potential = 0.5 * pose_error.dot(&(gains.task_position_gain * pose_error));
-        let nullspace_potential = match self.variant {
-            Variant::Bypass => state.books.budget,
+        let constant_nullspace_potential = match self.variant {
+            Variant::Bypass => 0.0,
             Variant::ConstantGain => 0.5 * modulated_error.dot(&(gains.nullspace_stiffness * modulated_error)),
         };
+        let rules = if sampled {
+            let storage = admittance_energy + task_potential + constant_nullspace_potential;
+            let tank_and_budget = state.ledger.controller_energy - delivered - storage;
+            state.books.update_sampled(self.variant, &powers, alpha, params.tank_max, dt, tank_and_budget)
+        } else {
+            state.books.update(self.variant, &powers, alpha, params.tank_max, dt)
+        };
+        state.previous_torque = torque;
+        state.previous_gravity = data.gravity;
+        let nullspace_potential = match self.variant {
+            Variant::Bypass => state.books.budget,
+            Variant::ConstantGain => constant_nullspace_potential,
+        };
+        let controller_energy = admittance_energy + task_potential + nullspace_potential + state.books.tank_energy;
+        if sampled {
+            state.ledger = Ledger::start(&q, potential, controller_energy);
+        }
+        if state.step_index > 0 {
+            state.period_excess += dt - params.dt;
+        }
         let report = Report {
-            time: state.step_index as f64 * dt,
+            time: state.step_index as f64 * params.dt + state.period_excess,
             step_index: state.step_index,
             torque,
             tank_energy: state.books.tank_energy,
@@ -354,7 +466,7 @@ impl Controller {
             admittance_energy,
             task_potential,
             nullspace_potential,
-            controller_energy: admittance_energy + task_potential + nullspace_potential + state.books.tank_energy,
+            controller_energy,
             external_wrench,
             external_torque,
             pose_error,
@@ -391,6 +503,24 @@ impl Controller {
     }
 }
 
+/// The largest accepted measured period, in units of `params.dt`
+/// ([`Controller::step_with_period`]): a longer gap is a stalled loop, not a late cycle, and
+/// integrating the observer or the admittance model over it would be meaningless.
+pub const MAX_PERIOD_RATIO: f64 = 100.0;
+
+/// The measured period, if it is finite, positive and at most [`MAX_PERIOD_RATIO`] `× dt`; else
+/// the `Error::Input` naming `period`.
+fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
+    if !period.is_finite() {
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::NonFinite });
+    }
+    if !(period > 0.0 && period <= MAX_PERIOD_RATIO * dt) {
+        let bound = "must be > 0 and at most 100 × params.dt";
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { bound } });
+    }
+    Ok(period)
+}
+
 impl ControllerState {
     /// A state whose next step starts a run.
     fn unstarted(params: &Params) -> Self {
@@ -403,12 +533,15 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: VecN::zeros(),
+            previous_gravity: VecN::zeros(),
             last_z: RowN::zeros(),
+            period_excess: 0.0,
+            ledger: Ledger::start(&VecN::zeros(), 0.0, params.tank_initial),
         }
     }
 
     /// The initial state of spec §3 at `q`, from `data` filled at `q`.
-    fn started_at(data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
+    fn started_at(model: &Model, data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
         let joint_error = gains.q_desired - q;
         let w1 = 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error));
         let z = crate::nullspace::generalized_cross_product(&data.jacobian);
@@ -422,7 +555,12 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: data.gravity,
+            previous_gravity: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
+            period_excess: 0.0,
+            // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
+            // (constant gain, β = 1); T_adm = V_pi = 0.
+            ledger: Ledger::start(q, dynamics::gravitational_potential(model, data), params.tank_initial + w1),
         }
     }
 
@@ -434,7 +572,10 @@ impl ControllerState {
             && self.beta.is_finite()
             && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
             && self.previous_torque.iter().all(|v| v.is_finite())
+            && self.previous_gravity.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
+            && self.period_excess.is_finite()
+            && self.ledger.is_finite()
     }
 }
 

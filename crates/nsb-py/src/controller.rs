@@ -45,6 +45,12 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
     if value.is_instance_of::<pyo3::types::PyBool>() {
         return Err(type_error());
     }
+    if let Ok(text) = value.cast::<pyo3::types::PyString>() {
+        if !nsb_core::params::TEXT_PARAM_NAMES.contains(&name) {
+            return Err(type_error());
+        }
+        return Ok(ParamValue::Text(text.to_str()?.to_string()));
+    }
     let numpy = py.import("numpy")?;
     let array = numpy.call_method1("asarray", (value,)).map_err(|_| type_error())?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
@@ -79,7 +85,8 @@ fn gain_to_py<'py>(py: Python<'py>, gain: &Gain) -> PyResult<Bound<'py, PyAny>> 
 /// ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
 /// ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
 /// diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-/// ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
+/// ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``,
+/// ``books`` (``"paper"``, the default, or ``"sampled"``: exact discrete-time energy books).
 /// Invalid values raise :class:`ParameterError` naming the parameter.
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the
@@ -120,10 +127,12 @@ impl Controller {
     /// ``out`` (a writable, C-contiguous float64 array of shape (7,), e.g. MuJoCo's
     /// ``data.qfrc_applied``) the torque is written into it and ``out`` is returned, without
     /// allocating a new array. Inputs may be any 1-D sequences or arrays, strided or not.
+    /// ``dt`` is the measured time since the previous step, s (``None``: the parameter ``dt``);
+    /// the observer, the admittance model and the energy books integrate over it.
     ///
-    /// Raises :class:`InputError` (wrong length, NaN/inf) or :class:`NumericalError`; then the
-    /// controller state is unchanged.
-    #[pyo3(signature = (q, dq, wrench = None, out = None))]
+    /// Raises :class:`InputError` (wrong length, NaN/inf; ``dt`` not finite, ≤ 0 or above 100 ×
+    /// the parameter ``dt``) or :class:`NumericalError`; then the controller state is unchanged.
+    #[pyo3(signature = (q, dq, wrench = None, out = None, dt = None))]
     fn step<'py>(
         &mut self,
         py: Python<'py>,
@@ -131,16 +140,27 @@ impl Controller {
         dq: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
+        dt: Option<f64>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
         let wrench = wrench.map(|w| vector::<6>(w, "wrench")).transpose()?;
         // Check `out` before stepping, so a bad `out` leaves the state unchanged.
         let out = out.map(|o| out_array(o, "out", DOF)).transpose()?;
-        let report = match wrench {
-            Some(w) => self.inner.step_with_wrench(q.as_slice(), dq.as_slice(), w.as_slice())?,
-            None => self.inner.step(q.as_slice(), dq.as_slice())?,
+        let (q, dq) = (q.as_slice(), dq.as_slice());
+        let stepped = match (wrench, dt) {
+            (Some(w), Some(period)) => self.inner.step_with_wrench_and_period(q, dq, w.as_slice(), period),
+            (Some(w), None) => self.inner.step_with_wrench(q, dq, w.as_slice()),
+            (None, Some(period)) => self.inner.step_with_period(q, dq, period),
+            (None, None) => self.inner.step(q, dq),
         };
+        // The core names the measured period `period`; in Python it is the argument `dt`.
+        let report = stepped.map_err(|e| match e {
+            nsb_core::Error::Input { argument: "period", index, kind } => {
+                nsb_core::Error::Input { argument: "dt", index, kind }
+            }
+            e => e,
+        })?;
         match out {
             Some(array) => {
                 write_into(&array, report.torque.as_slice())?;
@@ -208,6 +228,7 @@ impl Controller {
         dict.set_item("dt", p.dt)?;
         dict.set_item("torque_rate_max", p.torque_rate_max)?;
         dict.set_item("manipulability_min", p.manipulability_min)?;
+        dict.set_item("books", p.books.name())?;
         Ok(dict)
     }
 

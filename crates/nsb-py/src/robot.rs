@@ -2,14 +2,16 @@
 //! of [`nsb_core::dynamics`] as methods. No logic of its own: each method converts its
 //! arguments ([`crate::convert`]), calls one core function and converts the result.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
-use pyo3::types::PyString;
+use pyo3::types::{PyDict, PyString};
 
 use nsb_core::dynamics;
 use nsb_core::model::VecN;
+use nsb_core::urdf::ModelBuilder;
 use nsb_core::{Data, Model, DOF};
 
 use crate::convert::{to_array1, to_array2, vector};
@@ -32,10 +34,10 @@ pub fn panda_urdf_path(module_file: &str) -> PathBuf {
 /// A 7-joint serial arm loaded from a URDF, with its rigid-body dynamics.
 ///
 /// ``Robot()`` loads the Franka Panda bundled with the package (``nsb.PANDA_URDF``, TCP frame
-/// ``panda_hand_tcp``); :meth:`from_urdf` and :meth:`from_urdf_string` load any other 7-DOF
-/// revolute chain. Every method takes joint vectors as 1-D sequences or arrays of 7 real
-/// numbers and returns new float64 NumPy arrays. Twists and Jacobian rows are ``[v; ω]``
-/// (linear first) in world axes at the TCP point.
+/// ``panda_hand_tcp``); :meth:`from_urdf` and :meth:`from_urdf_string` load any other arm
+/// whose chain (after locking) has 7 revolute or continuous joints. Every method takes joint
+/// vectors as 1-D sequences or arrays of 7 real numbers and returns new float64 NumPy arrays.
+/// Twists and Jacobian rows are ``[v; ω]`` (linear first) in world axes at the TCP point.
 ///
 /// A Robot holds a preallocated workspace and is not meant to be shared between threads.
 #[pyclass(module = "nsb._nsb", name = "Robot")]
@@ -59,6 +61,26 @@ impl Robot {
     }
 }
 
+/// The core's model builder from the Python arguments of `from_urdf`.
+fn builder(
+    tcp: &str,
+    base: Option<&str>,
+    locked: Option<BTreeMap<String, f64>>,
+    gravity: Option<&Bound<'_, PyAny>>,
+) -> NsbResult<ModelBuilder> {
+    let mut builder = ModelBuilder::new(tcp);
+    if let Some(base) = base {
+        builder = builder.base(base);
+    }
+    for (name, value) in locked.into_iter().flatten() {
+        builder = builder.lock(&name, value);
+    }
+    if let Some(gravity) = gravity {
+        builder = builder.gravity(vector::<3>(gravity, "gravity")?);
+    }
+    Ok(builder)
+}
+
 fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
     vector::<DOF>(obj, name)
 }
@@ -72,16 +94,50 @@ impl Robot {
     }
 
     /// Loads a robot from the URDF file at ``path``; ``tcp`` names the link used as the TCP
-    /// frame (the chain is the path from the root link to it). Raises :class:`UrdfError`.
+    /// frame. The chain is the path from ``base`` (default: the URDF root) to it; ``locked``
+    /// (``{joint: value}``) locks movable joints, those off the chain at 0 unless named;
+    /// ``gravity`` is the gravity vector in the base frame (default ``[0, 0, -9.81]``).
+    /// Raises :class:`UrdfError`.
     #[staticmethod]
-    fn from_urdf(path: PathBuf, tcp: &str) -> NsbResult<Self> {
-        Ok(Robot::from_model(nsb_core::urdf::model_from_urdf_file(path, tcp)?))
+    #[pyo3(signature = (path, tcp, *, base=None, locked=None, gravity=None))]
+    fn from_urdf(
+        path: PathBuf,
+        tcp: &str,
+        base: Option<&str>,
+        locked: Option<BTreeMap<String, f64>>,
+        gravity: Option<&Bound<'_, PyAny>>,
+    ) -> NsbResult<Self> {
+        Ok(Robot::from_model(builder(tcp, base, locked, gravity)?.build_file(path)?))
     }
 
-    /// Loads a robot from URDF text; ``tcp`` names the TCP link. Raises :class:`UrdfError`.
+    /// Loads a robot from URDF text; the other arguments are those of :meth:`from_urdf`.
+    /// Raises :class:`UrdfError`.
     #[staticmethod]
-    fn from_urdf_string(urdf: &str, tcp: &str) -> NsbResult<Self> {
-        Ok(Robot::from_model(nsb_core::urdf::model_from_urdf_str(urdf, tcp)?))
+    #[pyo3(signature = (urdf, tcp, *, base=None, locked=None, gravity=None))]
+    fn from_urdf_string(
+        urdf: &str,
+        tcp: &str,
+        base: Option<&str>,
+        locked: Option<BTreeMap<String, f64>>,
+        gravity: Option<&Bound<'_, PyAny>>,
+    ) -> NsbResult<Self> {
+        Ok(Robot::from_model(builder(tcp, base, locked, gravity)?.build_str(urdf)?))
+    }
+
+    /// The link whose frame is the base (world) frame of the model.
+    #[getter]
+    fn base(&self) -> &str {
+        &self.model.base
+    }
+
+    /// The movable joints locked at load time, ``{name: value}`` (rad or m), in URDF order.
+    #[getter]
+    fn locked_joints<'py>(&self, py: Python<'py>) -> NsbResult<Bound<'py, PyDict>> {
+        let dict = PyDict::new(py);
+        for (name, value) in &self.model.locked {
+            dict.set_item(name, value)?;
+        }
+        Ok(dict)
     }
 
     /// The URDF robot name.
@@ -167,6 +223,14 @@ impl Robot {
     fn gravity<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray1<f64>>> {
         let q = q_arg(q, "q")?;
         Ok(to_array1(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q)))
+    }
+
+    /// Gravitational potential energy ``U(q) = −Σ m_b gᵀ c_b(q)``, J (zero with every centre of
+    /// mass at the world origin's height; ``∂U/∂q`` is :meth:`gravity`). The same constant as
+    /// Pinocchio's ``computePotentialEnergy`` and MuJoCo's ``data.energy[0]``.
+    fn potential_energy(&mut self, q: &Bound<'_, PyAny>) -> NsbResult<f64> {
+        let q = q_arg(q, "q")?;
+        Ok(dynamics::potential_energy(&self.model, &mut self.data, &q))
     }
 
     /// TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes.
