@@ -25,8 +25,8 @@ import sys
 import tempfile
 import threading
 import time
-from xml.etree import ElementTree
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 

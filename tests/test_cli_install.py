@@ -1,7 +1,7 @@
 """The command line as a user without the extras meets it, and its output in a pipe.
 
 - In a fresh virtualenv with only the wheel (``--no-deps``) and numpy, i.e. ``pip install nsb``
-  without ``[sim]``: ``nsb experiment`` and ``nsb plot`` say in one line which extra to install and
+  without ``[sim]``: ``nsb experiment``, ``nsb plot`` and ``nsb guide`` say in one line which extra to install and
   exit with 2, no traceback; ``nsb info`` (no extra needed) works, bundled URDF included.
 - The progress bar redraws itself with ``\\r``: on a terminal only. Piped output (a CI log) has
   no ``\\r``; the same run on a pseudo-terminal has them (so the check can fail), unless
@@ -59,7 +59,11 @@ def _run(args: list[str], cwd: Path, **kwargs: object) -> subprocess.CompletedPr
 
 @pytest.mark.parametrize(
     ("command", "missing"),
-    [(["experiment", "--duration", "0.1"], "mujoco, matplotlib, mcap"), (["plot", "run.mcap"], "matplotlib, mcap")],
+    [
+        (["experiment", "--duration", "0.1"], "mujoco, matplotlib, mcap"),
+        (["plot", "run.mcap"], "matplotlib, mcap"),
+        (["guide", "--headless", "--duration", "0.1"], "mujoco"),
+    ],
 )
 def test_missing_extra_is_one_line_and_exit_2(
     bare_venv: Path, tmp_path: Path, command: list[str], missing: str

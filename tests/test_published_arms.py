@@ -363,10 +363,10 @@ def test_continuous_joints_in_the_controller() -> None:
         tau = controller.step(q, np.zeros(7))
         assert np.all(np.isfinite(tau))
     assert np.all(np.abs(tau) <= robot.effort_limits)
-    from nsb.cli import main
-
     import contextlib
     import io
+
+    from nsb.cli import main
 
     out = io.StringIO()
     with contextlib.redirect_stdout(out):

@@ -161,8 +161,8 @@ class Plant:
     ``Plant()`` is the bundled Panda (RK4, 1 ms). ``Plant(urdf, tcp, base=..., locked=...,
     gravity=...)`` takes the options of :meth:`nsb.Robot.from_urdf` and builds the same model:
     the joints nsb locks are locked in MuJoCo at the same values, the base link is the world.
-    The joint state is exposed in the controller's joint order (``joint_names``): :attr:`q` and :attr:`dq` are copies into
-    preallocated arrays, refreshed after every :meth:`reset` and :meth:`step`, as are the TCP
+    The joint state is exposed in the controller's joint order (``joint_names``): :attr:`q` and
+    :attr:`dq` are copies into preallocated arrays, refreshed after every :meth:`reset` and :meth:`step`, as are the TCP
     pose (:attr:`tcp_position`, :attr:`tcp_rotation`) and Jacobian (:attr:`jacobian`, 6×n,
     rows ``[v; ω]`` in world axes at the site, from ``mj_jacSite``).
     """
