@@ -5,8 +5,8 @@ use std::sync::atomic::{AtomicI32, Ordering};
 
 use serde::Deserialize;
 
-/// `[realtime]` of the configuration file.
-#[derive(Debug, Clone, Deserialize)]
+/// `[realtime]` of the configuration file; the default applies none of it.
+#[derive(Debug, Clone, Default, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RealtimeOptions {
     /// `SCHED_FIFO` priority of the control thread, 1–99; 0 leaves the normal scheduler.
@@ -17,12 +17,6 @@ pub struct RealtimeOptions {
     pub cpu: Option<usize>,
     /// A setting above that cannot be applied is an error (`true`) or a warning (`false`).
     pub required: bool,
-}
-
-impl Default for RealtimeOptions {
-    fn default() -> Self {
-        RealtimeOptions { fifo_priority: 0, mlockall: false, cpu: None, required: false }
-    }
 }
 
 fn os_error() -> String {
