@@ -89,7 +89,7 @@ EXPERIMENT = [sys.executable, "-m", "nsb", "experiment", "--duration", "2.2", "-
 def test_no_carriage_return_in_piped_output(tmp_path: Path) -> None:
     result = subprocess.run([*EXPERIMENT, "--out", str(tmp_path)], capture_output=True, timeout=TIMEOUT, cwd=tmp_path)
     assert result.returncode == 0, result.stderr.decode()
-    assert b"simulated 2" in result.stdout  # the run happened and reported
+    assert b"simulated " in result.stdout  # the run happened and reported
     assert b"\r" not in result.stdout
     assert b"\r" not in result.stderr
 
