@@ -3,16 +3,21 @@
 //! With one redundant degree of freedom the null space of `J` is a line, spanned by the
 //! generalized cross product `z` of the six rows of `J`. Everything here is fixed-size and
 //! allocation-free.
+//!
+//! Cost (one step): one Gaussian elimination of `J` gives `z` (instead of seven 6×6
+//! determinants); one Cholesky factor of `J M⁻¹ Jᵀ` serves every product with
+//! `Λx = (J M⁻¹ Jᵀ)⁻¹` as a solve (`Λx` and `J^{M+}` are never formed) and also gives `dZ`,
+//! through the projected `J^{M+}` instead of a second factorisation of `J Jᵀ`.
 
-use nalgebra::{Cholesky, Matrix6, SMatrix};
+use nalgebra::{Cholesky, Const, SMatrix};
 
-use crate::model::{Data, Mat6, Mat6N, MatN, Vec6, VecN, DOF};
+use crate::model::{Data, Mat6, Mat6N, Vec6, VecN, DOF};
 
 /// A 1×7 row vector.
 pub type RowN = SMatrix<f64, 1, DOF>;
 
 /// The null-space quantities at one state. Produced by [`NullSpace::compute`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy)]
 pub struct NullSpace {
     /// `‖z‖`, which equals Yoshikawa's manipulability `√det(J Jᵀ)` (Cauchy–Binet).
     pub manipulability: f64,
@@ -26,12 +31,8 @@ pub struct NullSpace {
     pub n_dot: RowN,
     /// `Λn = Z M Zᵀ`, the null-space inertia.
     pub lambda_n: f64,
-    /// `Λx = (J M⁻¹ Jᵀ)⁻¹`, the task-space inertia (damped while singular, see below).
-    pub lambda_x: Mat6,
     /// `M⁻¹ Jᵀ` (7×6).
     pub minv_jt: SMatrix<f64, DOF, 6>,
-    /// `J^{M+} = M⁻¹ Jᵀ Λx`, the inertia-weighted pseudo-inverse (paper Fig. 2).
-    pub j_pinv_m: SMatrix<f64, DOF, 6>,
     /// `μxn` (6×1) of `μe` (eq. 5).
     pub mu_xn: Vec6,
     /// `μnx` (1×6) of `μe` (eq. 5); exactly `−μxnᵀ`.
@@ -41,6 +42,9 @@ pub struct NullSpace {
     /// the damped inverse `(J M⁻¹ Jᵀ + δ I)⁻¹` with `δ = 0.01 · max(1, tr J M⁻¹ Jᵀ)`, so every
     /// output stays finite.
     pub singular: bool,
+    /// Cholesky factor of `Λx⁻¹` (`J M⁻¹ Jᵀ`, or its damped form while singular); `None` when
+    /// even the damped matrix is not positive definite (non-finite input), and then `Λx = 0`.
+    task_factor: Option<Cholesky<f64, Const<6>>>,
 }
 
 /// Relative damping of `Λx` at a singular pose: `δ = 0.01 · max(1, tr J M⁻¹ Jᵀ)`, one percent
@@ -51,12 +55,71 @@ const SINGULAR_DAMPING: f64 = 1e-2;
 
 /// `z_i = (−1)^i det(J with column i removed)` (spec §2). `J zᵀ = 0` because each `(J z)_r` is
 /// the determinant of `J` with row `r` repeated.
+///
+/// Computed from one Gaussian elimination of `J` with complete pivoting,
+/// `P J Q = L [U | u]` (`U` 6×6 upper triangular, `u` the column `k` the pivoting left over):
+/// the minor without column `k` is `±∏ U_ii`, which fixes `z_k = sign(P) sign(Q) ∏ U_ii`, and the
+/// other entries follow from `J zᵀ = 0`, i.e. `U z' = −u z_k` (`z'` the other entries in pivot
+/// order) by back substitution. Equal to the seven determinants in exact arithmetic; complete
+/// pivoting leaves over the column whose removal keeps the best-conditioned minor. A rank-deficient
+/// `J` (all minors zero) gives `z = 0`, a non-finite `J` a non-finite `z`.
 pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
+    // Row-major working copy, so that row operations run over contiguous memory.
+    let mut w = [[0.0f64; DOF]; 6];
+    for (r, row) in w.iter_mut().enumerate() {
+        for (c, value) in row.iter_mut().enumerate() {
+            *value = jacobian[(r, c)];
+        }
+    }
+    let mut columns: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
+    let mut sign = 1.0;
+    for s in 0..6 {
+        let (mut pivot_row, mut pivot_col, mut largest) = (s, s, 0.0);
+        for (r, row) in w.iter().enumerate().skip(s) {
+            for (c, value) in row.iter().enumerate().skip(s) {
+                if value.abs() > largest {
+                    largest = value.abs();
+                    pivot_row = r;
+                    pivot_col = c;
+                }
+            }
+        }
+        if !(largest > 0.0) {
+            // Rank < 6: every 6×6 minor is zero. (NaN entries never win the search above.)
+            let fill = if jacobian.iter().all(|v| v.is_finite()) { 0.0 } else { f64::NAN };
+            return RowN::repeat(fill);
+        }
+        if pivot_row != s {
+            w.swap(pivot_row, s);
+            sign = -sign;
+        }
+        if pivot_col != s {
+            for row in w.iter_mut() {
+                row.swap(pivot_col, s);
+            }
+            columns.swap(pivot_col, s);
+            sign = -sign;
+        }
+        let pivot_values = w[s];
+        for row in w.iter_mut().skip(s + 1) {
+            let factor = row[s] / pivot_values[s];
+            for c in s + 1..DOF {
+                row[c] -= factor * pivot_values[c];
+            }
+        }
+    }
+    let mut z_pivoted = [0.0f64; DOF];
+    z_pivoted[6] = sign * (0..6).map(|s| w[s][s]).product::<f64>();
+    for i in (0..6).rev() {
+        let mut sum = w[i][6] * z_pivoted[6];
+        for j in i + 1..6 {
+            sum += w[i][j] * z_pivoted[j];
+        }
+        z_pivoted[i] = -sum / w[i][i];
+    }
     let mut z = RowN::zeros();
-    for i in 0..DOF {
-        let minor = Matrix6::from_fn(|r, c| jacobian[(r, if c < i { c } else { c + 1 })]);
-        let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
-        z[i] = sign * minor.determinant();
+    for (j, &column) in columns.iter().enumerate() {
+        z[column] = z_pivoted[j];
     }
     z
 }
@@ -69,7 +132,7 @@ impl NullSpace {
     /// vector is kept continuous) and replaces it while the pose is singular.
     pub fn compute(
         data: &Data,
-        mass_cholesky: &Cholesky<f64, nalgebra::Const<DOF>>,
+        mass_cholesky: &Cholesky<f64, Const<DOF>>,
         previous_z: &RowN,
         manipulability_min: f64,
     ) -> NullSpace {
@@ -83,12 +146,6 @@ impl NullSpace {
         let task_cholesky = Cholesky::new(task_mobility);
         let singular = manipulability.is_nan() || manipulability <= manipulability_min || task_cholesky.is_none();
 
-        let lambda_x = match (&task_cholesky, singular) {
-            (Some(chol), false) => chol.inverse(),
-            _ => damped_inverse(&task_mobility),
-        };
-        let j_pinv_m = minv_jt * lambda_x;
-
         if singular {
             let z = *previous_z;
             let lambda_n = (z * mass * z.transpose())[0];
@@ -100,14 +157,15 @@ impl NullSpace {
                 n,
                 n_dot: RowN::zeros(),
                 lambda_n,
-                lambda_x,
                 minv_jt,
-                j_pinv_m,
                 mu_xn: Vec6::zeros(),
                 mu_nx: SMatrix::<f64, 1, 6>::zeros(),
                 singular,
+                task_factor: damped_factor(&task_mobility),
             };
         }
+        let task_factor = task_cholesky;
+        let lambda_x_times = |v: Vec6| task_factor.as_ref().map_or(Vec6::zeros(), |chol| chol.solve(&v));
 
         // Keep the orientation of Z continuous (z and −z span the same line).
         let mut z = z_raw / manipulability;
@@ -115,30 +173,68 @@ impl NullSpace {
             z = -z;
         }
 
-        // dZ: differentiate J Zᵀ = 0 and Z Zᵀ = 1: J dZᵀ = −dJ Zᵀ, Z dZᵀ = 0, whose solution is
-        // dZᵀ = −J⁺ dJ Zᵀ with J⁺ = Jᵀ (J Jᵀ)⁻¹ (J⁺'s range is orthogonal to Z). Exact.
-        let jjt: Mat6 = jacobian * jacobian.transpose();
+        // dZ: differentiate J Zᵀ = 0 and Z Zᵀ = 1: J dZᵀ = −dJ Zᵀ, Z dZᵀ = 0. Any solution of
+        // the first, here J^{M+} (−dJ Zᵀ) with J^{M+} = M⁻¹ Jᵀ Λx, plus a multiple of Zᵀ solves
+        // it; the projection (1 − ZᵀZ) picks the one with Z dZᵀ = 0. Exact, and it reuses the
+        // factor of J M⁻¹ Jᵀ (the same dZ as −Jᵀ (J Jᵀ)⁻¹ dJ Zᵀ, without factoring J Jᵀ).
         let dj_zt: Vec6 = data.jacobian_dot * z.transpose();
-        let z_dot = match Cholesky::new(jjt) {
-            Some(chol) => -(jacobian.transpose() * chol.solve(&dj_zt)).transpose(),
-            None => RowN::zeros(),
-        };
+        let particular: VecN = minv_jt * lambda_x_times(-dj_zt);
+        let z_dot = (particular - z.transpose() * z.dot(&particular.transpose())).transpose();
 
-        // N = Z M / Λn and dN, with dM = C + Cᵀ.
-        let mass_dot: MatN = data.coriolis + data.coriolis.transpose();
+        // N = Z M / Λn and dN, with dM = C + Cᵀ: Z dM = Z C + (C Zᵀ)ᵀ and Z dM Zᵀ = 2 Z C Zᵀ.
+        let zc: RowN = z * data.coriolis;
+        let c_zt: VecN = data.coriolis * z.transpose();
         let zm: RowN = z * mass;
-        let lambda_n = (zm * z.transpose())[0];
-        let lambda_n_dot = 2.0 * (z_dot * mass * z.transpose())[0] + (z * mass_dot * z.transpose())[0];
+        let z_dot_m: RowN = z_dot * mass;
+        let lambda_n = zm.dot(&z);
+        // Z dM Zᵀ; 2 dZ M Zᵀ = 2 (dZ M)·Z (M symmetric).
+        let lambda_n_dot = 2.0 * z_dot_m.dot(&z) + 2.0 * zc.dot(&z);
         let n = zm / lambda_n;
-        let n_dot = (z_dot * mass + z * mass_dot) / lambda_n - zm * (lambda_n_dot / (lambda_n * lambda_n));
+        let n_dot = (z_dot_m + zc + c_zt.transpose()) / lambda_n - zm * (lambda_n_dot / (lambda_n * lambda_n));
 
         // Off-diagonal blocks of μe = Λe (Je M⁻¹ C − dJe) Je⁻¹ with Je⁻¹ = [J^{M+}, Zᵀ] (eq. 5):
-        // μxn = Λx (J M⁻¹ C − dJ) Zᵀ,  μnx = Λn (N M⁻¹ C − dN) J^{M+} = (Z C − Λn dN) J^{M+}.
-        let c_zt: VecN = data.coriolis * z.transpose();
-        let mu_xn: Vec6 = lambda_x * (minv_jt.transpose() * c_zt - dj_zt);
-        let mu_nx = (z * data.coriolis - n_dot * lambda_n) * j_pinv_m;
+        // μxn = Λx (J M⁻¹ C − dJ) Zᵀ,  μnx = Λn (N M⁻¹ C − dN) J^{M+} = (Z C − Λn dN) J^{M+},
+        // each a solve with Λx⁻¹ (J^{M+}ᵀ = Λx J M⁻¹, Λx symmetric).
+        let mu_xn: Vec6 = lambda_x_times(minv_jt.transpose() * c_zt - dj_zt);
+        let mu_nx = lambda_x_times(minv_jt.transpose() * (zc - n_dot * lambda_n).transpose()).transpose();
 
-        NullSpace { manipulability, z, z_dot, n, n_dot, lambda_n, lambda_x, minv_jt, j_pinv_m, mu_xn, mu_nx, singular }
+        NullSpace {
+            manipulability,
+            z,
+            z_dot,
+            n,
+            n_dot,
+            lambda_n,
+            minv_jt,
+            mu_xn,
+            mu_nx,
+            singular,
+            task_factor,
+        }
+    }
+
+    /// `Λx v` with `Λx = (J M⁻¹ Jᵀ)⁻¹` the task-space inertia (damped while singular, see
+    /// [`NullSpace::singular`]), by a solve with its Cholesky factor.
+    pub fn task_inertia_times(&self, v: &Vec6) -> Vec6 {
+        self.task_factor.as_ref().map_or(Vec6::zeros(), |chol| chol.solve(v))
+    }
+
+    /// `Λx` as a matrix (for tests and inspection; the step only uses
+    /// [`NullSpace::task_inertia_times`]).
+    pub fn lambda_x(&self) -> Mat6 {
+        self.task_factor.as_ref().map_or(Mat6::zeros(), |chol| chol.inverse())
+    }
+
+    /// `J^{M+} = M⁻¹ Jᵀ Λx`, the inertia-weighted pseudo-inverse (paper Fig. 2), as a matrix
+    /// (for tests and inspection).
+    pub fn j_pinv_m(&self) -> SMatrix<f64, DOF, 6> {
+        self.minv_jt * self.lambda_x()
+    }
+
+    /// `F = Λx J M⁻¹ τ`: the task wrench the joint torque `τ` stands for, through the
+    /// dynamically consistent map (exact when `τ = Jᵀ F`).
+    pub fn task_wrench(&self, joint_torque: &VecN) -> Vec6 {
+        self.task_inertia_times(&(self.minv_jt.transpose() * joint_torque))
     }
 
     /// The decoupling torque `τμ = Jeᵀ [[0, μxn], [μnx, 0]] Je dq` (eq. 6), whose power
@@ -150,13 +246,9 @@ impl NullSpace {
     }
 }
 
-/// `(A + δ I)⁻¹` with `δ = SINGULAR_DAMPING · max(1, |tr A|)`, for a symmetric positive
-/// semi-definite `A`; finite for any finite `A` (zero if `A` is not finite).
-fn damped_inverse(a: &Mat6) -> Mat6 {
+/// The Cholesky factor of `A + δ I` with `δ = SINGULAR_DAMPING · max(1, |tr A|)`, for a symmetric
+/// positive semi-definite `A`; `None` only if `A` is not finite (then `Λx = 0`).
+fn damped_factor(a: &Mat6) -> Option<Cholesky<f64, Const<6>>> {
     let scale = a.trace().abs().max(1.0);
-    let damped = a + Mat6::identity() * (SINGULAR_DAMPING * scale);
-    match Cholesky::new(damped) {
-        Some(chol) => chol.inverse(),
-        None => Mat6::zeros(),
-    }
+    Cholesky::new(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
 }

@@ -70,7 +70,7 @@ fn nullspace_identities_on_random_states() {
         for r in 0..7 {
             for col in 0..7 {
                 let expected = if r < 6 && col < 6 {
-                    ns.lambda_x[(r, col)]
+                    ns.lambda_x()[(r, col)]
                 } else if r == 6 && col == 6 {
                     ns.lambda_n
                 } else {
@@ -82,7 +82,7 @@ fn nullspace_identities_on_random_states() {
         // Je⁻¹ = [J^{M+}, Zᵀ].
         for r in 0..7 {
             for col in 0..6 {
-                assert!((je_inv[(r, col)] - ns.j_pinv_m[(r, col)]).abs() <= 1e-9 * je_inv.norm());
+                assert!((je_inv[(r, col)] - ns.j_pinv_m()[(r, col)]).abs() <= 1e-9 * je_inv.norm());
             }
             assert!((je_inv[(r, 6)] - ns.z[r]).abs() <= 1e-9 * je_inv.norm());
         }
@@ -110,6 +110,54 @@ fn nullspace_identities_on_random_states() {
         let task_torque = j.transpose() * f_a;
         assert!((ns.n * m_inv * task_torque)[0].abs() <= 1e-10 * task_torque.norm().max(1.0) * 100.0);
     }
+}
+
+/// The definition of spec §2, as the oracle of the one-elimination `generalized_cross_product`:
+/// `z_i = (−1)^i det(J with column i removed)`, seven LU determinants.
+fn cofactor_vector_by_determinants(j: &Mat6N) -> RowN {
+    RowN::from_fn(|_, i| {
+        let minor = SMatrix::<f64, 6, 6>::from_fn(|r, c| j[(r, if c < i { c } else { c + 1 })]);
+        if i % 2 == 0 {
+            minor.determinant()
+        } else {
+            -minor.determinant()
+        }
+    })
+}
+
+#[test]
+fn generalized_cross_product_matches_the_determinant_definition() {
+    use nsb_core::nullspace::generalized_cross_product;
+    let model = panda();
+    let mut data = Data::new(&model);
+    let mut rng = Rng(19);
+    let mut worst: f64 = 0.0;
+    for _ in 0..500 {
+        let q = rng.configuration(&model);
+        compute_all_terms(&model, &mut data, &q, &VecN::zeros());
+        let (fast, oracle) = (generalized_cross_product(&data.jacobian), cofactor_vector_by_determinants(&data.jacobian));
+        worst = worst.max((fast - oracle).norm() / oracle.norm());
+    }
+    assert!(worst <= 1e-12, "max ‖z − z_det‖/‖z_det‖ = {worst:e}");
+    // A column of zeros (a minor that the pivoting must leave over), a zero row (rank 5: all
+    // minors vanish), and random matrices with every sign pattern.
+    let mut j = Mat6N::from_fn(|_, _| rng.range(-1.0, 1.0));
+    for zero_col in 0..DOF {
+        let mut jc = j;
+        jc.column_mut(zero_col).fill(0.0);
+        let (fast, oracle) = (generalized_cross_product(&jc), cofactor_vector_by_determinants(&jc));
+        assert!((fast - oracle).norm() <= 1e-12 * oracle.norm(), "zero column {zero_col}: {fast} vs {oracle}");
+    }
+    j.row_mut(3).fill(0.0);
+    assert_eq!(generalized_cross_product(&j), RowN::zeros());
+    for _ in 0..200 {
+        let j = Mat6N::from_fn(|_, _| rng.range(-1.0, 1.0));
+        let (fast, oracle) = (generalized_cross_product(&j), cofactor_vector_by_determinants(&j));
+        assert!((fast - oracle).norm() <= 1e-11 * oracle.norm(), "{fast} vs {oracle}");
+    }
+    let mut j = Mat6N::from_fn(|_, _| rng.range(-1.0, 1.0));
+    j[(2, 4)] = f64::NAN;
+    assert!(generalized_cross_product(&j).iter().any(|v| v.is_nan()));
 }
 
 /// A smooth joint trajectory through the workspace and its exact derivative.

@@ -285,6 +285,18 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
 }
 
 fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
+    // Fast path, without numpy's borrow bookkeeping (which costs more than the write): the GIL
+    // is held and the binding holds no other reference into the array while it writes.
+    // SAFETY: reads the flags of the live array object `array` refers to.
+    if unsafe { (*array.as_array_ptr()).fields.flags } & numpy::npyffi::NPY_ARRAY_WRITEABLE != 0 {
+        // SAFETY: as above; `as_slice_mut` checks alignment and contiguity.
+        if let Ok(slice) = unsafe { array.as_slice_mut() } {
+            for (slot, value) in slice.iter_mut().zip(values) {
+                *slot = *value;
+            }
+            return Ok(());
+        }
+    }
     let mut view = array.try_readwrite().map_err(|e| {
         // Read-only, or borrowed elsewhere.
         NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))

@@ -6,12 +6,17 @@
 //! `TypeError`, a wrong shape or length or a NaN/inf is an `nsb.InputError`, each naming the
 //! argument (and the index of the first non-finite element).
 //!
-//! Outputs: new C-contiguous float64 NumPy arrays.
+//! Outputs: new C-contiguous float64 NumPy arrays, or the caller's own arrays (`out=`, as
+//! MuJoCo's `mj_jacSite` fills `jacp`): [`out_array`] checks one before anything is computed
+//! and [`OutArray::write`] fills it, without allocating.
 
 use nalgebra::{SMatrix, SVector};
-use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
+use numpy::npyffi::NPY_ARRAY_WRITEABLE;
+use numpy::{
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
+};
 use pyo3::prelude::*;
+use pyo3::types::PyTuple;
 
 use crate::errors::{NsbPyError, NsbResult};
 use nsb_core::error::check_finite;
@@ -19,10 +24,15 @@ use nsb_core::{Error, InputErrorKind};
 
 /// Reads a length-`N` vector argument named `argument`.
 pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbResult<SVector<f64, N>> {
-    // Fast path: a float64 ndarray (any strides).
+    // Fast path: an aligned float64 ndarray (any strides), read without numpy's dynamic borrow
+    // tracking (which costs more than the read): the GIL is held and the values are copied out
+    // here, before any other code runs, so nothing can write to the array or hold a Rust
+    // reference to it meanwhile.
     if let Ok(array) = obj.cast::<PyArray1<f64>>() {
-        if let Ok(readonly) = array.try_readonly() {
-            return from_view::<N>(readonly.as_array().iter().copied(), readonly.len(), argument);
+        if array.is_aligned() {
+            // SAFETY: see above; `as_array` handles any strides of an aligned array.
+            let view = unsafe { array.as_array() };
+            return from_view::<N>(view.iter().copied(), view.len(), argument);
         }
     }
     let py = obj.py();
@@ -74,10 +84,133 @@ pub fn to_array1<'py, const N: usize>(py: Python<'py>, v: &SVector<f64, N>) -> B
     PyArray1::from_slice(py, v.as_slice())
 }
 
-/// A new C-contiguous `(R, C)` float64 array.
+/// A new C-contiguous `(R, C)` float64 array (one NumPy allocation, filled in place).
 pub fn to_array2<'py, const R: usize, const C: usize>(
     py: Python<'py>,
     m: &SMatrix<f64, R, C>,
 ) -> Bound<'py, PyArray2<f64>> {
-    Array2::from_shape_fn((R, C), |(i, j)| m[(i, j)]).into_pyarray(py)
+    // SAFETY: a new, C-contiguous (not Fortran) array that nothing else references yet; every
+    // element is written before it is returned.
+    unsafe {
+        let array = PyArray2::<f64>::new(py, [R, C], false);
+        let data = std::slice::from_raw_parts_mut(array.data(), R * C);
+        for i in 0..R {
+            for j in 0..C {
+                data[i * C + j] = m[(i, j)];
+            }
+        }
+        array
+    }
+}
+
+/// A caller's float64 array that a result is written into (an `out=` argument), checked by
+/// [`out_array`].
+#[derive(Clone)]
+pub struct OutArray<'py> {
+    array: Bound<'py, PyUntypedArray>,
+    data: *mut f64,
+    len: usize,
+}
+
+/// Checks that `obj` (the argument `argument`) is a writable, aligned, C-contiguous float64
+/// NumPy array of exactly `shape`: a `TypeError` for another type or dtype, an
+/// :class:`InputError` for another shape or a strided view, a `ValueError` if read-only.
+/// Checks only flags and shape: no allocation, no borrow bookkeeping.
+pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[usize]) -> NsbResult<OutArray<'py>> {
+    let type_error = |got: String| {
+        let dims = shape.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ");
+        let comma = if shape.len() == 1 { "," } else { "" };
+        NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+            "argument `{argument}`: expected a writable float64 numpy array of shape ({dims}{comma}), got {got}"
+        )))
+    };
+    let array = match obj.cast::<PyUntypedArray>() {
+        Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array.clone(),
+        Ok(array) => return Err(type_error(format!("an array of dtype {}", array.dtype()))),
+        Err(_) => return Err(type_error(obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())),
+    };
+    if array.shape() != shape {
+        return Err(NsbPyError::OutShape { argument, expected: shape.to_vec(), shape: array.shape().to_vec() });
+    }
+    // `out` is for writing straight into a caller's buffer; a strided view is almost always a
+    // slicing mistake, so it is refused rather than filled.
+    if !array.is_c_contiguous() || !array.is_aligned() {
+        return Err(Error::Input { argument, index: None, kind: InputErrorKind::NotContiguous }.into());
+    }
+    // SAFETY: `as_array_ptr` is the live array object `array` holds a reference to.
+    let flags = unsafe { (*array.as_array_ptr()).fields.flags };
+    if flags & NPY_ARRAY_WRITEABLE == 0 {
+        return Err(NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
+            "argument `{argument}` is not writable (a read-only array)"
+        ))));
+    }
+    // SAFETY: as above; `data` points at `len` aligned, contiguous float64 values.
+    let data = unsafe { (*array.as_array_ptr()).fields.data.cast::<f64>() };
+    let len = shape.iter().product();
+    Ok(OutArray { array, data, len })
+}
+
+impl<'py> OutArray<'py> {
+    /// Writes `m` in row-major (C) order; `m` has the shape the array was checked for.
+    pub fn write<const R: usize, const C: usize>(&self, m: &SMatrix<f64, R, C>) {
+        debug_assert_eq!(R * C, self.len);
+        if R * C != self.len {
+            return; // unreachable: every caller passes the shape it checked with out_array
+        }
+        // SAFETY: `out_array` checked that `data` holds `len` = R·C aligned, contiguous, writable
+        // float64 values; the GIL is held, so no Python code runs while they are written, and no
+        // Rust reference to them exists (the binding takes none).
+        let out = unsafe { std::slice::from_raw_parts_mut(self.data, self.len) };
+        for i in 0..R {
+            for j in 0..C {
+                out[i * C + j] = m[(i, j)];
+            }
+        }
+    }
+
+    /// The array, to return to the caller.
+    pub fn into_any(self) -> Bound<'py, PyAny> {
+        self.array.into_any()
+    }
+}
+
+/// The result `m`: written into `out` (checked by [`out_array`]) and `out` returned, or as a new
+/// `(R, C)` array (`(R,)` when `C` is 1).
+pub fn matrix_result<'py, const R: usize, const C: usize>(
+    py: Python<'py>,
+    m: &SMatrix<f64, R, C>,
+    out: Option<OutArray<'py>>,
+) -> Bound<'py, PyAny> {
+    match out {
+        Some(out) => {
+            out.write(m);
+            out.into_any()
+        }
+        None if C == 1 => PyArray1::from_slice(py, m.as_slice()).into_any(),
+        None => to_array2(py, m).into_any(),
+    }
+}
+
+/// An `out=` tuple of `K` arrays (as a NumPy ufunc's `out`), each checked by [`out_array`] with
+/// its name and shape; a `TypeError` naming `out` if it is not a tuple of `K`.
+pub fn out_tuple<'py, const K: usize>(
+    obj: &Bound<'py, PyAny>,
+    names: &[&'static str; K],
+    shapes: &[&[usize]; K],
+) -> NsbResult<[OutArray<'py>; K]> {
+    let tuple = match obj.cast::<PyTuple>() {
+        Ok(tuple) if tuple.len() == K => tuple,
+        _ => {
+            return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+                "argument `out`: expected a tuple of {K} float64 numpy arrays, got {}",
+                obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            ))))
+        }
+    };
+    let first = out_array(&*tuple.get_borrowed_item(0)?, names[0], shapes[0])?;
+    let mut arrays: [OutArray<'py>; K] = std::array::from_fn(|_| first.clone());
+    for (k, slot) in arrays.iter_mut().enumerate().skip(1) {
+        *slot = out_array(&*tuple.get_borrowed_item(k)?, names[k], shapes[k])?;
+    }
+    Ok(arrays)
 }

@@ -12,6 +12,7 @@
 //! | `Error::Numerical` | `nsb.NumericalError` | `NsbError`, `ArithmeticError` |
 //! | `Error::Log` | `nsb.LogError` | `NsbError`, `OSError` |
 //! | [`NsbPyError::Shape`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
+//! | [`NsbPyError::OutShape`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
 //! | [`NsbPyError::Type`] (binding) | `TypeError` | |
 //!
 //! `NsbError` itself subclasses `Exception`. The classes are created once per process (Python
@@ -44,6 +45,15 @@ pub enum NsbPyError {
         /// The shape it had.
         shape: Vec<usize>,
     },
+    /// An `out=` array of the wrong shape (`InputError`).
+    OutShape {
+        /// The argument's name.
+        argument: &'static str,
+        /// The shape expected.
+        expected: Vec<usize>,
+        /// The shape it had.
+        shape: Vec<usize>,
+    },
     /// An error already expressed as a Python exception.
     Py(PyErr),
 }
@@ -73,6 +83,13 @@ impl From<NsbPyError> for PyErr {
             NsbPyError::Shape { argument, expected, shape } => Python::attach(|py| {
                 let message =
                     format!("argument `{argument}` has shape {shape:?}, expected a 1-D array of length {expected}");
+                match input_error(py) {
+                    Ok(class) => PyErr::from_type(class.clone(), message),
+                    Err(_) => PyValueError::new_err(message),
+                }
+            }),
+            NsbPyError::OutShape { argument, expected, shape } => Python::attach(|py| {
+                let message = format!("argument `{argument}` has shape {shape:?}, expected {expected:?}");
                 match input_error(py) {
                     Ok(class) => PyErr::from_type(class.clone(), message),
                     Err(_) => PyValueError::new_err(message),

@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use numpy::{PyArray1, PyArray2};
+use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::PyString;
 
@@ -12,7 +12,7 @@ use nsb_core::dynamics;
 use nsb_core::model::VecN;
 use nsb_core::{Data, Model, DOF};
 
-use crate::convert::{to_array1, to_array2, vector};
+use crate::convert::{matrix_result, out_array, out_tuple, to_array1, to_array2, vector};
 use crate::errors::NsbResult;
 
 /// The TCP frame of the bundled Panda URDF.
@@ -144,101 +144,162 @@ impl Robot {
         to_array1(py, &self.model.gravity)
     }
 
-    /// Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite.
-    fn mass_matrix<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
+    /// Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite. With ``out``
+    /// (a writable, C-contiguous float64 array of that shape) the result is written into it and
+    /// ``out`` is returned, without allocating; the same holds for every method below.
+    #[pyo3(signature = (q, out = None))]
+    fn mass_matrix<'py>(
+        &mut self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        Ok(to_array2(py, dynamics::crba(&self.model, &mut self.data, &q)))
+        let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
+        Ok(matrix_result(py, dynamics::crba(&self.model, &mut self.data, &q), out))
     }
 
     /// Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel), shape (7, 7):
     /// ``dM/dt = C + Cᵀ``.
+    #[pyo3(signature = (q, dq, out = None))]
     fn coriolis<'py>(
         &mut self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
-    ) -> NsbResult<Bound<'py, PyArray2<f64>>> {
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        Ok(to_array2(py, dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq)))
+        let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
+        Ok(matrix_result(py, dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq), out))
     }
 
     /// Gravity torque ``g(q)``, N·m, shape (7,).
-    fn gravity<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+    #[pyo3(signature = (q, out = None))]
+    fn gravity<'py>(
+        &mut self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        Ok(to_array1(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q)))
+        let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
+        Ok(matrix_result(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q), out))
     }
 
     /// TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes.
-    fn jacobian<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
+    #[pyo3(signature = (q, out = None))]
+    fn jacobian<'py>(
+        &mut self,
+        py: Python<'py>,
+        q: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        Ok(to_array2(py, dynamics::tcp_jacobian(&self.model, &mut self.data, &q)))
+        let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
+        Ok(matrix_result(py, dynamics::tcp_jacobian(&self.model, &mut self.data, &q), out))
     }
 
     /// Time derivative of the TCP Jacobian along ``dq``, ``dJ(q, dq)``, shape (6, 7).
+    #[pyo3(signature = (q, dq, out = None))]
     fn jacobian_dot<'py>(
         &mut self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
-    ) -> NsbResult<Bound<'py, PyArray2<f64>>> {
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        Ok(to_array2(py, dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq)))
+        let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
+        Ok(matrix_result(py, dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq), out))
     }
 
-    /// TCP pose at ``q``: ``(position, rotation)``, shapes (3,) and (3, 3), in the world frame.
-    #[allow(clippy::type_complexity)]
+    /// TCP pose at ``q``: ``(position, rotation)``, shapes (3,) and (3, 3), in the world frame;
+    /// with ``out=(position, rotation)`` written into those two arrays, and ``out`` returned.
+    #[pyo3(signature = (q, out = None))]
     fn tcp_pose<'py>(
         &mut self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
-    ) -> NsbResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
+        let outs = out.map(|o| out_tuple::<2>(o, &["out[0]", "out[1]"], &[&[3], &[3, 3]])).transpose()?;
         dynamics::forward_kinematics(&self.model, &mut self.data, &q);
-        Ok((to_array1(py, &self.data.tcp_position), to_array2(py, &self.data.tcp_rotation)))
+        let d = &self.data;
+        Ok(match (out, outs) {
+            (Some(out), Some([position, rotation])) => {
+                position.write(&d.tcp_position);
+                rotation.write(&d.tcp_rotation);
+                out.clone()
+            }
+            _ => (to_array1(py, &d.tcp_position), to_array2(py, &d.tcp_rotation)).into_pyobject(py)?.into_any(),
+        })
     }
 
     /// Inverse dynamics by recursive Newton–Euler: ``τ = M ddq + C dq + g``, shape (7,).
+    #[pyo3(signature = (q, dq, ddq, out = None))]
     fn rnea<'py>(
         &mut self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
         ddq: &Bound<'py, PyAny>,
-    ) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let ddq = q_arg(ddq, "ddq")?;
-        Ok(to_array1(py, dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq)))
+        let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
+        Ok(matrix_result(py, dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq), out))
     }
 
     /// ``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass); shapes
-    /// (7, 7), (7, 7), (7,), (6, 7), (6, 7).
-    #[allow(clippy::type_complexity)]
+    /// (7, 7), (7, 7), (7,), (6, 7), (6, 7). With ``out``, a tuple of five such arrays (as a
+    /// NumPy ufunc's ``out``), the terms are written into them and ``out`` is returned: the
+    /// fast path for a simulation loop, which allocates nothing.
+    #[pyo3(signature = (q, dq, out = None))]
     fn all_terms<'py>(
         &mut self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
-    ) -> NsbResult<(
-        Bound<'py, PyArray2<f64>>,
-        Bound<'py, PyArray2<f64>>,
-        Bound<'py, PyArray1<f64>>,
-        Bound<'py, PyArray2<f64>>,
-        Bound<'py, PyArray2<f64>>,
-    )> {
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
+        let outs = out
+            .map(|o| {
+                out_tuple::<5>(
+                    o,
+                    &["out[0]", "out[1]", "out[2]", "out[3]", "out[4]"],
+                    &[&[DOF, DOF], &[DOF, DOF], &[DOF], &[6, DOF], &[6, DOF]],
+                )
+            })
+            .transpose()?;
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
         let d = &self.data;
-        Ok((
-            to_array2(py, &d.mass_matrix),
-            to_array2(py, &d.coriolis),
-            to_array1(py, &d.gravity),
-            to_array2(py, &d.jacobian),
-            to_array2(py, &d.jacobian_dot),
-        ))
+        Ok(match (out, outs) {
+            (Some(out), Some([mass, coriolis, gravity, jacobian, jacobian_dot])) => {
+                mass.write(&d.mass_matrix);
+                coriolis.write(&d.coriolis);
+                gravity.write(&d.gravity);
+                jacobian.write(&d.jacobian);
+                jacobian_dot.write(&d.jacobian_dot);
+                out.clone()
+            }
+            _ => (
+                to_array2(py, &d.mass_matrix),
+                to_array2(py, &d.coriolis),
+                to_array1(py, &d.gravity),
+                to_array2(py, &d.jacobian),
+                to_array2(py, &d.jacobian_dot),
+            )
+                .into_pyobject(py)?
+                .into_any(),
+        })
     }
 
     fn __repr__(&self, py: Python<'_>) -> PyResult<String> {

@@ -79,6 +79,6 @@ pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
     kinematics::fill_jacobian_dot(data);
     crba::composite_inertias(model, data);
     crba::fill_mass_matrix(data);
-    rnea::fill_gravity(model, data);
+    rnea::fill_gravity_from_composites(model, data);
     coriolis::fill_coriolis(model, data);
 }

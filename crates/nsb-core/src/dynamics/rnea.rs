@@ -19,17 +19,33 @@ use super::kinematics::forward_kinematics;
 
 /// Fills `data.gravity` from the current positions (after [`forward_kinematics`]).
 pub(crate) fn fill_gravity(model: &Model, data: &mut Data) {
-    // Suffix sums of the mass m̄_i and first moment Σ_{b≥i} m_b c_b of the bodies joint i moves;
-    // the weight of those bodies, m̄_i·gravity, acts at their joint centre of mass.
+    // Suffix sums of the mass m̄_i and first moment Σ_{b≥i} m_b c_b of the bodies joint i moves
+    // (the same sums, in the same order, as the CRBA's composites).
     let mut mass = 0.0;
     let mut first = Vector3::<f64>::zeros();
     for i in (0..DOF).rev() {
         let body = &model.bodies[i];
         mass += body.mass;
         first += data.coms[i] * body.mass;
-        let lever = first - data.origins[i] * mass;
-        data.gravity[i] = -data.axes[i].dot(&lever.cross(&model.gravity));
+        data.gravity[i] = gravity_torque(model, data, i, mass, &first);
     }
+}
+
+/// Fills `data.gravity` from the CRBA's composite masses and first moments (after
+/// [`super::crba::composite_inertias`]), which are the suffix sums [`fill_gravity`] forms:
+/// bit-identical to it, without summing again.
+pub(crate) fn fill_gravity_from_composites(model: &Model, data: &mut Data) {
+    for i in 0..DOF {
+        let (mass, first) = (data.scratch.composite_mass[i], data.scratch.composite_first_moment[i]);
+        data.gravity[i] = gravity_torque(model, data, i, mass, &first);
+    }
+}
+
+/// `g_i = −a_i · ((Σ_{b≥i} m_b c_b − m̄_i o_i) × gravity)`: the weight m̄_i·gravity of the bodies
+/// joint `i` moves acts at their joint centre of mass.
+fn gravity_torque(model: &Model, data: &Data, i: usize, mass: f64, first: &Vector3<f64>) -> f64 {
+    let lever = first - data.origins[i] * mass;
+    -data.axes[i].dot(&lever.cross(&model.gravity))
 }
 
 /// `g(q) = −Σ_b Jvc_bᵀ m_b gravity`, the torque that holds the arm still (`M q̈ + C q̇ + g = τ`):
