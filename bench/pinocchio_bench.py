@@ -5,8 +5,9 @@
 Measures, each as the median over ``--repeats`` repeats of a ``time.perf_counter_ns`` loop over
 many calls (per-call time = loop time / calls):
 
-1. nsb: ``Robot.all_terms(q, dq)`` (one call returning M, C, g, J, dJ) on random states, and
-   ``Controller.step(q, dq)`` (and with ``out=``) along a smooth trajectory, both variants;
+1. nsb: ``Robot.all_terms(q, dq)`` (one call returning M, C, g, J, dJ; and with ``out=``, five
+   caller arrays) on random states, and ``Controller.step(q, dq)`` (and with ``out=``, and
+   ``out=`` plus ``report_row(out=)`` into a preallocated table) along a smooth trajectory, both variants;
    plus the Rust-side criterion medians of ``compute_all_terms`` and ``Controller::step``
    (``--rust run``: runs ``cargo bench -p nsb-core --bench dynamics --bench controller --
    --warm-up-time 1 --measurement-time 3`` first; ``--rust read`` (default): reads
@@ -183,6 +184,16 @@ def main() -> None:
                 f(q, dq)
         return len(states), run
 
+    term_buffers = (np.empty((7, 7)), np.empty((7, 7)), np.empty(7), np.empty((6, 7)), np.empty((6, 7)))
+
+    def nsb_terms_out() -> tuple[int, Callable[[], None]]:
+        def run() -> None:
+            f = robot.all_terms
+            out = term_buffers
+            for q, dq in states:
+                f(q, dq, out)
+        return len(states), run
+
     def pin_terms() -> tuple[int, Callable[[], None]]:
         def run() -> None:
             for q, dq in states:
@@ -223,16 +234,24 @@ def main() -> None:
         states, traj = states[: args.calls], traj[: args.calls]
 
     def controller_loop(make: Callable[[], Any], inputs: list[Any],
-                        use_out: bool = False) -> Loop:
+                        use_out: bool = False, record: bool = False) -> Loop:
         """A new controller per sample (built outside the timed region), so that every sample
-        sees the same inputs and edge rules."""
+        sees the same inputs and edge rules. ``record``: also copy each step's report into a
+        row of a preallocated table with ``report_row(out=)`` (the recording fast path)."""
         out = np.empty(7)
+        table = np.empty((len(inputs), len(nsb.Report.COLUMNS)))
 
         def loop() -> tuple[int, Callable[[], None]]:
-            step = make().step
+            controller = make()
+            step = controller.step
 
             def run() -> None:
-                if use_out:
+                if record:
+                    report_row = controller.report_row
+                    for k, (q, dq) in enumerate(inputs):
+                        step(q, dq, None, out)
+                        report_row(table[k])
+                elif use_out:
                     for q, dq in inputs:
                         step(q, dq, None, out)
                 else:
@@ -264,6 +283,7 @@ def main() -> None:
 
     loops: dict[str, Loop] = {
         "nsb all_terms (Python)": nsb_terms,
+        "nsb all_terms (Python, out=)": nsb_terms_out,
         "pin terms (computeAllTerms path)": pin_terms,
         "pin terms (lean path)": pin_terms_lean,
     }
@@ -276,6 +296,7 @@ def main() -> None:
 
         loops[f"nsb step {variant} (Python)"] = controller_loop(make, traj)
         loops[f"nsb step {variant} (Python, out=)"] = controller_loop(make, traj, use_out=True)
+        loops[f"nsb step {variant} + report_row (Python, out=)"] = controller_loop(make, traj, record=True)
         loops[f"numpy+pin step {variant}"] = controller_loop(make_ref, ref_traj)
     loops["mujoco mj_step"] = mj_loop
     if args.count_loop:
@@ -323,6 +344,8 @@ def main() -> None:
         + ratio("nsb all_terms (Python)", "pin terms (computeAllTerms path)") + " |",
         "| nsb all_terms / pin terms (lean path) | "
         + ratio("nsb all_terms (Python)", "pin terms (lean path)") + " |",
+        "| nsb all_terms out= / pin terms (computeAllTerms path) | "
+        + ratio("nsb all_terms (Python, out=)", "pin terms (computeAllTerms path)") + " |",
     ]
     for variant in ("bypass", "constant"):
         lines.append(f"| numpy+pin step / nsb step, {variant} | "

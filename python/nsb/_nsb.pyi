@@ -127,31 +127,39 @@ class Robot:
     def gravity_vector(self) -> _F64Array:
         """Gravity acceleration in the world frame, m/s², shape (3,)."""
 
-    def mass_matrix(self, q: _Vector) -> _F64Array:
-        """Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite."""
+    def mass_matrix(self, q: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite; with ``out``
+        (writable, C-contiguous float64 of that shape) written into it and ``out`` returned."""
 
-    def coriolis(self, q: _Vector, dq: _Vector) -> _F64Array:
-        """Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel): ``dM/dt = C + Cᵀ``."""
+    def coriolis(self, q: _Vector, dq: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel): ``dM/dt = C + Cᵀ``; ``out`` as for mass_matrix."""
 
-    def gravity(self, q: _Vector) -> _F64Array:
-        """Gravity torque ``g(q)``, N·m, shape (7,)."""
+    def gravity(self, q: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Gravity torque ``g(q)``, N·m, shape (7,); ``out`` as for mass_matrix."""
 
-    def jacobian(self, q: _Vector) -> _F64Array:
-        """TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes."""
+    def jacobian(self, q: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes; ``out`` as for mass_matrix."""
 
-    def jacobian_dot(self, q: _Vector, dq: _Vector) -> _F64Array:
-        """Time derivative of the TCP Jacobian along ``dq``, shape (6, 7)."""
+    def jacobian_dot(self, q: _Vector, dq: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Time derivative of the TCP Jacobian along ``dq``, shape (6, 7); ``out`` as for mass_matrix."""
 
-    def tcp_pose(self, q: _Vector) -> tuple[_F64Array, _F64Array]:
-        """TCP ``(position, rotation)`` at ``q``, shapes (3,) and (3, 3), world frame."""
+    def tcp_pose(
+        self, q: _Vector, out: tuple[_F64Array, _F64Array] | None = None
+    ) -> tuple[_F64Array, _F64Array]:
+        """TCP ``(position, rotation)`` at ``q``, shapes (3,) and (3, 3), world frame; with
+        ``out=(position, rotation)`` written into those arrays and ``out`` returned."""
 
-    def rnea(self, q: _Vector, dq: _Vector, ddq: _Vector) -> _F64Array:
-        """Inverse dynamics ``τ = M ddq + C dq + g`` (recursive Newton–Euler), shape (7,)."""
+    def rnea(self, q: _Vector, dq: _Vector, ddq: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Inverse dynamics ``τ = M ddq + C dq + g`` (recursive Newton–Euler), shape (7,); ``out`` as for mass_matrix."""
 
     def all_terms(
-        self, q: _Vector, dq: _Vector
+        self,
+        q: _Vector,
+        dq: _Vector,
+        out: tuple[_F64Array, _F64Array, _F64Array, _F64Array, _F64Array] | None = None,
     ) -> tuple[_F64Array, _F64Array, _F64Array, _F64Array, _F64Array]:
-        """``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass)."""
+        """``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass); with ``out``, a
+        tuple of five arrays of those shapes, written into them and ``out`` returned (no allocation)."""
 
 _ParamValue = float | npt.ArrayLike
 """A parameter value: a real number, or a 1-D/2-D sequence (diagonal, vector, matrix)."""

@@ -4,7 +4,7 @@
 //! generalized cross product `z` of the six rows of `J`. Everything here is fixed-size and
 //! allocation-free.
 //!
-//! Cost (one step): one Gaussian elimination of `J` gives `z` (instead of seven 6×6
+//! Cost (one step): one LU factorisation of `Jᵀ` gives `z` (instead of seven 6×6
 //! determinants); one Cholesky factor of `J M⁻¹ Jᵀ` serves every product with
 //! `Λx = (J M⁻¹ Jᵀ)⁻¹` as a solve (`Λx` and `J^{M+}` are never formed) and also gives `dZ`,
 //! through the projected `J^{M+}` instead of a second factorisation of `J Jᵀ`.
@@ -56,32 +56,31 @@ const SINGULAR_DAMPING: f64 = 1e-2;
 /// `z_i = (−1)^i det(J with column i removed)` (spec §2). `J zᵀ = 0` because each `(J z)_r` is
 /// the determinant of `J` with row `r` repeated.
 ///
-/// Computed from one Gaussian elimination of `J` with complete pivoting,
-/// `P J Q = L [U | u]` (`U` 6×6 upper triangular, `u` the column `k` the pivoting left over):
-/// the minor without column `k` is `±∏ U_ii`, which fixes `z_k = sign(P) sign(Q) ∏ U_ii`, and the
-/// other entries follow from `J zᵀ = 0`, i.e. `U z' = −u z_k` (`z'` the other entries in pivot
-/// order) by back substitution. Equal to the seven determinants in exact arithmetic; complete
-/// pivoting leaves over the column whose removal keeps the best-conditioned minor. A rank-deficient
-/// `J` (all minors zero) gives `z = 0`, a non-finite `J` a non-finite `z`.
+/// Computed from one LU factorisation with partial pivoting of the 7×6 `Jᵀ`, `P Jᵀ = L U`
+/// (`L = [L₁; l₇ᵀ]` unit lower trapezoidal, `U` 6×6 upper triangular), instead of seven 6×6
+/// determinants: the row `k` the pivoting leaves over is the column of `J` whose minor is
+/// `det U` up to the sign of `P`, so `z_k = sign(P) ∏ U_ii`; and `z P⁻¹ = z_k [w, 1]` with
+/// `L₁ᵀ w = −l₇` (unit triangular: `J zᵀ = 0` means `[w, 1] L U = 0`, and `U` is invertible). Equal to the
+/// determinants in exact arithmetic. A rank-deficient `J` (every minor zero) gives `z = 0`
+/// (for a full-rank `J` partial pivoting never meets a zero column), a non-finite `J` a
+/// non-finite `z`.
 pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
-    // Row-major working copy, so that row operations run over contiguous memory.
-    let mut w = [[0.0f64; DOF]; 6];
-    for (r, row) in w.iter_mut().enumerate() {
-        for (c, value) in row.iter_mut().enumerate() {
-            *value = jacobian[(r, c)];
+    // a = Jᵀ, row-major: row i is column i of J.
+    let mut a = [[0.0f64; 6]; DOF];
+    for (i, row) in a.iter_mut().enumerate() {
+        for (r, value) in row.iter_mut().enumerate() {
+            *value = jacobian[(r, i)];
         }
     }
-    let mut columns: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
-    let mut sign = 1.0;
+    let mut rows: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
+    let mut minor = 1.0; // sign(P) ∏ U_ii
     for s in 0..6 {
-        let (mut pivot_row, mut pivot_col, mut largest) = (s, s, 0.0);
-        for (r, row) in w.iter().enumerate().skip(s) {
-            for (c, value) in row.iter().enumerate().skip(s) {
-                if value.abs() > largest {
-                    largest = value.abs();
-                    pivot_row = r;
-                    pivot_col = c;
-                }
+        let mut pivot_row = s;
+        let mut largest = a[s][s].abs();
+        for (i, row) in a.iter().enumerate().skip(s + 1) {
+            if row[s].abs() > largest {
+                largest = row[s].abs();
+                pivot_row = i;
             }
         }
         if !(largest > 0.0) {
@@ -90,36 +89,33 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
             return RowN::repeat(fill);
         }
         if pivot_row != s {
-            w.swap(pivot_row, s);
-            sign = -sign;
+            a.swap(pivot_row, s);
+            rows.swap(pivot_row, s);
+            minor = -minor;
         }
-        if pivot_col != s {
-            for row in w.iter_mut() {
-                row.swap(pivot_col, s);
-            }
-            columns.swap(pivot_col, s);
-            sign = -sign;
-        }
-        let pivot_values = w[s];
-        for row in w.iter_mut().skip(s + 1) {
-            let factor = row[s] / pivot_values[s];
-            for c in s + 1..DOF {
-                row[c] -= factor * pivot_values[c];
+        let pivot = a[s];
+        minor *= pivot[s];
+        for row in a.iter_mut().skip(s + 1) {
+            let multiplier = row[s] / pivot[s];
+            row[s] = multiplier; // L, below the diagonal
+            for c in s + 1..6 {
+                row[c] -= multiplier * pivot[c];
             }
         }
     }
-    let mut z_pivoted = [0.0f64; DOF];
-    z_pivoted[6] = sign * (0..6).map(|s| w[s][s]).product::<f64>();
-    for i in (0..6).rev() {
-        let mut sum = w[i][6] * z_pivoted[6];
-        for j in i + 1..6 {
-            sum += w[i][j] * z_pivoted[j];
+    // [w, 1] L = 0: w_j = −l₇_j − Σ_{i>j} L_ij w_i.
+    let mut w = [0.0f64; 6];
+    for j in (0..6).rev() {
+        let mut sum = a[6][j];
+        for i in j + 1..6 {
+            sum += a[i][j] * w[i];
         }
-        z_pivoted[i] = -sum / w[i][i];
+        w[j] = -sum;
     }
     let mut z = RowN::zeros();
-    for (j, &column) in columns.iter().enumerate() {
-        z[column] = z_pivoted[j];
+    z[rows[6]] = minor;
+    for j in 0..6 {
+        z[rows[j]] = minor * w[j];
     }
     z
 }
