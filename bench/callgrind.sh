@@ -125,9 +125,10 @@ if [ "${PY_CG:-1}" != 0 ] && "$PY" -c 'import pinocchio, mujoco, nsb' 2>/dev/nul
     echo
     echo "from Python (bench/pinocchio_bench.py loops), instructions per call = (Ir(N+K) − Ir(N)) / K"
     PN=100
-    for spec in "nsb all_terms (Python):1000" "pin terms (computeAllTerms path):1000" \
-        "pin terms (lean path):1000" "nsb step bypass (Python):1000" \
-        "nsb step bypass (Python, out=):1000" "numpy+pin step bypass:100" "mujoco mj_step:1000"; do
+    for spec in "nsb all_terms (Python):1000" "nsb all_terms (Python, out=):1000" \
+        "pin terms (computeAllTerms path):1000" "pin terms (lean path):1000" \
+        "nsb step bypass (Python):1000" "nsb step bypass (Python, out=):1000" \
+        "nsb step bypass + report_row (Python, out=):1000" "numpy+pin step bypass:100" "mujoco mj_step:1000"; do
         name=${spec%:*}
         PK=${spec##*:}
         a=$(py_ir "$name" "$PN" $((PN + PK)))

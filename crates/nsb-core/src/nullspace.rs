@@ -72,15 +72,17 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
             *value = jacobian[(r, i)];
         }
     }
+    // Row `i` of P Jᵀ is a[rows[i]]: the pivoting permutes indices, not the rows themselves.
     let mut rows: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
     let mut minor = 1.0; // sign(P) ∏ U_ii
     for s in 0..6 {
-        let mut pivot_row = s;
-        let mut largest = a[s][s].abs();
-        for (i, row) in a.iter().enumerate().skip(s + 1) {
-            if row[s].abs() > largest {
-                largest = row[s].abs();
-                pivot_row = i;
+        let mut pivot_index = s;
+        let mut largest = a[rows[s]][s].abs();
+        for i in s + 1..DOF {
+            let candidate = a[rows[i]][s].abs();
+            if candidate > largest {
+                largest = candidate;
+                pivot_index = i;
             }
         }
         if !(largest > 0.0) {
@@ -88,27 +90,26 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
             let fill = if jacobian.iter().all(|v| v.is_finite()) { 0.0 } else { f64::NAN };
             return RowN::repeat(fill);
         }
-        if pivot_row != s {
-            a.swap(pivot_row, s);
-            rows.swap(pivot_row, s);
+        if pivot_index != s {
+            rows.swap(pivot_index, s);
             minor = -minor;
         }
-        let pivot = a[s];
+        let pivot = a[rows[s]];
         minor *= pivot[s];
-        for row in a.iter_mut().skip(s + 1) {
-            let multiplier = row[s] / pivot[s];
-            row[s] = multiplier; // L, below the diagonal
+        for &row in &rows[s + 1..] {
+            let multiplier = a[row][s] / pivot[s];
+            a[row][s] = multiplier; // L, below the diagonal
             for c in s + 1..6 {
-                row[c] -= multiplier * pivot[c];
+                a[row][c] -= multiplier * pivot[c];
             }
         }
     }
     // [w, 1] L = 0: w_j = −l₇_j − Σ_{i>j} L_ij w_i.
     let mut w = [0.0f64; 6];
     for j in (0..6).rev() {
-        let mut sum = a[6][j];
+        let mut sum = a[rows[6]][j];
         for i in j + 1..6 {
-            sum += a[i][j] * w[i];
+            sum += a[rows[i]][j] * w[i];
         }
         w[j] = -sum;
     }
@@ -134,8 +135,20 @@ impl NullSpace {
     ) -> NullSpace {
         let jacobian = &data.jacobian;
         let mass = &data.mass_matrix;
-        let minv_jt: SMatrix<f64, DOF, 6> = mass_cholesky.solve(&jacobian.transpose());
-        let task_mobility: Mat6 = jacobian * minv_jt; // J M⁻¹ Jᵀ
+        // M = L Lᵀ: Y = L⁻¹ Jᵀ, J M⁻¹ Jᵀ = Yᵀ Y (its lower triangle, mirrored: symmetric by
+        // construction) and M⁻¹ Jᵀ = L⁻ᵀ Y (the same operations as the factor's `solve`).
+        let mass_factor = mass_cholesky.l_dirty();
+        let mut minv_jt: SMatrix<f64, DOF, 6> = jacobian.transpose();
+        mass_factor.solve_lower_triangular_unchecked_mut(&mut minv_jt);
+        let mut task_mobility = Mat6::zeros(); // J M⁻¹ Jᵀ
+        for c in 0..6 {
+            for r in c..6 {
+                let value = minv_jt.column(r).dot(&minv_jt.column(c));
+                task_mobility[(r, c)] = value;
+                task_mobility[(c, r)] = value;
+            }
+        }
+        mass_factor.tr_solve_lower_triangular_unchecked_mut(&mut minv_jt);
 
         let z_raw = generalized_cross_product(jacobian);
         let manipulability = z_raw.norm();

@@ -29,6 +29,10 @@ pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) ->
     // here, before any other code runs, so nothing can write to the array or hold a Rust
     // reference to it meanwhile.
     if let Ok(array) = obj.cast::<PyArray1<f64>>() {
+        // SAFETY: see above (`as_slice` checks alignment and contiguity).
+        if let Ok(slice) = unsafe { array.as_slice() } {
+            return from_view::<N>(slice.iter().copied(), slice.len(), argument);
+        }
         if array.is_aligned() {
             // SAFETY: see above; `as_array` handles any strides of an aligned array.
             let view = unsafe { array.as_array() };
