@@ -299,6 +299,23 @@ def main() -> None:
         loops[f"nsb step {variant} + report_row (Python, out=)"] = controller_loop(make, traj, record=True)
         loops[f"numpy+pin step {variant}"] = controller_loop(make_ref, ref_traj)
     loops["mujoco mj_step"] = mj_loop
+
+    # The Rust computations alone, timed inside the extension (std::time::Instant around a loop
+    # of core calls) but sampled round-robin with the rows above, so they see the same load.
+    def rust_loop(hook: Callable[[int], float]) -> Loop:
+        def loop() -> tuple[int, Callable[[], None]]:
+            n = len(states)
+            return n, lambda: None if hook(n) else None
+        return loop
+
+    if not args.count_loop:
+        q_s, dq_s = states[0]
+        loops["Rust compute_all_terms (in-process)"] = rust_loop(
+            lambda n: robot._bench_rust_all_terms(q_s, dq_s, n))
+        for variant in ("bypass", "constant"):
+            def rust_step(n: int, c: Any = nsb.Controller(variant=variant)) -> float:
+                return float(c._bench_rust_step(q0, 0.1 * np.ones(7), n))
+            loops[f"Rust Controller::step {variant} (in-process)"] = rust_loop(rust_step)
     if args.count_loop:
         loops[args.count_loop]()[1]()
         return
@@ -355,6 +372,12 @@ def main() -> None:
                      + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python, out=)",
                              ".0f") + " |")
     lines.append("| nsb step bypass / mj_step | " + ratio("nsb step bypass (Python)", "mujoco mj_step", ".2f") + " |")
+    if "Rust compute_all_terms (in-process)" in t:
+        lines.append("| nsb all_terms out= (Python) / Rust compute_all_terms, in-process | "
+                     + ratio("nsb all_terms (Python, out=)", "Rust compute_all_terms (in-process)", ".2f") + " |")
+        lines.append("| nsb step out= (Python) / Rust step, in-process, bypass | "
+                     + ratio("nsb step bypass (Python, out=)", "Rust Controller::step bypass (in-process)", ".2f")
+                     + " |")
     if "compute_all_terms" in rust:
         lines.append(f"| nsb all_terms from Python / Rust compute_all_terms (criterion) | "
                      f"{t['nsb all_terms (Python)'] / rust['compute_all_terms']:.2f} | |")
