@@ -259,8 +259,7 @@ impl Controller {
             state.last_z = nullspace.z;
         }
         // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
-        let external_wrench =
-            measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
+        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
 
         // 3. Tank valve (eq. 16).
         let tank_before = state.books.tank_energy;

@@ -85,7 +85,7 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
                 pivot_index = i;
             }
         }
-        if !(largest > 0.0) {
+        if largest == 0.0 || largest.is_nan() {
             // Rank < 6: every 6×6 minor is zero. (NaN entries never win the search above.)
             let fill = if jacobian.iter().all(|v| v.is_finite()) { 0.0 } else { f64::NAN };
             return RowN::repeat(fill);
@@ -207,19 +207,7 @@ impl NullSpace {
         let mu_xn: Vec6 = lambda_x_times(minv_jt.transpose() * c_zt - dj_zt);
         let mu_nx = lambda_x_times(minv_jt.transpose() * (zc - n_dot * lambda_n).transpose()).transpose();
 
-        NullSpace {
-            manipulability,
-            z,
-            z_dot,
-            n,
-            n_dot,
-            lambda_n,
-            minv_jt,
-            mu_xn,
-            mu_nx,
-            singular,
-            task_factor,
-        }
+        NullSpace { manipulability, z, z_dot, n, n_dot, lambda_n, minv_jt, mu_xn, mu_nx, singular, task_factor }
     }
 
     /// `Λx v` with `Λx = (J M⁻¹ Jᵀ)⁻¹` the task-space inertia (damped while singular, see

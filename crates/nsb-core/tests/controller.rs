@@ -135,7 +135,8 @@ fn generalized_cross_product_matches_the_determinant_definition() {
     for _ in 0..500 {
         let q = rng.configuration(&model);
         compute_all_terms(&model, &mut data, &q, &VecN::zeros());
-        let (fast, oracle) = (generalized_cross_product(&data.jacobian), cofactor_vector_by_determinants(&data.jacobian));
+        let (fast, oracle) =
+            (generalized_cross_product(&data.jacobian), cofactor_vector_by_determinants(&data.jacobian));
         worst = worst.max((fast - oracle).norm() / oracle.norm());
     }
     assert!(worst <= 1e-12, "max ‖z − z_det‖/‖z_det‖ = {worst:e}");

@@ -305,12 +305,22 @@ impl Robot {
     /// Benchmark hook (not API): runs ``iterations`` core ``compute_all_terms`` calls at
     /// ``(q, dq)`` inside Rust and returns the mean seconds per call, so bench/pinocchio_bench.py
     /// can set the Rust computation beside the Python call in the same process and load.
-    fn _bench_rust_all_terms(&mut self, q: &Bound<'_, PyAny>, dq: &Bound<'_, PyAny>, iterations: u32) -> NsbResult<f64> {
+    fn _bench_rust_all_terms(
+        &mut self,
+        q: &Bound<'_, PyAny>,
+        dq: &Bound<'_, PyAny>,
+        iterations: u32,
+    ) -> NsbResult<f64> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let start = std::time::Instant::now();
         for _ in 0..iterations {
-            dynamics::compute_all_terms(&self.model, &mut self.data, std::hint::black_box(&q), std::hint::black_box(&dq));
+            dynamics::compute_all_terms(
+                &self.model,
+                &mut self.data,
+                std::hint::black_box(&q),
+                std::hint::black_box(&dq),
+            );
             std::hint::black_box(&self.data.coriolis);
         }
         Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
