@@ -267,7 +267,7 @@ def main() -> None:
         "pin terms (computeAllTerms path)": pin_terms,
         "pin terms (lean path)": pin_terms_lean,
     }
-    for variant in ("bypass", "constant"):
+    for variant in nsb.VARIANTS:
         def make(v: str = variant) -> Any:
             return nsb.Controller(variant=v)
 
@@ -324,7 +324,7 @@ def main() -> None:
         "| nsb all_terms / pin terms (lean path) | "
         + ratio("nsb all_terms (Python)", "pin terms (lean path)") + " |",
     ]
-    for variant in ("bypass", "constant"):
+    for variant in nsb.VARIANTS:
         lines.append(f"| numpy+pin step / nsb step, {variant} | "
                      + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python)", ".0f")
                      + " |")

@@ -4,7 +4,7 @@ measured in the same process on the same inputs (issue: the Python call may cost
 
     .venv/bin/python bench/step_bench.py [--repeats 15] [--iterations 20000]
 
-The Rust step alone is timed inside the extension (``Controller._bench_rust_step``, a loop of
+The Rust step alone is timed inside the extension (``nsb._nsb._bench_rust_step``, a loop of
 core ``step`` calls with ``std::time::Instant``); the Python call is timed with
 ``time.perf_counter_ns`` around a loop of ``Controller.step(q, dq, out=buffer)``, the way a
 co-simulation calls it. Both loops run interleaved, repeat after repeat, so machine load hits
@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 import nsb
+from nsb import _nsb
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
 DQ = np.array([0.1, -0.2, 0.15, 0.1, -0.05, 0.2, 0.1])
@@ -32,13 +33,13 @@ def main() -> None:
     args = parser.parse_args()
 
     rows = []
-    for variant in ("bypass", "constant"):
+    for variant in nsb.VARIANTS:
         controller = nsb.Controller(variant=variant)
         out = np.zeros(7)
         controller.step(Q0, DQ, out=out)
         python_times, rust_times, new_array_times = [], [], []
         for _ in range(args.repeats):
-            rust_times.append(controller._bench_rust_step(Q0, DQ, args.iterations))
+            rust_times.append(_nsb._bench_rust_step(controller, Q0, DQ, args.iterations))
             start = time.perf_counter_ns()
             for _ in range(args.iterations):
                 controller.step(Q0, DQ, out=out)

@@ -32,7 +32,7 @@ from nsb.sim import TCP_SITE, Person, Plant, PolylinePath, Recording, compile_ur
 from test_properties import Run, check_invariants, epsilons
 
 Array = npt.NDArray[np.float64]
-VARIANTS = ("bypass", "constant")
+VARIANTS = nsb.VARIANTS  # the core's list
 MODEL = compile_urdf()  # the bundled Panda; the timestep is set per example
 
 

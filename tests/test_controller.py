@@ -48,7 +48,7 @@ def _inputs(steps: int, seed: int) -> list[np.ndarray]:
     return rows
 
 
-@pytest.mark.parametrize("variant", ["bypass", "constant"])
+@pytest.mark.parametrize("variant", nsb.VARIANTS)
 def test_python_step_equals_the_rust_step(variant: str) -> None:
     rows = _inputs(400, seed=1 if variant == "bypass" else 2)
     text = "\n".join(" ".join(repr(float(v)) for v in row) for row in rows) + "\n"

@@ -28,7 +28,7 @@ import nsb
 import strategies as S
 
 Array = npt.NDArray[np.float64]
-VARIANTS = ("bypass", "constant")
+VARIANTS = nsb.VARIANTS  # the core's list
 COLUMNS = nsb.Report.COLUMNS
 COL = {name: i for i, name in enumerate(COLUMNS)}
 
@@ -172,21 +172,11 @@ def check_invariants(case: S.Case, variant: str, r: Run) -> None:
     h0 = h[0]
     work = np.concatenate([[0.0], np.cumsum(p_out[1:] * dt)])
 
-    # tol(k) = Σ_{j=1..k} ε_j. The books are a rectangle rule over the step; the storages they
-    # are compared with (T_adm, V_pi, V_n) are evaluated exactly. With Δ = value at j minus value
-    # at j−1 (all of them kinematic quantities of the report, none of the books' own numbers):
-    #  - admittance (semi-implicit Euler, T = ½vᵀΛ̄v, books dt(P_e − D_adm) with v_j):
-    #      ΔT − dt(P_e − D_adm) = −½ΔvᵀΛ̄Δv + dt Δvᵀμ̄v_j                         (O(dt²));
-    #  - task spring (V_pi = ½x̃ᵀK x̃, books dt dx̃_jᵀK x̃_j):
-    #      ΔV_pi − dt dx̃ᵀK x̃ = x̃_jᵀK(Δx̃ − dt dx̃_j) − ½Δx̃ᵀKΔx̃, where Δx̃ − dt dx̃_j is
-    #      O(dt²) for smooth motion and O(dt |Δdq|) for jerky (q moved with dq_{j−1});
-    #  - constant gain's null-space spring (V_n = ½q̄ᵀK_np q̄, books −dt dqᵀK_np q̄):
-    #      ΔV_n + dt dq_jᵀK_np q̄_j = q̄_jᵀK_np(Δq̄ + dt dq_j) − ½Δq̄ᵀK_npΔq̄.
-    # ε_j sums the magnitudes of these terms: O(dt²) per step along a smooth trajectory, so
-    # tol(k) shrinks in proportion to dt. The Rust suite uses that sum for both bounds; here the
-    # three quadratic terms −½ΔᵀKΔ, which can only lower H_c, are left out of the passivity
-    # (upper) bound, tol⁺ = Σ (the indefinite terms), and kept in the lossless (lower) one,
-    # tol⁻ = Σ (all of them). On a smooth run at 1 ms, tol⁺ ≈ 1e-3 of the energy flows.
+    # tol(k) = Σ_{j=1..k} ε_j, the magnitudes of the books' rectangle-rule residuals, O(dt²) per
+    # step on smooth motion: derived once, in docs/testing.md ("The tolerance tol(k)", and tol⁺ /
+    # tol⁻ in its Python section); crates/nsb-core/tests/properties.rs uses the same derivation.
+    # Here the quadratic terms −½ΔᵀKΔ, which can only lower H_c, are left out of the passivity
+    # (upper) bound tol⁺ and kept in the lossless (lower) one, tol⁻.
     tol_up, tol_down = epsilons(variant, p, r.rows, r.dq)
     tolerance = tol_down
     # Rounding: 1e-9 of the energies moved so far (a bound on Rust's running scale).

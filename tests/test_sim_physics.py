@@ -173,7 +173,7 @@ def _balance_residual(robot: nsb.Robot, variant: str, dt: float) -> tuple[float,
     return float(np.max(np.abs(residual))), float(storage[-1] - storage[0]), float(work[-1] - work[0])
 
 
-@pytest.mark.parametrize("variant", ["bypass", "constant"])
+@pytest.mark.parametrize("variant", nsb.VARIANTS)
 def test_storage_changes_by_human_work(robot: nsb.Robot, variant: str) -> None:
     """``½ dqᵀ M dq + H_c`` changes by the human's work over the contact interval.
 

@@ -6,11 +6,15 @@
 
 #[path = "common.rs"]
 mod common;
+// The spec's books (tests/common/books_oracle.rs of nsb-core), shared with the proptest.
+#[path = "../../crates/nsb-core/tests/common/books_oracle.rs"]
+mod books_oracle;
 
 use arbitrary::Arbitrary;
 use common::Num;
 use libfuzzer_sys::fuzz_target;
-use nsb_core::books::{self, Books, Powers, Variant};
+use books_oracle::{formed_deltas, EdgeRules, SpecPowers};
+use nsb_core::books::{self, Books, Variant};
 
 #[derive(Arbitrary, Debug)]
 struct Input {
@@ -83,37 +87,17 @@ fuzz_target!(|input: Input| {
 
     // Books::update.
     let p: Vec<f64> = input.powers.iter().map(|n| n.get()).collect();
-    let powers = Powers {
-        task: p[0],
-        nullspace: p[1],
-        external: p[2],
-        bypass: p[3],
-        admittance_dissipation: p[4].abs(),
-        pi_dissipation: p[5].abs(),
-        pi_spring: p[6],
-        nullspace_spring: p[7],
-        clipping: p[8],
-    };
+    let spec = SpecPowers::from_numbers(&p);
     let start_budget = if budget.is_finite() { budget.max(0.0) } else { budget };
     let mut b = Books { tank_energy: tank, budget: start_budget };
-    let rules = b.update(variant, &powers, alpha, tank_max, dt);
+    let rules = b.update(variant, &spec.to_powers(), alpha, tank_max, dt);
     let domain = finite(&p) && finite(&[tank, tank_max, dt, start_budget, alpha]) && tank_max > 0.0 && dt > 0.0;
     if !domain {
         return;
     }
-    // The deltas of spec §5, formed independently.
-    let exchange = powers.task + powers.nullspace + powers.external;
-    let (mut d_tank, d_budget) = match variant {
-        Variant::Bypass => (
-            dt * (-exchange + alpha * powers.dissipation()),
-            dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation()),
-        ),
-        Variant::ConstantGain => {
-            (dt * (-exchange + powers.admittance_dissipation - powers.pi_spring + powers.nullspace_spring), 0.0)
-        }
-    };
-    d_tank -= dt * powers.clipping;
-    if !finite(&[d_tank, d_budget, b.tank_energy, b.budget]) {
+    // The deltas of spec §5, from the spec's coefficients (books_oracle), not from books.rs.
+    let (d_tank, d_budget, formed_scale) = formed_deltas(variant, &spec, alpha, dt);
+    if !finite(&[d_tank, d_budget, formed_scale, b.tank_energy, b.budget]) {
         return; // overflowed: the controller rejects such a step (state unchanged)
     }
     assert!(b.budget >= 0.0, "w2 = {} after update", b.budget);
@@ -125,21 +109,28 @@ fuzz_target!(|input: Input| {
     }
     // Edge rules: a deficit of w2 comes from the tank; of a charge, the part that would leave the
     // tank above capacity at the end of the step is refused (spec §5 with books.rs's reading).
-    let deficit = (start_budget + d_budget).min(0.0);
-    let refused = if d_tank > 0.0 { (d_tank + deficit - (tank_max - tank).max(0.0)).max(0.0) } else { 0.0 };
-    assert_eq!(rules.budget_empty, start_budget + d_budget < 0.0);
+    let edge = EdgeRules::new(tank, tank_max, start_budget, d_tank, d_budget);
+    let refused = edge.refused();
     // Bookkeeping identity: Δ(E_t + w2) = ΔE_t + Δw2 − refused (the deficit only moves energy).
     let change = (b.tank_energy + b.budget) - (tank + start_budget);
     let expected = d_tank + d_budget - refused;
     if !finite(&[change, expected]) {
         return; // the sum of the storages overflowed
     }
-    let scale = 1e-12 * (tank.abs() + start_budget + tank_max + d_tank.abs() + d_budget.abs() + b.tank_energy.abs());
+    let scale = 1e-12
+        * (tank.abs() + start_budget + tank_max + d_tank.abs() + d_budget.abs() + b.tank_energy.abs() + formed_scale);
+    // The oracle forms the deltas in another order: its signs agree except within rounding.
+    assert!(
+        rules.budget_empty == (start_budget + d_budget < 0.0) || (start_budget + d_budget).abs() <= scale,
+        "budget_empty {} vs w2 + Δw2 = {:e}",
+        rules.budget_empty,
+        start_budget + d_budget
+    );
     assert!(
         (change - expected).abs() <= scale + 1e-300,
         "Δ(E_t + w2) = {change:e}, formed {d_tank:e} + {d_budget:e} − refused {refused:e} = {expected:e}"
     );
     if rules.tank_full {
-        assert!(refused > 0.0 || (refused == 0.0 && (tank_max - tank).abs() <= scale));
+        assert!(edge.excess >= -scale || (tank_max - tank).abs() <= scale, "tank full, excess {:e}", edge.excess);
     }
 });

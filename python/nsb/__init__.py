@@ -8,6 +8,7 @@ to Null Space on Redundant Manipulators*, implemented in Rust (``nsb-core``) and
 - :class:`Controller`: the bypass controller (or its constant-gain baseline); ``step(q, dq)``
   returns the joint torque and keeps a :class:`Report` of every quantity the spec names.
 - :data:`PANDA_URDF`: path of the Panda URDF installed with the package.
+- :data:`VARIANTS`: the controller variants' names, from the core (and :data:`VARIANT_LABELS`).
 - Errors: every error is an :class:`NsbError`; :class:`UrdfError` for models,
   :class:`ParameterError` and :class:`InputError` (both also ``ValueError``) for parameters and
   arguments, :class:`NumericalError` (also ``ArithmeticError``) for overflow from extreme inputs,
@@ -31,6 +32,8 @@ from nsb._nsb import (
     Report,
     Robot,
     UrdfError,
+    VARIANT_LABELS,
+    VARIANTS,
     __version__,
 )
 # Pure Python (nsb.log, which needs the `mcap` package only when called). Not in __all__, which
@@ -51,5 +54,7 @@ __all__ = [
     "Report",
     "Robot",
     "UrdfError",
+    "VARIANTS",
+    "VARIANT_LABELS",
     "__version__",
 ]

@@ -22,6 +22,8 @@ __all__ = [
     "Report",
     "Robot",
     "UrdfError",
+    "VARIANTS",
+    "VARIANT_LABELS",
     "__version__",
 ]
 
@@ -33,6 +35,13 @@ PANDA_TCP: Final[str]
 
 PANDA_URDF: Final[pathlib.Path]
 """Path of the Panda URDF installed with the package (inside ``nsb/assets``)."""
+
+VARIANTS: Final[tuple[str, ...]]
+"""The controller variants' names, from the core (``nsb_core::Variant::ALL``, baseline first):
+``("constant", "bypass")``; :class:`Controller`'s ``variant`` is one of them."""
+
+VARIANT_LABELS: Final[dict[str, str]]
+"""A human-readable label for each of :data:`VARIANTS` (legends, tables), from the core."""
 
 _Vector = npt.ArrayLike
 """A 1-D sequence or array of 7 real numbers (a joint vector)."""
@@ -313,13 +322,12 @@ class Controller:
     """The bypass controller of Yun et al., or its constant-gain baseline, for one robot.
 
     ``Controller(robot=None, variant="bypass", **params)``: ``robot`` defaults to the bundled
-    Panda; ``variant`` is ``"bypass"`` (adaptive β, the paper's controller) or ``"constant"``
-    (β = 1, the paper's baseline). Keyword parameters override the paper's defaults (Table I):
-    ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
-    ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
-    diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
-    Invalid values raise :class:`ParameterError` naming the parameter.
+    Panda; ``variant`` is one of :data:`VARIANTS`: ``"bypass"`` (adaptive β, the paper's
+    controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
+    the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
+    default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
+    diagonal, or a symmetric positive-definite matrix). Invalid values raise
+    :class:`ParameterError` naming the parameter.
     """
 
     def __new__(
@@ -354,7 +362,7 @@ class Controller:
         """The parameters in effect (gains as float, 1-D diagonal or 2-D matrix)."""
     @property
     def variant(self) -> str:
-        """``"bypass"`` or ``"constant"``."""
+        """The variant's name, one of :data:`VARIANTS`."""
     @property
     def dt(self) -> float:
         """The control period, s."""

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 import numpy as np
 
 import nsb
+from nsb.experiment_config import Config
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -197,24 +198,24 @@ def _parser() -> argparse.ArgumentParser:
         "once with the bypass controller; writes summary.{txt,md,json}, six PNG plots and the "
         "raw recordings (.mcap logs and .npz) into --out, and prints the summary table.",
     )
-    experiment.add_argument("--duration", type=float, default=30.0, help="length of each run, s (default: %(default)s)")
+    experiment.add_argument("--duration", type=float, default=Config.duration, help="length of each run, s (default: %(default)s)")
     experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
     experiment.add_argument(
-        "--hand-stiffness", type=float, default=300.0, help="hand spring stiffness, N/m (default: %(default)s)"
+        "--hand-stiffness", type=float, default=Config.hand_stiffness, help="hand spring stiffness, N/m (default: %(default)s)"
     )
     experiment.add_argument(
-        "--hand-damping", type=float, default=30.0, help="hand damping, N·s/m (default: %(default)s)"
+        "--hand-damping", type=float, default=Config.hand_damping, help="hand damping, N·s/m (default: %(default)s)"
     )
     experiment.add_argument(
-        "--hand-rotational-stiffness", type=float, default=5.0,
+        "--hand-rotational-stiffness", type=float, default=Config.hand_rotational_stiffness,
         help="orientation-hold stiffness, N·m/rad (default: %(default)s)",
     )  # fmt: skip
     experiment.add_argument(
-        "--hand-rotational-damping", type=float, default=0.5,
+        "--hand-rotational-damping", type=float, default=Config.hand_rotational_damping,
         help="orientation-hold damping, N·m·s/rad (default: %(default)s)",
     )  # fmt: skip
-    experiment.add_argument("--side-length", type=float, default=0.10, help="hexagon side, m (default: %(default)s)")
-    experiment.add_argument("--side-time", type=float, default=2.0, help="time per side, s (default: %(default)s)")
+    experiment.add_argument("--side-length", type=float, default=Config.side_length, help="hexagon side, m (default: %(default)s)")
+    experiment.add_argument("--side-time", type=float, default=Config.side_time, help="time per side, s (default: %(default)s)")
     experiment.add_argument(
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="controller parameter for both runs (repeatable), named as nsb.Controller's "
@@ -222,7 +223,7 @@ def _parser() -> argparse.ArgumentParser:
         "--param 'q_desired=[0,0,0,-1.57,0,2.5,0]'",
     )  # fmt: skip
     experiment.add_argument(
-        "--variant", choices=["constant", "bypass"], action="append",
+        "--variant", choices=nsb.VARIANTS, action="append",
         help="run only this controller (repeatable; default: both)",
     )  # fmt: skip
     experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")

@@ -35,76 +35,47 @@ import numpy as np
 import numpy.typing as npt
 
 import nsb
+
+# The settings live in nsb.experiment_config (no MuJoCo import); they are part of this module's API.
+from nsb.experiment_config import Q0 as Q0
+from nsb.experiment_config import VARIANTS as VARIANTS
+from nsb.experiment_config import Config as Config
 from nsb.sim import HexagonPath, Person, Plant, Recording, simulate
 
 Array = npt.NDArray[np.float64]
 
-Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
-"""Start configuration, rad (at rest)."""
+# The paper's values on the real robot (§III-B), as the spec's table prints them: the one table
+# that PAPER, PAPER_TEXT and the table's ratios are read from. Each row: the figure, whose values
+# they are ("runs": constant → bypass; "bypass": the bypass run alone; "between": between the
+# runs), the values.
+_PAPER_TABLE: tuple[tuple[str, str, dict[str, str]], ...] = (
+    ("tank_end", "runs", {"constant": "11.18", "bypass": "11.02"}),
+    ("non_passive_energy", "runs", {"constant": "1.61", "bypass": "0.12"}),
+    ("beta", "bypass", {"min": "0.678", "max": "1.469", "end": "1.043"}),
+    ("stored_energy_swing", "runs", {"constant": "1.757", "bypass": "0.059"}),
+    ("human_work_end", "runs", {"constant": "1.10", "bypass": "1.07"}),
+    ("human_work_between", "between", {"rmse": "0.03", "max_abs": "0.08"}),
+    ("joint_error_between", "between", {"rmse": "0.026", "max_abs": "0.057"}),
+    ("regulated_error", "bypass", {"min": "1.017", "max": "1.050", "mean": "1.034"}),
+)
 
-VARIANTS = ("constant", "bypass")
-"""The two controllers, in the order they run."""
 
-PAPER = {
-    "tank_end": {"constant": 11.18, "bypass": 11.02},
-    "non_passive_energy": {"constant": 1.61, "bypass": 0.12},
-    "beta": {"min": 0.678, "max": 1.469, "end": 1.043},
-    "stored_energy_swing": {"constant": 1.757, "bypass": 0.059},
-    "human_work_end": {"constant": 1.10, "bypass": 1.07},
-    "human_work_between": {"rmse": 0.03, "max_abs": 0.08},
-    "joint_error_between": {"rmse": 0.026, "max_abs": 0.057},
-    "regulated_error": {"min": 1.017, "max": 1.050, "mean": 1.034},
+def _paper_text(whose: str, values: dict[str, str]) -> str:
+    if whose == "runs":
+        return " → ".join(values.values())
+    return ("(bypass) " if whose == "bypass" else "") + ", ".join(values.values())
+
+
+PAPER: dict[str, dict[str, float]] = {
+    key: {name: float(text) for name, text in values.items()} for key, _, values in _PAPER_TABLE
 }
 """The paper's values on the real robot (§III-B), as in the spec's table."""
 
-PAPER_TEXT = {
-    "tank_end": "11.18 → 11.02",
-    "non_passive_energy": "1.61 → 0.12",
-    "beta": "(bypass) 0.678, 1.469, 1.043",
-    "stored_energy_swing": "1.757 → 0.059",
-    "human_work_end": "1.10 → 1.07",
-    "human_work_between": "0.03, 0.08",
-    "joint_error_between": "0.026, 0.057",
-    "regulated_error": "(bypass) 1.017, 1.050, 1.034",
-}
+PAPER_TEXT: dict[str, str] = {key: _paper_text(whose, values) for key, whose, values in _PAPER_TABLE}
 """The paper's values as the spec's table prints them (const → bypass)."""
 
 Progress = Callable[[str, int, int], None]
 """``progress(variant, steps_done, steps_total)`` during each run."""
-
-
-@dataclass
-class Config:
-    """The experiment's settings; the defaults are those of ``experiment.md``."""
-
-    duration: float = 30.0
-    """Length of each run, s."""
-    hand_stiffness: float = 300.0
-    """Translational stiffness of the person's hand, N/m."""
-    hand_damping: float = 30.0
-    """Translational damping of the person's hand, N·s/m."""
-    hand_rotational_stiffness: float = 5.0
-    """Orientation-hold stiffness, N·m/rad."""
-    hand_rotational_damping: float = 0.5
-    """Orientation-hold damping, N·m·s/rad."""
-    side_length: float = 0.10
-    """Hexagon side, m."""
-    side_time: float = 2.0
-    """Time per side, s."""
-    contact_start: float = 2.0
-    """Time the hand takes hold and starts the path, s."""
-    q0: tuple[float, ...] = Q0
-    """Start configuration, rad."""
-    params: dict[str, Any] = field(default_factory=dict)
-    """Controller parameters (``nsb.Controller`` keyword arguments) for both runs."""
-    variants: tuple[str, ...] = VARIANTS
-    """Which controllers to run."""
-
-    @property
-    def contact_interval(self) -> tuple[float, float]:
-        """``[start, end]`` of the contact, clipped to the run."""
-        end = self.contact_start + 12 * self.side_time
-        return self.contact_start, min(end, self.duration)
 
 
 @dataclass
@@ -333,6 +304,9 @@ def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
     def small(x: float) -> str:
         return f"{x:.4f}" if abs(x) >= 1e-3 or x == 0 else f"{x:.1e}"
 
+    def ratio(key: str) -> float:
+        return PAPER[key]["constant"] / PAPER[key]["bypass"]
+
     pt = PAPER_TEXT
     rows = [
         ("tank at the end [J]", g(c, "tank_end"), g(b, "tank_end"), pt["tank_end"]),
@@ -367,9 +341,10 @@ def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
         rows += [
             ("ratio const/bypass: non-passive energy, swing",
              f"{bt['non_passive_ratio']:.1f}×, {bt['stored_energy_swing_ratio']:.1f}×", "",
-             f"{1.61 / 0.12:.1f}×, {1.757 / 0.059:.1f}×"),
+             f"{ratio('non_passive_energy'):.1f}×, {ratio('stored_energy_swing'):.1f}×"),
             ("human work at the end, relative difference",
-             f"{100 * bt['human_work_rel_diff']:.2f} %", "", f"{100 * 0.03 / 1.10:.1f} %"),
+             f"{100 * bt['human_work_rel_diff']:.2f} %", "",
+             f"{100 * PAPER['human_work_between']['rmse'] / PAPER['human_work_end']['constant']:.1f} %"),
         ]  # fmt: skip
     return rows
 

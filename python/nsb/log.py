@@ -92,8 +92,8 @@ class Log:
 
     @property
     def variant(self) -> str:
-        """The controller variant, named as :attr:`nsb.Controller.variant` (``"bypass"`` or
-        ``"constant"``; the metadata says ``"constant_gain"``)."""
+        """The controller variant, named as :attr:`nsb.Controller.variant` (one of
+        :data:`nsb.VARIANTS`; logs written before the names were unified say ``"constant_gain"``)."""
         v = str(self.metadata.get("variant", ""))
         return "constant" if v == "constant_gain" else v
 

@@ -22,13 +22,16 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+import nsb
 from nsb.sim import Recording
 
-COLORS = {"constant": "tab:red", "bypass": "tab:blue"}
-# The constant-gain run is drawn wide underneath, the bypass run thin on top, so that both stay
-# visible where they coincide (the human work, the joint error, the path).
-WIDTHS = {"constant": 2.6, "bypass": 1.1}
-LABELS = {"constant": "constant gain (no bypass)", "bypass": "null-space bypass"}
+# Keyed by the core's variant list (nsb.VARIANTS, baseline first), styles by position: the
+# baseline is drawn red and wide underneath, the next variant blue and thin on top, so that both
+# stay visible where they coincide (the human work, the joint error, the path).
+COLORS = dict(zip(nsb.VARIANTS, ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")))
+WIDTHS = dict(zip(nsb.VARIANTS, (2.6, 1.1, 1.1, 1.1, 1.1)))
+LABELS = nsb.VARIANT_LABELS
+"""A legend label for each variant, from the core."""
 PLOTS = ("tank", "beta", "stored_energy", "human_work", "joint_error", "path")
 """The plot names; each is written as ``<name>.png``."""
 CONTROLLER_PLOTS = ("tank", "beta", "stored_energy", "joint_error")

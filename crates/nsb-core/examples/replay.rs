@@ -17,10 +17,8 @@ use nsb_core::{Controller, Params, Variant};
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let variant = match args.iter().position(|a| a == "--variant").and_then(|i| args.get(i + 1)) {
-        Some(v) if v == "constant" => Variant::ConstantGain,
-        Some(v) if v == "bypass" => Variant::Bypass,
         None => Variant::Bypass,
-        Some(other) => return Err(format!("unknown variant {other:?}").into()),
+        Some(name) => Variant::from_name(name).ok_or_else(|| format!("unknown variant {name:?}"))?,
     };
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
     let model = nsb_core::urdf::model_from_urdf_file(path, nsb_core::urdf::PANDA_TCP)?;

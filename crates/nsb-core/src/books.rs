@@ -4,7 +4,7 @@
 //! These are pure functions of a few scalars, so that they can be fuzzed and property-tested
 //! alone; [`crate::controller`] calls them in the order of spec §4.
 
-/// Which controller the books are kept for.
+/// Which controller the books are kept for; its list and names are in [`crate::variant`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
@@ -13,6 +13,7 @@ pub enum Variant {
     #[default]
     Bypass,
     /// The paper's baseline: β = 1, the tank pays for everything (eq. 24).
+    #[cfg_attr(feature = "serde", serde(rename = "constant", alias = "constant_gain"))]
     ConstantGain,
 }
 

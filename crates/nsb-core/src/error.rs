@@ -34,8 +34,10 @@ impl fmt::Display for InputErrorKind {
     }
 }
 
-/// Every error nsb-core returns.
+/// Every error nsb-core returns. New kinds may be added in a minor release (`#[non_exhaustive]`):
+/// a `match` needs a `_` arm.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// The URDF could not be parsed, or describes a robot nsb cannot control. `element` names the
     /// link or joint (e.g. `joint 'panda_joint4'`), or `document` for parse errors.
@@ -77,9 +79,50 @@ pub enum Error {
     /// ([`crate::log::LogProducer::push`] only counts drops).
     #[error("log: {reason}")]
     Log {
-        /// What went wrong, with the file's path where known.
+        /// What went wrong, with the file's path where known (and the source's message, so that
+        /// the text alone, e.g. a Python `LogError`'s, says everything).
         reason: String,
+        /// The I/O or MCAP error underneath, where there is one ([`std::error::Error::source`]).
+        #[source]
+        source: Option<Source>,
     },
+}
+
+/// The error underneath an [`Error::Log`] (an I/O or MCAP error), shared so that [`Error`] stays
+/// `Clone`. Two sources are equal when they are the same error.
+#[derive(Debug, Clone)]
+pub struct Source(pub std::sync::Arc<dyn std::error::Error + Send + Sync + 'static>);
+
+impl Source {
+    /// The source as an I/O error, if it is one (directly, or an MCAP error's I/O cause).
+    pub fn io_error(&self) -> Option<&std::io::Error> {
+        let mut error: Option<&(dyn std::error::Error + 'static)> = Some(&*self.0);
+        while let Some(e) = error {
+            if let Some(io) = e.downcast_ref::<std::io::Error>() {
+                return Some(io);
+            }
+            error = e.source();
+        }
+        None
+    }
+}
+
+impl PartialEq for Source {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl fmt::Display for Source {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl std::error::Error for Source {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        self.0.source()
+    }
 }
 
 impl Error {
@@ -91,6 +134,16 @@ impl Error {
     /// A parameter error naming `name`.
     pub fn parameter(name: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::Parameter { name: name.into(), reason: reason.into() }
+    }
+
+    /// A log error without an underlying error.
+    pub fn log(reason: impl Into<String>) -> Self {
+        Error::Log { reason: reason.into(), source: None }
+    }
+
+    /// A log error caused by `source` (an I/O or MCAP error): `"<context>: <source>"`.
+    pub fn log_from(context: impl fmt::Display, source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Error::Log { reason: format!("{context}: {source}"), source: Some(Source(std::sync::Arc::new(source))) }
     }
 }
 

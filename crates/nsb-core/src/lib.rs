@@ -21,6 +21,7 @@
 //! | [`limits`] | §4.9 torque rate and effort limits |
 //! | [`params`] | §6 parameters (Table I) |
 //! | [`controller`] | §3–§4 state and one step, which only calls the others |
+//! | [`variant`] | the variants (bypass, constant gain): their list and names |
 //! | [`log`] | MCAP logging (feature `mcap`) |
 
 #![deny(unsafe_op_in_unsafe_fn)]
@@ -41,6 +42,7 @@ pub mod params;
 pub mod so3;
 #[cfg(feature = "urdf")]
 pub mod urdf;
+pub mod variant;
 
 pub use controller::{Controller, ControllerState, Report, Variant};
 pub use error::{Error, InputErrorKind};

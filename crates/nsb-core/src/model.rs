@@ -177,7 +177,7 @@ pub struct Data {
     /// RNEA output `τ = M ddq + C dq + g`.
     pub tau: VecN,
     /// Scratch space owned by the algorithms in [`crate::dynamics`].
-    pub(crate) scratch: crate::dynamics::Scratch,
+    pub(crate) scratch: Scratch,
 }
 
 impl Data {
@@ -199,7 +199,45 @@ impl Data {
             jacobian: Mat6N::zeros(),
             jacobian_dot: Mat6N::zeros(),
             tau: VecN::zeros(),
-            scratch: crate::dynamics::Scratch::default(),
+            scratch: Scratch::default(),
         }
     }
+}
+
+/// Scratch space for the algorithms of [`crate::dynamics`] (spatial axes and their derivatives,
+/// composite inertias and momenta, RNEA forces). Its contents are meaningful only inside the
+/// algorithms; it is part of [`Data`] so that nothing allocates. Declared here, with [`Data`],
+/// so that this module does not depend on the algorithms (they depend on it).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Scratch {
+    /// `s_i = o_i × a_i`: the linear part, at the world origin, of joint `i`'s spatial axis.
+    pub(crate) spatial_axes: [Vector3<f64>; DOF],
+    /// `ȧ_i = ω_i × a_i`.
+    pub(crate) axis_dots: [Vector3<f64>; DOF],
+    /// `ṡ_i = v_{o_i} × a_i + o_i × ȧ_i`.
+    pub(crate) spatial_axis_dots: [Vector3<f64>; DOF],
+    /// Centre-of-mass velocities, world.
+    pub(crate) com_velocities: [Vector3<f64>; DOF],
+    /// TCP point velocity, world.
+    pub(crate) tcp_velocity: Vector3<f64>,
+    /// Mass of the bodies `i..n`.
+    pub(crate) composite_mass: [f64; DOF],
+    /// `Σ_{b≥i} m_b c_b`.
+    pub(crate) composite_first_moment: [Vector3<f64>; DOF],
+    /// Rotational inertia of the bodies `i..n` about the world origin, world axes.
+    pub(crate) composite_rotational: [Matrix3<f64>; DOF],
+    /// Angular part of `F_i = Φ̄_i S_i` (moment about the world origin).
+    pub(crate) momentum_angular: [Vector3<f64>; DOF],
+    /// Linear part of `F_i = Φ̄_i S_i`.
+    pub(crate) momentum_linear: [Vector3<f64>; DOF],
+    /// Coriolis: angular part of `Ψ̄_iᵀ S_i`.
+    pub(crate) coriolis_r: [Vector3<f64>; DOF],
+    /// Coriolis: angular part of `w_i = Φ̄_i Ṡ_i + Ψ̄_i S_i`.
+    pub(crate) coriolis_w_angular: [Vector3<f64>; DOF],
+    /// Coriolis: linear part of `w_i`.
+    pub(crate) coriolis_w_linear: [Vector3<f64>; DOF],
+    /// RNEA: `m_i ä_{c_i}`.
+    pub(crate) rnea_force: [Vector3<f64>; DOF],
+    /// RNEA: the body's own moment about its joint origin.
+    pub(crate) rnea_moment: [Vector3<f64>; DOF],
 }

@@ -126,35 +126,6 @@ impl Default for Params {
     }
 }
 
-/// A parameter value as a binding passes it, before it is known which field it is for.
-#[derive(Debug, Clone, PartialEq)]
-pub enum ParamValue {
-    /// A number.
-    Scalar(f64),
-    /// A 1-D sequence.
-    Vector(Vec<f64>),
-    /// A 2-D sequence (rows).
-    Matrix(Vec<Vec<f64>>),
-}
-
-/// The names of every field of [`Params`], in declaration order.
-pub const PARAM_NAMES: [&str; 14] = [
-    "virtual_mass",
-    "virtual_damping",
-    "observer_gain",
-    "task_velocity_gain",
-    "task_position_gain",
-    "nullspace_stiffness",
-    "nullspace_damping",
-    "tank_initial",
-    "tank_max",
-    "q_desired",
-    "beta_max",
-    "dt",
-    "torque_rate_max",
-    "manipulability_min",
-];
-
 /// Validated, fixed-size parameters: what the step uses.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gains {
@@ -179,39 +150,44 @@ pub struct Gains {
 }
 
 impl Params {
-    /// Sets the field `name` from a binding's value; an unknown name or a value of the wrong
-    /// shape is an error naming the parameter. Values are range-checked by [`Params::resolve`].
-    pub fn set(&mut self, name: &str, value: ParamValue) -> Result<(), Error> {
-        let gain = |value: ParamValue| match value {
-            ParamValue::Scalar(k) => Gain::Scalar(k),
-            ParamValue::Vector(d) => Gain::Diagonal(d),
-            ParamValue::Matrix(m) => Gain::Full(m),
-        };
-        let scalar = |value: ParamValue| match value {
-            ParamValue::Scalar(k) => Ok(k),
-            _ => Err(Error::parameter(name, "must be a number")),
-        };
-        match name {
-            "virtual_mass" => self.virtual_mass = gain(value),
-            "virtual_damping" => self.virtual_damping = gain(value),
-            "observer_gain" => self.observer_gain = gain(value),
-            "task_velocity_gain" => self.task_velocity_gain = gain(value),
-            "task_position_gain" => self.task_position_gain = gain(value),
-            "nullspace_stiffness" => self.nullspace_stiffness = gain(value),
-            "nullspace_damping" => self.nullspace_damping = gain(value),
-            "tank_initial" => self.tank_initial = scalar(value)?,
-            "tank_max" => self.tank_max = scalar(value)?,
-            "beta_max" => self.beta_max = scalar(value)?,
-            "dt" => self.dt = scalar(value)?,
-            "torque_rate_max" => self.torque_rate_max = scalar(value)?,
-            "manipulability_min" => self.manipulability_min = scalar(value)?,
-            "q_desired" => match value {
-                ParamValue::Vector(v) if v.len() == DOF => self.q_desired.copy_from_slice(&v),
-                _ => return Err(Error::parameter(name, format!("must be a sequence of {DOF} numbers"))),
-            },
-            _ => return Err(Error::parameter(name, format!("unknown parameter; known: {}", PARAM_NAMES.join(", ")))),
+    /// The parameter names: the fields of [`Params`] in declaration order, as serde reads them
+    /// (the one list; the binding, the error messages and the docs' checks take it from here).
+    #[cfg(feature = "serde")]
+    pub fn names() -> &'static [&'static str] {
+        struct_fields::<Params>()
+    }
+
+    /// Parameters from a table of `name → value` (numbers, arrays, arrays of arrays), e.g. a
+    /// binding's keyword arguments; absent names keep the paper's defaults. Deserialised by
+    /// serde as from TOML; an unknown name or a value of the wrong shape is an error naming the
+    /// parameter. Values are range-checked by [`Params::resolve`].
+    #[cfg(feature = "serde")]
+    pub fn from_toml_table(table: toml::Table) -> Result<Params, Error> {
+        let names = Params::names();
+        if let Some(name) = table.keys().find(|k| !names.contains(&k.as_str())) {
+            return Err(Error::parameter(name.clone(), format!("unknown parameter; known: {}", names.join(", "))));
         }
-        Ok(())
+        toml::Value::Table(table.clone()).try_into::<Params>().map_err(|error| {
+            // Name the parameter: the first one that does not deserialise on its own.
+            let name = table
+                .iter()
+                .find(|(name, value)| {
+                    let one = toml::Table::from_iter([((*name).clone(), (*value).clone())]);
+                    toml::Value::Table(one).try_into::<Params>().is_err()
+                })
+                .map_or("params", |(name, _)| name.as_str());
+            Error::parameter(name, error.message().trim())
+        })
+    }
+
+    /// These parameters as a table of `name → value` (the inverse of [`Params::from_toml_table`]).
+    #[cfg(feature = "serde")]
+    pub fn to_toml_table(&self) -> toml::Table {
+        match toml::Value::try_from(self) {
+            Ok(toml::Value::Table(table)) => table,
+            // Every field is a number or an array of them, which TOML always represents.
+            _ => toml::Table::new(),
+        }
     }
 
     /// Parses parameters from TOML (every key optional; unknown keys are errors).
@@ -224,7 +200,7 @@ impl Params {
                 .span()
                 .and_then(|span| text.get(span))
                 .map(|key| key.trim().to_string())
-                .filter(|key| PARAM_NAMES.contains(&key.as_str()) || message.contains("unknown field"))
+                .filter(|key| Params::names().contains(&key.as_str()) || message.contains("unknown field"))
                 .unwrap_or_else(|| "toml".to_string());
             Error::parameter(name, message)
         })?;
@@ -281,4 +257,41 @@ impl Params {
             q_desired: VecN::from_column_slice(&self.q_desired),
         })
     }
+}
+
+/// The field names of a struct, in declaration order, as its `Deserialize` derive declares them:
+/// read by a deserialiser that only records what `deserialize_struct` is asked for.
+#[cfg(feature = "serde")]
+fn struct_fields<T: serde::de::DeserializeOwned>() -> &'static [&'static str] {
+    use serde::de::{Error as _, Visitor};
+
+    struct Fields<'a>(&'a mut &'static [&'static str]);
+
+    impl<'de> serde::Deserializer<'de> for Fields<'_> {
+        type Error = serde::de::value::Error;
+
+        fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, Self::Error> {
+            Err(Self::Error::custom("not a struct"))
+        }
+
+        fn deserialize_struct<V: Visitor<'de>>(
+            self,
+            _: &'static str,
+            fields: &'static [&'static str],
+            _: V,
+        ) -> Result<V::Value, Self::Error> {
+            *self.0 = fields;
+            Err(Self::Error::custom("fields recorded"))
+        }
+
+        serde::forward_to_deserialize_any! {
+            bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf
+            option unit unit_struct newtype_struct seq tuple tuple_struct map enum identifier
+            ignored_any
+        }
+    }
+
+    let mut fields: &'static [&'static str] = &[];
+    let _ = T::deserialize(Fields(&mut fields));
+    fields
 }

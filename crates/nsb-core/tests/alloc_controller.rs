@@ -10,7 +10,7 @@ static GLOBAL: common::Counting = common::Counting;
 
 #[test]
 fn ten_thousand_steps_allocate_nothing() {
-    for variant in [Variant::Bypass, Variant::ConstantGain] {
+    for variant in Variant::ALL {
         let params = Params { tank_initial: 0.5, tank_max: 1.0, beta_max: 1.5, ..Params::default() };
         let mut controller = Controller::new(common::panda(), params, variant).unwrap();
         let q0 = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];

@@ -10,7 +10,7 @@ use nsb_core::books::{self, Books, Powers, Variant};
 use nsb_core::dynamics::compute_all_terms;
 use nsb_core::model::{Data, Mat6N, MatN, Model, Vec6, VecN, DOF};
 use nsb_core::nullspace::{NullSpace, RowN};
-use nsb_core::params::{Gain, ParamValue, Params};
+use nsb_core::params::{Gain, Params};
 use nsb_core::{Controller, Error, InputErrorKind};
 
 type MatE = SMatrix<f64, DOF, DOF>;
@@ -176,7 +176,7 @@ fn books_residual(variant: Variant, dt: f64, duration: f64) -> (f64, bool) {
 
 #[test]
 fn books_balance_and_converge_with_dt() {
-    for variant in [Variant::Bypass, Variant::ConstantGain] {
+    for variant in Variant::ALL {
         let (coarse, fired_coarse) = books_residual(variant, 2e-3, 4.0);
         let (fine, fired_fine) = books_residual(variant, 1e-3, 4.0);
         assert!(!fired_coarse && !fired_fine, "{variant:?}: an edge rule fired; the test needs a quiet run");
@@ -198,7 +198,7 @@ const Q0: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
 
 #[test]
 fn bad_input_is_an_error_and_leaves_the_state_unchanged() {
-    for variant in [Variant::Bypass, Variant::ConstantGain] {
+    for variant in Variant::ALL {
         let mut controller = default_controller(variant);
         controller.step(&Q0, &[0.0; 7]).unwrap();
         controller.step(&Q0, &[0.01; 7]).unwrap();
@@ -399,7 +399,7 @@ fn empty_tank_stops_the_admittance_and_the_torques() {
 #[test]
 fn singular_pose_stays_finite() {
     // q = 0: the Panda stands straight up, joints 1, 3, 5, 7 share a vertical axis: rank J < 6.
-    for variant in [Variant::Bypass, Variant::ConstantGain] {
+    for variant in Variant::ALL {
         let mut controller = default_controller(variant);
         controller.step(&Q0, &[0.0; 7]).unwrap();
         for k in 0..50 {
@@ -439,12 +439,44 @@ fn parameters_are_validated_by_name() {
     bad(Params { dt: 0.0, ..Params::default() }, "dt");
     bad(Params { beta_max: -1.0, ..Params::default() }, "beta_max");
 
-    let mut params = Params::default();
-    assert!(
-        matches!(params.set("no_such_gain", ParamValue::Scalar(1.0)), Err(Error::Parameter { name, .. }) if name == "no_such_gain")
-    );
-    params.set("nullspace_stiffness", ParamValue::Vector(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0])).unwrap();
+    // A binding's keyword arguments, through serde: unknown names and values of the wrong shape
+    // are errors naming the parameter; the rest keep their defaults.
+    let table = |entries: &[(&str, toml::Value)]| -> toml::Table {
+        entries.iter().map(|(name, value)| (name.to_string(), value.clone())).collect()
+    };
+    let floats = |values: &[f64]| toml::Value::Array(values.iter().map(|&v| toml::Value::Float(v)).collect());
+    let named = |result: Result<Params, Error>, expected: &str| {
+        matches!(&result, Err(Error::Parameter { name, .. }) if name == expected)
+    };
+    assert!(named(Params::from_toml_table(table(&[("no_such_gain", toml::Value::Float(1.0))])), "no_such_gain"));
+    assert!(named(
+        Params::from_toml_table(table(&[("dt", toml::Value::Float(1e-3)), ("tank_max", floats(&[1.0, 2.0]))])),
+        "tank_max"
+    ));
+    assert!(named(Params::from_toml_table(table(&[("q_desired", floats(&[0.0; 6]))])), "q_desired"));
+    let params = Params::from_toml_table(table(&[(
+        "nullspace_stiffness",
+        floats(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
+    )]))
+    .unwrap();
+    assert_eq!(params.nullspace_stiffness, Gain::Diagonal(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]));
+    assert_eq!(Params { nullspace_stiffness: Gain::Scalar(2.0), ..params.clone() }, Params::default());
     assert!(params.resolve().is_ok());
+    // And back: the table of the parameters reads back to them.
+    assert_eq!(Params::from_toml_table(params.to_toml_table()).unwrap(), params);
+}
+
+#[test]
+fn parameter_names_are_the_fields_of_params() {
+    // The one list of names is serde's (Deserialize); Serialize writes the same fields.
+    let names = Params::names();
+    assert_eq!(names.first(), Some(&"virtual_mass"), "{names:?}");
+    assert_eq!(names.last(), Some(&"manipulability_min"), "{names:?}");
+    let mut keys: Vec<String> = Params::default().to_toml_table().keys().cloned().collect();
+    let mut sorted: Vec<String> = names.iter().map(|n| n.to_string()).collect();
+    keys.sort();
+    sorted.sort();
+    assert_eq!(keys, sorted);
 }
 
 #[test]

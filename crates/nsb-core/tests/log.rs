@@ -400,7 +400,14 @@ fn start_errors_are_log_errors() {
     let run = Run::new();
     let missing = temp_path("no/such/dir/run.mcap");
     match Logger::start(&missing, metadata(&run.controller)) {
-        Err(nsb_core::Error::Log { reason }) => assert!(reason.contains("run.mcap"), "{reason}"),
+        Err(error @ nsb_core::Error::Log { .. }) => {
+            let nsb_core::Error::Log { reason, source, .. } = &error else { unreachable!() };
+            assert!(reason.contains("run.mcap"), "{reason}");
+            // The I/O error is kept as the source, with its kind.
+            let io = source.as_ref().and_then(|s| s.io_error()).expect("an I/O source");
+            assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+            assert!(std::error::Error::source(&error).is_some());
+        }
         other => panic!("expected Error::Log, got {other:?}"),
     }
     let options = LogOptions { queue_capacity: 0, ..LogOptions::default() };

@@ -16,6 +16,7 @@ mod common;
 
 use std::sync::OnceLock;
 
+use common::books_oracle::{formed_deltas, EdgeRules, SpecPowers};
 use common::{panda, Rng};
 use nalgebra::SMatrix;
 use nsb_core::books::{self, Books, Variant};
@@ -418,20 +419,10 @@ fn check_invariants(case: &Case, variant: Variant, steps: &[Step], reports: &[Re
             let previous = &reports[k - 1];
             work += report.power_out * dt;
 
-            // tol: the books are a rectangle rule over the step; the storages they are compared
-            // with (T_adm, V_pi, V_n) are evaluated exactly. The difference over step j is, with
-            // Δ = value at j minus value at j−1 (all kinematic quantities of the report, none of
-            // the books' own numbers):
-            //  - admittance (semi-implicit Euler, T = ½vᵀΛ̄v, books dt(P_e − D_adm) with v_j):
-            //      ΔT − dt(P_e − D_adm) = −½ΔvᵀΛ̄Δv + dt Δvᵀμ̄v_j                    (O(dt²))
-            //  - task spring (V_pi = ½x̃ᵀK x̃, books dt dx̃_jᵀK x̃_j):
-            //      ΔV_pi − dt dx̃ᵀK x̃ = x̃_jᵀK(Δx̃ − dt dx̃_j) − ½Δx̃ᵀKΔx̃
-            //    where Δx̃ − dt dx̃_j = dt J(dq_j − dq_{j−1}) + O(dt²): O(dt²) for smooth motion,
-            //    O(dt |Δdq|) for jerky (the prescribed q moved with dq_{j−1}, the books use dq_j);
-            //  - constant gain's null-space spring (V_n = ½q̄ᵀK_np q̄, books −dt dqᵀK_np q̄):
-            //      ΔV_n + dt dq_jᵀK_np q̄_j = q̄_jᵀK_np(Δq̄ + dt dq_j) − ½Δq̄ᵀK_npΔq̄.
-            // ε_j is the sum of the magnitudes of these terms, so tol(k) = Σ ε_j shrinks in
-            // proportion to dt along a smooth trajectory (each ε_j is O(dt²)).
+            // tol(k) = Σ ε_j, ε_j the magnitudes of the books' rectangle-rule residuals over step
+            // j (admittance, task spring, the baseline's null-space spring), each O(dt²) on smooth
+            // motion: derived once, in docs/testing.md ("The tolerance tol(k)"); the Python suite
+            // (tests/test_properties.py::epsilons) uses the same derivation.
             let dv = report.desired_twist - previous.desired_twist;
             let mut epsilon = 0.5 * quad6(&gains.virtual_mass, &dv, &dv)
                 + dt * quad6(&gains.virtual_damping, &dv, &report.desired_twist).abs();
@@ -485,7 +476,7 @@ proptest! {
     /// Spec §5's passivity and §4/§5/§7's bounds, for both variants, along arbitrary inputs.
     #[test]
     fn invariants_hold_along_any_input_sequence(case in case()) {
-        for variant in [Variant::Bypass, Variant::ConstantGain] {
+        for variant in Variant::ALL {
             let (steps, reports) = run(&case, variant);
             if let Err(message) = check_invariants(&case, variant, &steps, &reports) {
                 return Err(TestCaseError::fail(message));
@@ -497,7 +488,7 @@ proptest! {
     /// restored into a fresh controller replays the rest bit-identically.
     #[test]
     fn replay_is_bit_identical(case in case(), split in 0.0f64..1.0) {
-        for variant in [Variant::Bypass, Variant::ConstantGain] {
+        for variant in Variant::ALL {
             let (steps, reports) = run(&case, variant);
             let fresh = || Controller::new(model().clone(), case.params.clone(), variant).unwrap();
 
@@ -538,24 +529,14 @@ proptest! {
     ) {
         let variant = if constant_gain { Variant::ConstantGain } else { Variant::Bypass };
         let tank = fill * tank_max;
-        let p = books::Powers {
-            task: powers[0],
-            nullspace: powers[1],
-            external: powers[2],
-            bypass: powers[3],
-            admittance_dissipation: powers[4].abs(),
-            pi_dissipation: powers[5].abs(),
-            pi_spring: powers[6],
-            nullspace_spring: powers[7],
-            clipping: powers[8],
-        };
+        let spec = SpecPowers::from_numbers(&powers);
         let alpha = match variant {
             Variant::Bypass => books::tank_share(beta, tank, tank_max),
             Variant::ConstantGain => 1.0,
         };
         prop_assert!((0.0..=1.0).contains(&alpha));
         let mut b = Books { tank_energy: tank, budget };
-        let rules = b.update(variant, &p, alpha, tank_max, dt);
+        let rules = b.update(variant, &spec.to_powers(), alpha, tank_max, dt);
         prop_assert!(b.tank_energy <= tank_max, "E_t = {} > {}", b.tank_energy, tank_max);
         prop_assert!(b.budget >= 0.0);
         if tank >= tank_max {
@@ -565,27 +546,15 @@ proptest! {
         if rules.tank_full {
             prop_assert!(b.tank_energy >= tank_max * (1.0 - 1e-12) || tank > tank_max, "refused with E_t = {}", b.tank_energy);
         }
-        // Formed deltas (spec §5), independently of the implementation.
-        let exchange = p.task + p.nullspace + p.external;
-        let (mut d_tank, d_budget) = match variant {
-            Variant::Bypass => (
-                dt * (-exchange + alpha * p.dissipation()),
-                dt * (-p.bypass + (1.0 - alpha) * p.dissipation()),
-            ),
-            Variant::ConstantGain => (
-                dt * (-exchange + p.admittance_dissipation - p.pi_spring + p.nullspace_spring),
-                0.0,
-            ),
-        };
-        d_tank -= dt * p.clipping;
-        // The edge rules: a budget deficit comes from the tank; of a charge, the part that would
-        // leave E_t above E_t,max after the deficit is refused.
-        let deficit = (budget + d_budget).min(0.0);
-        let refused = if d_tank > 0.0 { (d_tank + deficit - (tank_max - tank).max(0.0)).max(0.0) } else { 0.0 };
-        prop_assert_eq!(rules.tank_full, refused > 0.0);
+        // Formed deltas and edge rules from the spec (tests/common/books_oracle.rs).
+        let (d_tank, d_budget, formed_scale) = formed_deltas(variant, &spec, alpha, dt);
+        let edge = EdgeRules::new(tank, tank_max, budget, d_tank, d_budget);
+        let refused = edge.refused();
+        let scale = 1e-12 * (1.0 + tank.abs() + budget.abs() + tank_max + d_tank.abs() + d_budget.abs() + formed_scale);
+        // (The oracle forms the deltas in another order: at the boundary, within rounding.)
+        prop_assert!(rules.tank_full == (refused > 0.0) || edge.excess.abs() <= scale, "tank_full {} vs excess {}", rules.tank_full, edge.excess);
         let change = (b.tank_energy + b.budget) - (tank + budget);
         let expected = d_tank + d_budget - refused;
-        let scale = 1e-12 * (1.0 + tank.abs() + budget.abs() + tank_max + d_tank.abs() + d_budget.abs());
         prop_assert!((change - expected).abs() <= scale, "Δ(E_t + w2) = {change}, expected {expected}");
     }
 }

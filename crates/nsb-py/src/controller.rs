@@ -6,35 +6,25 @@ use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedAr
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
-use nsb_core::params::{Gain, ParamValue, Params};
+use nsb_core::params::Params;
 use nsb_core::{Variant, DOF};
 
 use crate::convert::vector;
 use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
-/// Parses the `variant` argument.
+/// Parses the `variant` argument: a name of [`Variant::ALL`] (the core's list).
 fn parse_variant(variant: &str) -> NsbResult<Variant> {
-    match variant {
-        "bypass" => Ok(Variant::Bypass),
-        "constant" | "constant_gain" => Ok(Variant::ConstantGain),
-        other => {
-            Err(nsb_core::Error::parameter("variant", format!("must be \"bypass\" or \"constant\", got {other:?}"))
-                .into())
-        }
-    }
+    Variant::from_name(variant).ok_or_else(|| {
+        let names: Vec<String> = Variant::ALL.iter().map(|v| format!("{:?}", v.name())).collect();
+        nsb_core::Error::parameter("variant", format!("must be one of {}, got {variant:?}", names.join(", "))).into()
+    })
 }
 
-fn variant_name(variant: Variant) -> &'static str {
-    match variant {
-        Variant::Bypass => "bypass",
-        Variant::ConstantGain => "constant",
-    }
-}
-
-/// Converts one keyword parameter: a real number, a 1-D sequence (diagonal / vector) or a 2-D
-/// sequence (matrix). Anything else is a `TypeError` naming the parameter.
-fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
+/// Converts one keyword parameter to the value serde reads into [`Params`] (as from TOML): a
+/// real number, a 1-D sequence (diagonal / vector) or a 2-D sequence (matrix). Anything else is
+/// a `TypeError` naming the parameter.
+fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
     let py = value.py();
     let type_error = || {
         NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
@@ -53,34 +43,43 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
     }
     let array = numpy.call_method1("asarray", (array, "float64"))?;
     let ndim: usize = array.getattr("ndim")?.extract()?;
+    let floats = |row: Vec<f64>| toml::Value::Array(row.into_iter().map(toml::Value::Float).collect());
     Ok(match ndim {
-        0 => ParamValue::Scalar(array.call_method0("item")?.extract()?),
-        1 => ParamValue::Vector(array.call_method0("tolist")?.extract()?),
-        2 => ParamValue::Matrix(array.call_method0("tolist")?.extract()?),
+        0 => toml::Value::Float(array.call_method0("item")?.extract()?),
+        1 => floats(array.call_method0("tolist")?.extract()?),
+        2 => {
+            let rows: Vec<Vec<f64>> = array.call_method0("tolist")?.extract()?;
+            toml::Value::Array(rows.into_iter().map(floats).collect())
+        }
         _ => return Err(type_error()),
     })
 }
 
-fn gain_to_py<'py>(py: Python<'py>, gain: &Gain) -> PyResult<Bound<'py, PyAny>> {
-    Ok(match gain {
-        Gain::Scalar(k) => k.into_pyobject(py)?.into_any(),
-        Gain::Diagonal(d) => PyArray1::from_slice(py, d).into_any(),
-        Gain::Full(rows) => PyArray2::from_vec2(py, rows)
-            .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?
-            .into_any(),
+/// A parameter's value as Python sees it: a float, or a float64 array (1-D or 2-D).
+fn param_to_py<'py>(py: Python<'py>, value: &toml::Value) -> PyResult<Bound<'py, PyAny>> {
+    let float = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).unwrap_or(f64::NAN);
+    Ok(match value {
+        toml::Value::Array(items) if items.iter().all(|v| v.is_array()) && !items.is_empty() => {
+            let rows: Vec<Vec<f64>> =
+                items.iter().map(|row| row.as_array().map(|r| r.iter().map(float).collect()).unwrap_or_default()).collect();
+            PyArray2::from_vec2(py, &rows)
+                .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?
+                .into_any()
+        }
+        toml::Value::Array(items) => PyArray1::from_vec(py, items.iter().map(float).collect()).into_any(),
+        other => float(other).into_pyobject(py)?.into_any(),
     })
 }
 
 /// The bypass controller of Yun et al., or its constant-gain baseline, for one robot.
 ///
 /// ``Controller(robot=None, variant="bypass", **params)``: ``robot`` defaults to the bundled
-/// Panda; ``variant`` is ``"bypass"`` (adaptive β, the paper's controller) or ``"constant"``
-/// (β = 1, the paper's baseline). Keyword parameters override the paper's defaults (Table I):
-/// ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
-/// ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
-/// diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-/// ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
-/// Invalid values raise :class:`ParameterError` naming the parameter.
+/// Panda; ``variant`` is one of :data:`VARIANTS`: ``"bypass"`` (adaptive β, the paper's
+/// controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
+/// the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
+/// default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
+/// diagonal, or a symmetric positive-definite matrix), read by serde as from TOML. Invalid
+/// values raise :class:`ParameterError` naming the parameter.
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the
 /// joint torque (gravity compensation included) and keeps a :class:`Report` of every quantity.
@@ -104,13 +103,13 @@ impl Controller {
             Some(robot) => robot.model.clone(),
             None => Robot::bundled_model(py)?,
         };
-        let mut core_params = Params::default();
-        if let Some(params) = params {
-            for (key, value) in params.iter() {
-                let name: String = key.extract()?;
-                core_params.set(&name, param_value(&name, &value)?)?;
-            }
+        let mut table = toml::Table::new();
+        for (key, value) in params.iter().flat_map(|p| p.iter()) {
+            let name: String = key.extract()?;
+            let value = param_value(&name, &value)?;
+            table.insert(name, value);
         }
+        let core_params = Params::from_toml_table(table)?;
         Ok(Controller { inner: nsb_core::Controller::new(model, core_params, variant)? })
     }
 
@@ -189,32 +188,24 @@ impl Controller {
         Ok(self.inner.restore(&state.inner)?)
     }
 
-    /// The parameters in effect, as a dict (gains as float, 1-D diagonal or 2-D matrix).
+    /// The parameters in effect, as a dict (gains as float, 1-D diagonal or 2-D matrix), in the
+    /// order of :class:`nsb_core::Params`'s fields.
     #[getter]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let p = self.inner.params();
+        let table = self.inner.params().to_toml_table();
         let dict = PyDict::new(py);
-        dict.set_item("virtual_mass", gain_to_py(py, &p.virtual_mass)?)?;
-        dict.set_item("virtual_damping", gain_to_py(py, &p.virtual_damping)?)?;
-        dict.set_item("observer_gain", gain_to_py(py, &p.observer_gain)?)?;
-        dict.set_item("task_velocity_gain", gain_to_py(py, &p.task_velocity_gain)?)?;
-        dict.set_item("task_position_gain", gain_to_py(py, &p.task_position_gain)?)?;
-        dict.set_item("nullspace_stiffness", gain_to_py(py, &p.nullspace_stiffness)?)?;
-        dict.set_item("nullspace_damping", gain_to_py(py, &p.nullspace_damping)?)?;
-        dict.set_item("tank_initial", p.tank_initial)?;
-        dict.set_item("tank_max", p.tank_max)?;
-        dict.set_item("q_desired", PyArray1::from_slice(py, &p.q_desired))?;
-        dict.set_item("beta_max", p.beta_max)?;
-        dict.set_item("dt", p.dt)?;
-        dict.set_item("torque_rate_max", p.torque_rate_max)?;
-        dict.set_item("manipulability_min", p.manipulability_min)?;
+        for name in Params::names() {
+            if let Some(value) = table.get(*name) {
+                dict.set_item(*name, param_to_py(py, value)?)?;
+            }
+        }
         Ok(dict)
     }
 
-    /// ``"bypass"`` or ``"constant"``.
+    /// The variant's name, one of :data:`nsb.VARIANTS`.
     #[getter]
     fn variant(&self) -> &'static str {
-        variant_name(self.inner.variant())
+        self.inner.variant().name()
     }
 
     /// The control period, s.
@@ -229,22 +220,29 @@ impl Controller {
         Robot::from_model(self.inner.model().clone())
     }
 
-    /// Benchmark hook (not API): runs ``iterations`` core steps at ``(q, dq)`` inside Rust and
-    /// returns the mean seconds per step, so bench/step_bench.py can compare a Python ``step``
-    /// call with the Rust step alone in the same process. Advances the controller's state.
-    fn _bench_rust_step(&mut self, q: &Bound<'_, PyAny>, dq: &Bound<'_, PyAny>, iterations: u32) -> NsbResult<f64> {
-        let q = vector::<DOF>(q, "q")?;
-        let dq = vector::<DOF>(dq, "dq")?;
-        let start = std::time::Instant::now();
-        for _ in 0..iterations {
-            std::hint::black_box(self.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
-        }
-        Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
-    }
-
     fn __repr__(&self) -> String {
         format!("Controller(robot={:?}, variant={:?})", self.inner.model().name, self.variant())
     }
+}
+
+/// Benchmark hook, not API (a private module function, not a method of the public class): runs
+/// ``iterations`` core steps of ``controller`` at ``(q, dq)`` inside Rust and returns the mean
+/// seconds per step, so bench/step_bench.py can compare a Python ``step`` call with the Rust
+/// step alone in the same process. Advances the controller's state.
+#[pyfunction]
+pub fn _bench_rust_step(
+    mut controller: PyRefMut<'_, Controller>,
+    q: &Bound<'_, PyAny>,
+    dq: &Bound<'_, PyAny>,
+    iterations: u32,
+) -> NsbResult<f64> {
+    let q = vector::<DOF>(q, "q")?;
+    let dq = vector::<DOF>(dq, "dq")?;
+    let start = std::time::Instant::now();
+    for _ in 0..iterations {
+        std::hint::black_box(controller.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
+    }
+    Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
 }
 
 /// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`: `TypeError`

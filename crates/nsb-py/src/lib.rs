@@ -24,7 +24,18 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::Report>()?;
     m.add_class::<controller::ControllerState>()?;
     m.add_class::<log::Logger>()?;
-    m.add("PANDA_TCP", robot::PANDA_TCP)?;
+    m.add("PANDA_TCP", nsb_core::urdf::PANDA_TCP)?;
+    // The variants and their names come from the core (baseline first): the CLI, the plots and
+    // the experiment read them from here.
+    let variants = nsb_core::Variant::ALL;
+    m.add("VARIANTS", pyo3::types::PyTuple::new(py, variants.iter().map(|v| v.name()))?)?;
+    let labels = pyo3::types::PyDict::new(py);
+    for v in variants {
+        labels.set_item(v.name(), v.label())?;
+    }
+    m.add("VARIANT_LABELS", labels)?;
+    // Private: set as an attribute, so that it stays out of `__all__` (and the stubs).
+    m.setattr("_bench_rust_step", wrap_pyfunction!(controller::_bench_rust_step, m)?)?;
     // The bundled URDF ships inside the package, next to this extension module.
     let file: String = match m.getattr("__file__") {
         Ok(f) => f.extract()?,

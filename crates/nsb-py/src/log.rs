@@ -54,7 +54,7 @@ pub struct Logger {
 }
 
 fn closed_error(path: &std::path::Path) -> NsbPyError {
-    nsb_core::Error::Log { reason: format!("{}: the logger is finished or aborted", path.display()) }.into()
+    nsb_core::Error::log(format!("{}: the logger is finished or aborted", path.display())).into()
 }
 
 fn stats_dict<'py>(py: Python<'py>, stats: &LogStats) -> PyResult<Bound<'py, PyDict>> {

@@ -15,9 +15,6 @@ use nsb_core::{Data, Model, DOF};
 use crate::convert::{to_array1, to_array2, vector};
 use crate::errors::NsbResult;
 
-/// The TCP frame of the bundled Panda URDF.
-pub const PANDA_TCP: &str = "panda_hand_tcp";
-
 /// Path of the bundled Panda URDF inside the installed package, next to this extension module:
 /// `<site-packages>/nsb/assets/panda/panda.urdf`.
 pub fn panda_urdf_path(module_file: &str) -> PathBuf {
@@ -49,7 +46,7 @@ impl Robot {
     pub fn bundled_model(py: Python<'_>) -> NsbResult<Model> {
         let module = py.import("nsb._nsb")?;
         let file: String = module.getattr("__file__")?.extract()?;
-        Ok(nsb_core::urdf::model_from_urdf_file(panda_urdf_path(&file), PANDA_TCP)?)
+        Ok(nsb_core::urdf::model_from_urdf_file(panda_urdf_path(&file), nsb_core::urdf::PANDA_TCP)?)
     }
 
     /// Wraps a loaded model.

@@ -15,6 +15,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from nsb.experiment_config import PATH_SIDES, Config
+
 Array = npt.NDArray[np.float64]
 
 HandPath = Callable[[float], tuple[Array, Array, bool]]
@@ -24,6 +26,7 @@ HEXAGON_A = (0.0, 60.0, 120.0, 180.0, 240.0, 300.0)
 """Headings of hexagon A, degrees: counter-clockwise, first side along +x."""
 HEXAGON_B = (0.0, -60.0, -120.0, -180.0, -240.0, -300.0)
 """Headings of hexagon B, degrees: clockwise, first side along +x."""
+assert len(HEXAGON_A + HEXAGON_B) == PATH_SIDES  # the experiment's contact interval counts them
 
 
 def min_jerk(u: float) -> tuple[float, float]:
@@ -50,9 +53,9 @@ class PolylinePath:
         start: npt.ArrayLike,
         headings: Sequence[float],
         *,
-        side_length: float = 0.10,
-        side_time: float = 2.0,
-        t_start: float = 2.0,
+        side_length: float = Config.side_length,
+        side_time: float = Config.side_time,
+        t_start: float = Config.contact_start,
     ) -> None:
         if side_time <= 0.0:
             raise ValueError("side_time must be positive")
@@ -96,17 +99,17 @@ class PolylinePath:
 class HexagonPath(PolylinePath):
     """The experiment's path: hexagon A then hexagon B from ``start`` (both close at ``start``).
 
-    Defaults as in ``experiment.md``: sides of 0.10 m in 2 s each, from ``t = 2 s``, so the hand
-    is in contact from 2 s to 26 s.
+    Defaults as in ``experiment.md`` (read from :class:`nsb.experiment.Config`): sides of 0.10 m
+    in 2 s each, from ``t = 2 s``, so the hand is in contact from 2 s to 26 s.
     """
 
     def __init__(
         self,
         start: npt.ArrayLike,
         *,
-        side_length: float = 0.10,
-        side_time: float = 2.0,
-        t_start: float = 2.0,
+        side_length: float = Config.side_length,
+        side_time: float = Config.side_time,
+        t_start: float = Config.contact_start,
     ) -> None:
         super().__init__(
             start,

@@ -8,7 +8,7 @@ While the path says the hand is in contact, the person applies at the TCP the wr
   orientation when the person was started),
 
 which reaches the joints as ``τ_h = Jᵀ [F; m]`` (``J`` the plant's own TCP Jacobian). Out of
-contact the wrench is zero. The controller never sees ``τ_h``.
+contact the wrench is zero. The defaults are read from :class:`nsb.experiment.Config`. The controller never sees ``τ_h``.
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from nsb.experiment_config import Config
 from nsb.sim.path import HandPath
 
 Array = npt.NDArray[np.float64]
@@ -33,10 +34,10 @@ class Person:
         self,
         path: HandPath,
         *,
-        stiffness: float = 300.0,
-        damping: float = 30.0,
-        rotational_stiffness: float = 5.0,
-        rotational_damping: float = 0.5,
+        stiffness: float = Config.hand_stiffness,
+        damping: float = Config.hand_damping,
+        rotational_stiffness: float = Config.hand_rotational_stiffness,
+        rotational_damping: float = Config.hand_rotational_damping,
     ) -> None:
         self.path = path
         self.stiffness = float(stiffness)

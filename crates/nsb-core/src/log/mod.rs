@@ -112,13 +112,12 @@ impl LogMetadata {
 
     fn to_map(&self, options: &LogOptions) -> Result<BTreeMap<String, String>, Error> {
         let json = |what: &str, value: &dyn erased::Json| {
-            value.to_json().map_err(|e| Error::Log { reason: format!("cannot serialise {what}: {e}") })
+            value.to_json().map_err(|e| Error::log_from(format_args!("cannot serialise {what}"), e))
         };
         let mut map = self.extra.clone();
         map.insert("robot".into(), self.robot.clone());
         map.insert("tcp".into(), self.tcp.clone());
-        let variant = json("variant", &self.variant)?;
-        map.insert("variant".into(), variant.trim_matches('"').to_string());
+        map.insert("variant".into(), self.variant.name().to_string());
         map.insert("params".into(), json("params", &self.params)?);
         map.insert("nsb_version".into(), NSB_VERSION.into());
         map.insert("dof".into(), crate::model::DOF.to_string());
@@ -261,25 +260,24 @@ impl Logger {
     ) -> Result<(LogProducer, LogWriterHandle), Error> {
         let path = path.as_ref().to_path_buf();
         if options.queue_capacity == 0 {
-            return Err(Error::Log { reason: "queue_capacity must be > 0".into() });
+            return Err(Error::log("queue_capacity must be > 0"));
         }
         if options.chunk_size == 0 {
-            return Err(Error::Log { reason: "chunk_size must be > 0".into() });
+            return Err(Error::log("chunk_size must be > 0"));
         }
         let entries = metadata.to_map(&options)?;
-        let io = |e: &dyn std::fmt::Display| Error::Log { reason: format!("{}: {e}", path.display()) };
-        let file = File::create(&path).map_err(|e| io(&e))?;
-        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options).map_err(|e| io(&e))?;
+        let file = File::create(&path).map_err(|e| Error::log_from(path.display(), e))?;
+        let io = |e: mcap::McapError| Error::log_from(path.display(), e);
+        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options).map_err(io)?;
         writer
             .write_metadata(&mcap::records::Metadata { name: METADATA_NAME.into(), metadata: entries })
-            .map_err(|e| io(&e))?;
+            .map_err(io)?;
         let mut channels = [0u16; 3];
         for (channel, topic) in channels.iter_mut().zip(topic_schemas()) {
-            let schema = writer.add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes()).map_err(|e| io(&e))?;
-            *channel =
-                writer.add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new()).map_err(|e| io(&e))?;
+            let schema = writer.add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes()).map_err(io)?;
+            *channel = writer.add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new()).map_err(io)?;
         }
-        writer.flush().map_err(|e| io(&e))?;
+        writer.flush().map_err(|e| Error::log_from(path.display(), e))?;
 
         let (mut producer, mut consumer) = rtrb::RingBuffer::<LogRecord>::new(options.queue_capacity);
         // Touch every slot once so that the control thread's first pushes do not page-fault.
@@ -298,9 +296,9 @@ impl Logger {
                 if result.is_err() {
                     thread_shared.failed.store(true, Ordering::Relaxed);
                 }
-                result.map_err(|e| Error::Log { reason: format!("{}: {e}", thread_path.display()) })
+                result.map_err(|e| Error::log_from(thread_path.display(), e))
             })
-            .map_err(|e| io(&e))?;
+            .map_err(|e| Error::log_from(path.display(), e))?;
         Ok((
             LogProducer { producer, shared: Arc::clone(&shared) },
             LogWriterHandle { thread: Some(thread), shared, path },
@@ -531,7 +529,7 @@ impl LogWriterHandle {
         };
         self.shared.stop.store(how, Ordering::Release);
         thread.thread().unpark();
-        let result = thread.join().unwrap_or_else(|_| Err(Error::Log { reason: "writer thread panicked".into() }));
+        let result = thread.join().unwrap_or_else(|_| Err(Error::log("writer thread panicked")));
         result.map(|()| self.stats())
     }
 }

@@ -1,6 +1,7 @@
 //! Shared test helpers: the bundled Panda, a deterministic PRNG, random states.
 #![allow(dead_code)]
 
+pub mod books_oracle;
 pub mod hand_panda;
 
 use nsb_core::model::{Model, VecN, DOF};
