@@ -11,9 +11,9 @@ mod common;
 mod books_oracle;
 
 use arbitrary::Arbitrary;
+use books_oracle::{formed_deltas, EdgeRules, SpecPowers};
 use common::Num;
 use libfuzzer_sys::fuzz_target;
-use books_oracle::{formed_deltas, EdgeRules, SpecPowers};
 use nsb_core::books::{self, Books, Variant};
 
 #[derive(Arbitrary, Debug)]
@@ -43,7 +43,7 @@ fuzz_target!(|input: Input| {
     assert_eq!(books::flow_valve(previous_beta), if previous_beta > 0.0 { 1.0 } else { 0.0 });
 
     // β rule (eq. 19).
-    let update = books::adaptive_gain(variant, w1, budget, previous_beta, beta_max);
+    let update = variant.beta_rule(w1, budget, previous_beta, beta_max);
     let in_domain = finite(&[w1, budget, previous_beta, beta_max]) && beta_max > 0.0 && w1 >= 0.0;
     if in_domain {
         match variant {

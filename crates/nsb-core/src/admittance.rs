@@ -2,7 +2,8 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::model::{Mat6, Vec6};
+use crate::model::{Data, Mat6, Vec6, VecN};
+use crate::params::Gains;
 use crate::so3;
 
 /// The virtual model's state: desired pose `p_d, R_d` and twist `v_d` (world axes).
@@ -42,5 +43,44 @@ impl Admittance {
     /// `T_adm = ½ v_dᵀ Λ̄ v_d`, the admittance model's kinetic energy.
     pub fn kinetic_energy(&self, mass: &Mat6) -> f64 {
         0.5 * self.twist.dot(&(mass * self.twist))
+    }
+
+    /// The task errors of this step (spec §4.5) against the robot's TCP in `data`.
+    pub fn task_errors(&self, data: &Data, dq: &VecN) -> TaskErrors {
+        let pose_error = self.pose_error(&data.tcp_position, &data.tcp_rotation);
+        let tcp_twist: Vec6 = data.jacobian * dq;
+        TaskErrors { pose_error, tcp_twist, twist_error: self.twist - tcp_twist }
+    }
+}
+
+/// The task errors of one step (spec §4.5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskErrors {
+    /// `x̃ = [p_d − p; Log(R_d Rᵀ)]`.
+    pub pose_error: Vec6,
+    /// `dx = J dq`, the TCP twist.
+    pub tcp_twist: Vec6,
+    /// `dx̃ = v_d − dx`.
+    pub twist_error: Vec6,
+}
+
+/// The velocity-PI's task force (eq. 9) with its two products, each formed once per step (the
+/// books and the storages reuse them).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TaskForce {
+    /// `K_ai x̃`.
+    pub stiffness: Vec6,
+    /// `K_ap dx̃`.
+    pub damping: Vec6,
+    /// `F_a = K_ai x̃ + ψ K_ap dx̃` (eq. 9).
+    pub force: Vec6,
+}
+
+impl TaskForce {
+    /// `F_a` from the task errors and the flow valve `ψ` (eq. 9, 21).
+    pub fn compute(gains: &Gains, errors: &TaskErrors, psi: f64) -> TaskForce {
+        let stiffness = gains.task_position_gain * errors.pose_error;
+        let damping = gains.task_velocity_gain * errors.twist_error;
+        TaskForce { stiffness, damping, force: stiffness + damping * psi }
     }
 }

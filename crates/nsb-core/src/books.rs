@@ -4,18 +4,12 @@
 //! These are pure functions of a few scalars, so that they can be fuzzed and property-tested
 //! alone; [`crate::controller`] calls them in the order of spec §4.
 
-/// Which controller the books are kept for; its list and names are in [`crate::variant`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
-#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
-pub enum Variant {
-    /// The paper's controller: β adapts so the null space absorbs the flow-determined power.
-    #[default]
-    Bypass,
-    /// The paper's baseline: β = 1, the tank pays for everything (eq. 24).
-    #[cfg_attr(feature = "serde", serde(rename = "constant", alias = "constant_gain"))]
-    ConstantGain,
-}
+pub use crate::variant::Variant;
+
+use crate::admittance::TaskErrors;
+use crate::model::{Vec6, VecN};
+use crate::params::Gains;
+use crate::torque::{Forces, Torques};
 
 /// `σ`, eq. 16: the tank valve, 1 while `E_t > 0`.
 #[inline]
@@ -66,12 +60,10 @@ pub struct BetaUpdate {
 }
 
 /// `β = √(w2/w1)` (eq. 19) with the spec's edge rules: capped at `β_max` (then `w2 = β_max² w1`),
-/// and the previous β kept when `w1 = 0`. The constant-gain controller always has `β = 1`.
+/// and the previous β kept when `w1 = 0`. The bypass controller's rule; [`Variant::beta_rule`]
+/// says which variant uses it.
 #[inline]
-pub fn adaptive_gain(variant: Variant, w1: f64, budget: f64, previous_beta: f64, beta_max: f64) -> BetaUpdate {
-    if variant == Variant::ConstantGain {
-        return BetaUpdate { beta: 1.0, budget, capped: false, w1_zero: false };
-    }
+pub fn adaptive_gain(w1: f64, budget: f64, previous_beta: f64, beta_max: f64) -> BetaUpdate {
     // `w1 <= 0` or NaN: nothing to divide by.
     if w1.is_nan() || w1 <= 0.0 {
         // The kept β is clamped to [0, β_max]: the initial β = 1 (spec §3) exceeds a β_max < 1
@@ -144,9 +136,8 @@ impl Books {
     /// One update of the books (spec §5), from this step's powers; `alpha` and the σ behind
     /// `powers` use `E_t` before this update.
     ///
-    /// Bypass (eq. 13, 15, 20b): `ΔE_t = dt(−(P_a + P_n + P_e) + αD)`, `Δw2 = dt(−B + (1 − α)D)`.
-    /// Constant gain (eq. 24): `ΔE_t = dt(−(P_a + P_n + P_e) + D_adm − dx̃ᵀK_ai x̃ + β dqᵀK_np q̃)`.
-    /// Both: `ΔE_t −= dt dqᵀ(τ_clipped − τ)`.
+    /// The deltas are the variant's ([`Variant::book_deltas`], eq. 13, 20b, 24); then, for both,
+    /// `ΔE_t −= dt dqᵀ(τ_clipped − τ)`.
     ///
     /// Edge rules: if `w2 + Δw2 < 0`, that deficit is taken from `E_t` and `w2 = 0`; a full
     /// tank refuses charge but never a draw — a choice where the spec is terse: a charge is
@@ -157,16 +148,7 @@ impl Books {
     /// order would, dropped energy from a tank that was not full (even from a negative one).
     pub fn update(&mut self, variant: Variant, powers: &Powers, alpha: f64, tank_max: f64, dt: f64) -> BookRules {
         let mut rules = BookRules::default();
-        let exchange = powers.task + powers.nullspace + powers.external;
-        let (mut tank_delta, budget_delta) = match variant {
-            Variant::Bypass => (
-                dt * (-exchange + alpha * powers.dissipation()),
-                dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation()),
-            ),
-            Variant::ConstantGain => {
-                (dt * (-exchange + powers.admittance_dissipation - powers.pi_spring + powers.nullspace_spring), 0.0)
-            }
-        };
+        let (mut tank_delta, budget_delta) = variant.book_deltas(powers, alpha, dt);
         tank_delta -= dt * powers.clipping;
 
         // Budget empty: a negative `w2 + Δw2` is taken from the tank and `w2 = 0`.
@@ -198,5 +180,124 @@ impl Books {
             self.tank_energy = tank_max.max(before);
         }
         rules
+    }
+}
+
+/// `q̄ = q_d − q` and `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a) at `q`.
+#[inline]
+pub fn joint_error_energy(gains: &Gains, q: &VecN) -> (VecN, f64) {
+    let joint_error = gains.q_desired - q;
+    (joint_error, 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error)))
+}
+
+/// The null-space gain of one step (spec §4.6, eq. 19–21).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NullspaceGain {
+    /// `q̄ = q_d − q`.
+    pub joint_error: VecN,
+    /// `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a).
+    pub error_energy: f64,
+    /// The β rule's outcome: β, the (possibly capped) budget `w2`, its flags.
+    pub update: BetaUpdate,
+    /// `ψ` (eq. 21).
+    pub psi: f64,
+    /// `q̃ = β q̄`.
+    pub modulated_error: VecN,
+    /// `dq̃ = −β dq`.
+    pub modulated_error_rate: VecN,
+}
+
+impl NullspaceGain {
+    /// β by the variant's rule ([`Variant::beta_rule`]) from the budget `w2` and the last β.
+    #[inline]
+    pub fn compute(
+        variant: Variant,
+        gains: &Gains,
+        q: &VecN,
+        dq: &VecN,
+        budget: f64,
+        previous_beta: f64,
+        beta_max: f64,
+    ) -> NullspaceGain {
+        let (joint_error, error_energy) = joint_error_energy(gains, q);
+        let update = variant.beta_rule(error_energy, budget, previous_beta, beta_max);
+        let beta = update.beta;
+        NullspaceGain {
+            joint_error,
+            error_energy,
+            update,
+            psi: flow_valve(beta),
+            modulated_error: joint_error * beta,
+            modulated_error_rate: dq * -beta,
+        }
+    }
+}
+
+impl Powers {
+    /// This step's powers (spec §5) from the quantities of steps 2–9, each product formed once
+    /// (`σF_a` and `σF_e` are the valved forces the step applied).
+    #[allow(clippy::too_many_arguments)] // the spec's table names this many inputs
+    #[inline]
+    pub fn compute(
+        gains: &Gains,
+        dq: &VecN,
+        desired_twist: &Vec6,
+        errors: &TaskErrors,
+        forces: &Forces,
+        gain: &NullspaceGain,
+        torques: &Torques,
+        torque: &VecN,
+    ) -> Powers {
+        let task_force = &forces.task;
+        // B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
+        let pi_spring = errors.twist_error.dot(&task_force.stiffness);
+        let pi_dissipation = gain.psi * errors.twist_error.dot(&task_force.damping);
+        Powers {
+            task: errors.tcp_twist.dot(&forces.valved_task),
+            nullspace: dq.dot(&torques.nullspace),
+            external: desired_twist.dot(&forces.valved_wrench),
+            bypass: pi_spring + pi_dissipation,
+            admittance_dissipation: desired_twist.dot(&(gains.virtual_damping * desired_twist)),
+            pi_dissipation,
+            pi_spring,
+            nullspace_spring: gain.update.beta * dq.dot(&forces.nullspace.stiffness),
+            clipping: dq.dot(&(torque - torques.unclipped)),
+        }
+    }
+}
+
+/// The storages of `H_c` after one step (spec §5), J.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Storages {
+    /// `T_adm = ½ v_dᵀΛ̄v_d`.
+    pub admittance_energy: f64,
+    /// `V_pi = ½ x̃ᵀK_ai x̃`.
+    pub task_potential: f64,
+    /// `V_n`, the variant's ([`Variant::nullspace_potential`]).
+    pub nullspace_potential: f64,
+    /// `H_c = T_adm + V_pi + V_n + E_t`.
+    pub controller_energy: f64,
+}
+
+impl Storages {
+    /// The storages after this step's update of `books`.
+    #[inline]
+    pub fn compute(
+        variant: Variant,
+        admittance_energy: f64,
+        errors: &TaskErrors,
+        forces: &Forces,
+        gain: &NullspaceGain,
+        books: &Books,
+    ) -> Storages {
+        let task_potential = 0.5 * errors.pose_error.dot(&forces.task.stiffness);
+        let nullspace_potential =
+            variant.nullspace_potential(books.budget, || 0.5 * gain.modulated_error.dot(&forces.nullspace.stiffness));
+        Storages {
+            admittance_energy,
+            task_potential,
+            nullspace_potential,
+            controller_energy: admittance_energy + task_potential + nullspace_potential + books.tank_energy,
+        }
     }
 }

@@ -18,8 +18,10 @@
 //! | [`observer`] | §4.2 momentum observer (eq. 25) |
 //! | [`admittance`] | §4.4–4.5 admittance model and task errors (eq. 8) |
 //! | [`books`] | §5 energy tank, null-space budget, β, α, σ, ψ (eq. 11–24) |
+//! | [`torque`] | §4.8 the torque (eq. 7) |
 //! | [`limits`] | §4.9 torque rate and effort limits |
 //! | [`params`] | §6 parameters (Table I) |
+//! | [`report`] | §4–§5 the step's report: its one field list |
 //! | [`controller`] | §3–§4 state and one step, which only calls the others |
 //! | [`variant`] | the variants (bypass, constant gain): their list and names |
 //! | [`log`] | MCAP logging (feature `mcap`) |
@@ -39,7 +41,9 @@ pub mod model;
 pub mod nullspace;
 pub mod observer;
 pub mod params;
+pub mod report;
 pub mod so3;
+pub mod torque;
 #[cfg(feature = "urdf")]
 pub mod urdf;
 pub mod variant;

@@ -7,6 +7,7 @@
 use nalgebra::{Cholesky, Matrix6, SMatrix};
 
 use crate::model::{Data, Mat6, Mat6N, MatN, Vec6, VecN, DOF};
+use crate::params::Gains;
 
 /// A 1×7 row vector.
 pub type RowN = SMatrix<f64, 1, DOF>;
@@ -158,5 +159,23 @@ fn damped_inverse(a: &Mat6) -> Mat6 {
     match Cholesky::new(damped) {
         Some(chol) => chol.inverse(),
         None => Mat6::zeros(),
+    }
+}
+
+/// The null-space force (eq. 10) with its stiffness product, formed once per step (the books
+/// and the constant-gain controller's storage reuse it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NullspaceForce {
+    /// `K_np q̃`.
+    pub stiffness: VecN,
+    /// `F_n = K_np q̃ + ψ K_nd dq̃` (eq. 10).
+    pub force: VecN,
+}
+
+impl NullspaceForce {
+    /// `F_n` from the modulated errors `q̃ = β q̄`, `dq̃ = −β dq` and the flow valve `ψ` (eq. 10, 21).
+    pub fn compute(gains: &Gains, modulated_error: &VecN, modulated_error_rate: &VecN, psi: f64) -> NullspaceForce {
+        let stiffness = gains.nullspace_stiffness * modulated_error;
+        NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping * modulated_error_rate * psi }
     }
 }

@@ -309,11 +309,11 @@ fn empty_budget_is_charged_to_the_tank() {
 
 #[test]
 fn beta_is_capped_and_the_excess_dropped() {
-    let update = books::adaptive_gain(Variant::Bypass, 0.5, 50.0, 1.0, 4.0);
+    let update = books::adaptive_gain(0.5, 50.0, 1.0, 4.0);
     assert!(update.capped);
     assert_eq!(update.beta, 4.0);
     assert_eq!(update.budget, 16.0 * 0.5);
-    let update = books::adaptive_gain(Variant::Bypass, 2.0, 2.0 * 2.25, 1.0, 4.0);
+    let update = books::adaptive_gain(2.0, 2.0 * 2.25, 1.0, 4.0);
     assert!(!update.capped);
     assert!((update.beta - 1.5).abs() < 1e-15);
 
@@ -328,7 +328,7 @@ fn beta_is_capped_and_the_excess_dropped() {
 
 #[test]
 fn w1_zero_keeps_beta_and_stays_finite() {
-    assert_eq!(books::adaptive_gain(Variant::Bypass, 0.0, 1.0, 1.7, 4.0).beta, 1.7);
+    assert_eq!(books::adaptive_gain(0.0, 1.0, 1.7, 4.0).beta, 1.7);
     let mut controller = default_controller(Variant::Bypass);
     let q_d = Params::default().q_desired;
     controller.step(&Q0, &[0.0; 7]).unwrap();
@@ -445,20 +445,16 @@ fn parameters_are_validated_by_name() {
         entries.iter().map(|(name, value)| (name.to_string(), value.clone())).collect()
     };
     let floats = |values: &[f64]| toml::Value::Array(values.iter().map(|&v| toml::Value::Float(v)).collect());
-    let named = |result: Result<Params, Error>, expected: &str| {
-        matches!(&result, Err(Error::Parameter { name, .. }) if name == expected)
-    };
+    let named = |result: Result<Params, Error>, expected: &str| matches!(&result, Err(Error::Parameter { name, .. }) if name == expected);
     assert!(named(Params::from_toml_table(table(&[("no_such_gain", toml::Value::Float(1.0))])), "no_such_gain"));
     assert!(named(
         Params::from_toml_table(table(&[("dt", toml::Value::Float(1e-3)), ("tank_max", floats(&[1.0, 2.0]))])),
         "tank_max"
     ));
     assert!(named(Params::from_toml_table(table(&[("q_desired", floats(&[0.0; 6]))])), "q_desired"));
-    let params = Params::from_toml_table(table(&[(
-        "nullspace_stiffness",
-        floats(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
-    )]))
-    .unwrap();
+    let params =
+        Params::from_toml_table(table(&[("nullspace_stiffness", floats(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]))]))
+            .unwrap();
     assert_eq!(params.nullspace_stiffness, Gain::Diagonal(vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]));
     assert_eq!(Params { nullspace_stiffness: Gain::Scalar(2.0), ..params.clone() }, Params::default());
     assert!(params.resolve().is_ok());

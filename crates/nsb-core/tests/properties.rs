@@ -581,8 +581,8 @@ fn regression_beta_kept_at_w1_zero_is_capped() {
         assert!((0.0..=0.5).contains(&report.beta), "β = {}", report.beta);
     }
     // The rule alone, for a kept β of any size.
-    assert_eq!(books::adaptive_gain(Variant::Bypass, 0.0, 1.0, 7.0, 4.0).beta, 4.0);
-    assert_eq!(books::adaptive_gain(Variant::Bypass, 0.0, 1.0, -1.0, 4.0).beta, 0.0);
+    assert_eq!(books::adaptive_gain(0.0, 1.0, 7.0, 4.0).beta, 4.0);
+    assert_eq!(books::adaptive_gain(0.0, 1.0, -1.0, 4.0).beta, 0.0);
 }
 
 /// Found by `books_update_keeps_its_invariants`: a charge cut to the room left,
@@ -629,12 +629,12 @@ fn regression_charge_that_covers_a_deficit_is_not_refused() {
 #[test]
 fn regression_beta_cap_does_not_overflow() {
     let (w1, budget, beta_max) = (5e-324, 0.49177526169621877, 1e200);
-    let update = books::adaptive_gain(Variant::Bypass, w1, budget, 1.0, beta_max);
+    let update = books::adaptive_gain(w1, budget, 1.0, beta_max);
     assert!(update.capped);
     assert_eq!(update.beta, beta_max);
     assert!(update.budget.is_finite() && update.budget <= budget, "w2 = {}", update.budget);
     // An ordinary cap is unchanged: 0.25 · 0.5.
-    assert_eq!(books::adaptive_gain(Variant::Bypass, 0.5, 50.0, 1.0, 0.5).budget, 0.125);
+    assert_eq!(books::adaptive_gain(0.5, 50.0, 1.0, 0.5).budget, 0.125);
 }
 
 /// Found while writing the `step` fuzz target (its restored states carry any `step_index`): a

@@ -35,6 +35,12 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
     if value.is_instance_of::<pyo3::types::PyBool>() {
         return Err(type_error());
     }
+    if let Ok(text) = value.cast::<pyo3::types::PyString>() {
+        // A name, for a parameter whose value is one (its default is a string); for the others a
+        // string is the wrong type.
+        let named = Params::default().to_toml_table().get(name).is_some_and(toml::Value::is_str);
+        return if named { Ok(toml::Value::String(text.to_str()?.to_owned())) } else { Err(type_error()) };
+    }
     let numpy = py.import("numpy")?;
     let array = numpy.call_method1("asarray", (value,)).map_err(|_| type_error())?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
@@ -55,18 +61,21 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
     })
 }
 
-/// A parameter's value as Python sees it: a float, or a float64 array (1-D or 2-D).
+/// A parameter's value as Python sees it: a float, a float64 array (1-D or 2-D), or a name.
 fn param_to_py<'py>(py: Python<'py>, value: &toml::Value) -> PyResult<Bound<'py, PyAny>> {
     let float = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).unwrap_or(f64::NAN);
     Ok(match value {
         toml::Value::Array(items) if items.iter().all(|v| v.is_array()) && !items.is_empty() => {
-            let rows: Vec<Vec<f64>> =
-                items.iter().map(|row| row.as_array().map(|r| r.iter().map(float).collect()).unwrap_or_default()).collect();
+            let rows: Vec<Vec<f64>> = items
+                .iter()
+                .map(|row| row.as_array().map(|r| r.iter().map(float).collect()).unwrap_or_default())
+                .collect();
             PyArray2::from_vec2(py, &rows)
                 .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?
                 .into_any()
         }
         toml::Value::Array(items) => PyArray1::from_vec(py, items.iter().map(float).collect()).into_any(),
+        toml::Value::String(text) => text.into_pyobject(py)?.into_any(),
         other => float(other).into_pyobject(py)?.into_any(),
     })
 }
@@ -343,13 +352,13 @@ pub struct Report {
     pub(crate) inner: nsb_core::Report,
 }
 
-/// Declares the report's fields once: the getters, `as_dict`, `COLUMNS` and the flattening
-/// all come from this list (which mirrors `nsb_core::Report`).
-macro_rules! report_fields {
+/// The getters, `as_dict`, `COLUMNS` and the flattening, from the core's one list of the
+/// report's fields ([`nsb_core::report_fields!`]).
+macro_rules! py_report {
     (
         scalars { $($s:ident : $sdoc:literal),* $(,)? }
         flags { $($f:ident : $fdoc:literal),* $(,)? }
-        vectors { $($v:ident [$n:literal] : $vdoc:literal),* $(,)? }
+        vectors { $($v:ident : $vty:ty [$n:literal] : $vdoc:literal),* $(,)? }
     ) => {
         /// Number of columns of a flattened report.
         const REPORT_WIDTH: usize = 1 + $( { let _ = stringify!($s); 1 } + )* $( { let _ = stringify!($f); 1 } + )* $( $n + )* 0;
@@ -390,7 +399,7 @@ macro_rules! report_fields {
 
             $( #[doc = $sdoc] #[getter] fn $s(&self) -> f64 { self.inner.$s } )*
             $( #[doc = $fdoc] #[getter] fn $f(&self) -> bool { self.inner.$f } )*
-            $( #[doc = $vdoc] #[getter] fn $v<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+            $( #[doc = concat!($vdoc, " Shape (", stringify!($n), ",).")] #[getter] fn $v<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
                 PyArray1::from_slice(py, self.inner.$v.as_slice())
             } )*
 
@@ -414,49 +423,4 @@ macro_rules! report_fields {
     };
 }
 
-report_fields! {
-    scalars {
-        time: "Control time of this step, s.",
-        tank_energy: "``E_t`` after this step, J.",
-        budget: "``w2`` after this step (eq. 20b), J.",
-        error_energy: "``w1 = ½ q̄ᵀ K_np q̄`` (eq. 20a), J.",
-        beta: "``β`` (eq. 19).",
-        alpha: "``α`` (eq. 15); 1 for the constant-gain controller.",
-        sigma: "``σ`` (eq. 16).",
-        psi: "``ψ`` (eq. 21).",
-        power_task: "``P_a = dxᵀσF_a``, W.",
-        power_nullspace: "``P_n = (N dq)(Z σF_n)``, W.",
-        power_external: "``P_e = v_dᵀσF_e``, W.",
-        power_bypass: "``B = dx̃ᵀK_ai x̃ + D_pi``, W.",
-        power_dissipation: "``D = D_adm + D_pi``, W.",
-        power_clipping: "``dqᵀ(τ_clipped − τ)``, the power the limits added, W.",
-        power_out: "``P_out = dqᵀ(τ − g)``, the power into the robot, W.",
-        admittance_energy: "``T_adm = ½ v_dᵀΛ̄v_d``, J.",
-        task_potential: "``V_pi = ½ x̃ᵀK_ai x̃``, J.",
-        nullspace_potential: "``V_n`` (``w2`` for the bypass controller), J.",
-        controller_energy: "``H_c = T_adm + V_pi + V_n + E_t``, J.",
-        manipulability: "``‖z‖ = √det(J Jᵀ)``.",
-    }
-    flags {
-        rate_limited: "The torque-rate limit changed the torque.",
-        effort_limited: "The effort limits changed the torque.",
-        tank_full: "A full tank refused (part of) a charge.",
-        budget_empty: "``w2`` ran out; the deficit came from the tank.",
-        beta_capped: "β was capped at ``beta_max``.",
-        w1_zero: "``w1 = 0``; β kept its last value.",
-        singular: "Singular pose: ``Z`` frozen, ``τ_μ`` and the null-space torque dropped.",
-        tank_empty: "``σ = 0``: no admittance input and no task or null-space force.",
-        wrench_measured: "The step used a measured wrench.",
-    }
-    vectors {
-        torque[7]: "``τ``, the commanded joint torque, N·m, shape (7,).",
-        external_wrench[6]: "``F_e``, the wrench the admittance model sees, shape (6,).",
-        external_torque[7]: "``τ̂_h = r``, the observer's external joint torque, shape (7,).",
-        pose_error[6]: "``x̃ = [p_d − p; Log(R_d Rᵀ)]``, shape (6,).",
-        twist_error[6]: "``dx̃ = v_d − J dq``, shape (6,).",
-        joint_error[7]: "``q̄ = q_d − q``, shape (7,).",
-        desired_position[3]: "``p_d``, shape (3,).",
-        desired_twist[6]: "``v_d``, shape (6,).",
-        tcp_position[3]: "``p``, the TCP position, shape (3,).",
-    }
-}
+nsb_core::report_fields!(py_report);

@@ -1,0 +1,66 @@
+//! The torque of one step (spec §4.8, paper eq. 7): `τ = g + Jᵀ(σF_a) + Nᵀ Z(σF_n) + τμ`,
+//! before the limits ([`crate::limits`]).
+
+use crate::admittance::{TaskErrors, TaskForce};
+use crate::books::NullspaceGain;
+use crate::model::{Data, Vec6, VecN};
+use crate::nullspace::{NullSpace, NullspaceForce};
+use crate::params::Gains;
+
+/// The forces of eq. 7: the task force (eq. 9, [`TaskForce`]), the null-space force (eq. 10,
+/// [`NullspaceForce`]) and the valved forces the step applies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Forces {
+    /// `F_a` and its products.
+    pub task: TaskForce,
+    /// `F_n` and its stiffness product.
+    pub nullspace: NullspaceForce,
+    /// `σF_a`.
+    pub valved_task: Vec6,
+    /// `σF_e`, the wrench the admittance model was driven with.
+    pub valved_wrench: Vec6,
+}
+
+impl Forces {
+    /// Eq. 9 and 10 with the flow valve `ψ` of `gain`, valved by `σ`.
+    #[inline]
+    pub fn compute(
+        gains: &Gains,
+        errors: &TaskErrors,
+        gain: &NullspaceGain,
+        sigma: f64,
+        valved_wrench: Vec6,
+    ) -> Forces {
+        let task = TaskForce::compute(gains, errors, gain.psi);
+        let nullspace = NullspaceForce::compute(gains, &gain.modulated_error, &gain.modulated_error_rate, gain.psi);
+        Forces { task, nullspace, valved_task: task.force * sigma, valved_wrench }
+    }
+}
+
+/// The parts of eq. 7 (the books need the null-space torque alone) and their sum.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Torques {
+    /// `Nᵀ Z(σF_n)`; zero at a singular pose (spec §7).
+    pub nullspace: VecN,
+    /// `τ = g + Jᵀ(σF_a) + Nᵀ Z(σF_n) + τμ`, before the limits.
+    pub unclipped: VecN,
+}
+
+impl Torques {
+    /// Eq. 7 from the valved task force `σF_a`, the null-space force `F_n` and `σ`. At a
+    /// singular pose the null-space torque and `τμ` are dropped (spec §7).
+    #[inline]
+    pub fn assemble(data: &Data, nullspace: &NullSpace, forces: &Forces, sigma: f64, dq: &VecN) -> Torques {
+        let task_torque = data.jacobian.transpose() * forces.valved_task;
+        let (nullspace_torque, decoupling_torque) = if nullspace.singular {
+            (VecN::zeros(), VecN::zeros())
+        } else {
+            let projected = (nullspace.z * forces.nullspace.force)[0] * sigma; // Z σF_n
+            (nullspace.n.transpose() * projected, nullspace.decoupling_torque(&data.jacobian, dq))
+        };
+        Torques {
+            nullspace: nullspace_torque,
+            unclipped: data.gravity + task_torque + nullspace_torque + decoupling_torque,
+        }
+    }
+}
