@@ -18,43 +18,11 @@ to Null Space on Redundant Manipulators*, implemented in Rust (``nsb-core``) and
   (:class:`nsb.log.Log`), also after a crash.
 """
 
-from nsb._nsb import (
-    PANDA_TCP,
-    PANDA_URDF,
-    Controller,
-    ControllerState,
-    InputError,
-    LogError,
-    Logger,
-    NsbError,
-    NumericalError,
-    ParameterError,
-    Report,
-    Robot,
-    UrdfError,
-    VARIANT_LABELS,
-    VARIANTS,
-    __version__,
-)
+# The extension's public names, listed once: in the extension's `__all__` (and its stubs,
+# python/nsb/_nsb.pyi, checked by stubtest); a star import re-exports exactly those.
+from nsb._nsb import *  # noqa: F403
+from nsb._nsb import __all__ as __all__
+
 # Pure Python (nsb.log, which needs the `mcap` package only when called). Not in __all__, which
 # lists exactly the extension's names (tests/test_stubs.py checks the two against each other).
 from nsb.log import read_log as read_log
-
-__all__ = [
-    "PANDA_TCP",
-    "PANDA_URDF",
-    "Controller",
-    "ControllerState",
-    "InputError",
-    "LogError",
-    "Logger",
-    "NsbError",
-    "NumericalError",
-    "ParameterError",
-    "Report",
-    "Robot",
-    "UrdfError",
-    "VARIANTS",
-    "VARIANT_LABELS",
-    "__version__",
-]
