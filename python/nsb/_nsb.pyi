@@ -24,6 +24,7 @@ __all__ = [
     "UrdfError",
     "VARIANTS",
     "VARIANT_LABELS",
+    "BOOKS",
     "__version__",
 ]
 
@@ -42,6 +43,10 @@ VARIANTS: Final[tuple[str, ...]]
 
 VARIANT_LABELS: Final[dict[str, str]]
 """A human-readable label for each of :data:`VARIANTS` (legends, tables), from the core."""
+
+BOOKS: Final[tuple[str, ...]]
+"""The book-keeping modes, the values of the parameter ``books``, from the core
+(``nsb_core::books::BookKeeping::NAMES``): ``("paper", "sampled")``."""
 
 _Vector = npt.ArrayLike
 """A 1-D sequence or array of 7 real numbers (a joint vector)."""
@@ -89,12 +94,29 @@ class Robot:
         """The Franka Emika Panda bundled with the package."""
 
     @staticmethod
-    def from_urdf(path: str | os.PathLike[str], tcp: str) -> Robot:
-        """Loads a robot from a URDF file; ``tcp`` names the TCP link. Raises :class:`UrdfError`."""
+    def from_urdf(
+        path: str | os.PathLike[str],
+        tcp: str,
+        *,
+        base: str | None = None,
+        locked: dict[str, float] | None = None,
+        gravity: _Vector | None = None,
+    ) -> Robot:
+        """Loads a robot from a URDF file; ``tcp`` names the TCP link, ``base`` the base link
+        (default: the root), ``locked`` locks joints ``{name: value}`` (those off the chain at 0
+        unless named), ``gravity`` is in the base frame. Raises :class:`UrdfError`."""
 
     @staticmethod
-    def from_urdf_string(urdf: str, tcp: str) -> Robot:
-        """Loads a robot from URDF text; ``tcp`` names the TCP link. Raises :class:`UrdfError`."""
+    def from_urdf_string(
+        urdf: str,
+        tcp: str,
+        *,
+        base: str | None = None,
+        locked: dict[str, float] | None = None,
+        gravity: _Vector | None = None,
+    ) -> Robot:
+        """Loads a robot from URDF text; the other arguments are those of :meth:`from_urdf`.
+        Raises :class:`UrdfError`."""
 
     @property
     def name(self) -> str:
@@ -111,6 +133,14 @@ class Robot:
     @property
     def tcp(self) -> str:
         """The TCP frame's (link's) name."""
+
+    @property
+    def base(self) -> str:
+        """The link whose frame is the base (world) frame of the model."""
+
+    @property
+    def locked_joints(self) -> dict[str, float]:
+        """The movable joints locked at load time, ``{name: value}`` (rad or m), in URDF order."""
 
     @property
     def lower_limits(self) -> _F64Array:
@@ -144,6 +174,9 @@ class Robot:
 
     def gravity(self, q: _Vector) -> _F64Array:
         """Gravity torque ``g(q)``, N·m, shape (7,)."""
+
+    def potential_energy(self, q: _Vector) -> float:
+        """Gravitational potential energy ``U(q)``, J; ``∂U/∂q = g(q)``."""
 
     def jacobian(self, q: _Vector) -> _F64Array:
         """TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes."""
@@ -326,7 +359,8 @@ class Controller:
     controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
     the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
     default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
-    diagonal, or a symmetric positive-definite matrix). Invalid values raise
+    diagonal, or a symmetric positive-definite matrix), or a name (``books``: ``"paper"``, the
+    default, or ``"sampled"``, exact discrete-time energy books). Invalid values raise
     :class:`ParameterError` naming the parameter.
     """
 
@@ -339,8 +373,10 @@ class Controller:
         dq: _Vector,
         wrench: _Vector | None = None,
         out: _F64Array | None = None,
+        dt: float | None = None,
     ) -> _F64Array:
         """One control step; returns the joint torque, shape (7,), or writes it into ``out``.
+        ``dt`` is the measured period since the previous step (``None``: the parameter ``dt``).
 
         ``wrench`` (6 values, ``[f; m]`` at the TCP, world axes) replaces the momentum
         observer's estimate. Raises :class:`InputError` or :class:`NumericalError`; then the

@@ -8,6 +8,8 @@ Subcommands:
   into ``DIR``.
 - ``nsb plot RUN.mcap [RUN2.mcap ...] [--out DIR]``: redraws the plots that need only controller
   signals (tank level, β, stored energy, joint error) from MCAP logs.
+- ``nsb guide [--headless --script FILE]``: guide the simulated arm by hand in MuJoCo's viewer
+  (nsb.guide), or replay scripted pulls without a window.
 """
 
 from __future__ import annotations
@@ -31,14 +33,15 @@ def _info(args: argparse.Namespace) -> int:
         if args.tcp is None:
             print("nsb info: --tcp is required with --urdf", file=sys.stderr)
             return 2
-        robot = nsb.Robot.from_urdf(args.urdf, args.tcp)
+        robot = nsb.Robot.from_urdf(args.urdf, args.tcp, base=args.base, locked=dict(args.lock))
         source = args.urdf
-    q0 = 0.5 * (robot.lower_limits + robot.upper_limits)
+    q0 = _mid_range(robot)
     position, _ = robot.tcp_pose(q0)
     lines = [
         f"nsb {nsb.__version__}",
         f"robot: {robot.name}  (URDF: {source})",
-        f"joints: {robot.dof}, TCP frame: {robot.tcp}",
+        f"joints: {robot.dof}, base: {robot.base}, TCP frame: {robot.tcp}",
+        f"locked: {', '.join(f'{k}={v:g}' for k, v in robot.locked_joints.items()) or 'none'}",
         f"moving mass: {robot.total_mass:.4f} kg",
         "",
         f"{'joint':<20} {'lower':>9} {'upper':>9} {'vel':>8} {'effort':>8}",
@@ -54,6 +57,36 @@ def _info(args: argparse.Namespace) -> int:
         lines.append(f"gravity torque there: {robot.gravity(q0)}")
     print("\n".join(lines))
     return 0
+
+
+def _mid_range(robot: nsb.Robot) -> np.ndarray:
+    """The middle of each joint's range; 0 for a continuous joint (limits ±inf)."""
+    lower, upper = robot.lower_limits, robot.upper_limits
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    middle = 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0))
+    return np.where(finite, middle, 0.0)
+
+
+def _lock(text: str) -> tuple[str, float]:
+    """``NAME=VALUE`` of ``--lock`` → ``(name, value)``."""
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name.strip():
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected JOINT=VALUE (a number), got {text!r}") from None
+
+
+def _vector7(text: str) -> tuple[float, ...]:
+    """Seven numbers, comma- or space-separated (``--q0``, ``--q-desired``)."""
+    try:
+        values = tuple(float(v) for v in text.replace(",", " ").split())
+    except ValueError:
+        values = ()
+    if len(values) != 7:
+        raise argparse.ArgumentTypeError(f"expected 7 numbers separated by commas, got {text!r}")
+    return values
 
 
 class _ProgressBar:
@@ -79,6 +112,8 @@ def _param(text: str) -> tuple[str, object]:
     name, sep, value = text.partition("=")
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected name=value, got {text!r}")
+    if name.strip() == "books":  # a name, not a number: books=paper or books=sampled
+        return "books", value.strip()
     try:
         parsed: object = float(value)
     except ValueError:
@@ -95,6 +130,15 @@ def _experiment(args: argparse.Namespace) -> int:
     """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
     import time
 
+    if args.video is not None:
+        from nsb import video
+
+        video.headless_gl()  # before nsb.experiment imports mujoco
+        try:
+            video.require_ffmpeg()
+        except ImportError as error:
+            print(f"nsb experiment: {error}", file=sys.stderr)
+            return 1
     from nsb import experiment
 
     config = experiment.Config(
@@ -107,21 +151,49 @@ def _experiment(args: argparse.Namespace) -> int:
         side_time=args.side_time,
         params=dict(args.param),
         variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
+        urdf=args.urdf,
+        tcp=args.tcp,
+        base=args.base,
+        locked=dict(args.lock),
     )
-    progress = None if args.quiet else _ProgressBar()
+    if args.urdf is not None and args.tcp is None:
+        print("nsb experiment: --tcp is required with --urdf", file=sys.stderr)
+        return 2
+    if args.q_desired is not None:
+        config.params["q_desired"] = list(args.q_desired)
+    if args.q0 is not None:
+        config.q0 = args.q0
+    elif args.urdf is not None:
+        # Another arm: start mid-range (0 for continuous joints) unless --q0 says otherwise.
+        config.q0 = tuple(float(v) for v in _mid_range(config.robot()))
+    progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
     # The logs go straight into --out (experiment.write then finds them in place).
     result = experiment.run(config, progress=progress, log_dir=args.out)
     elapsed = time.perf_counter() - start
     paths = experiment.write(result, args.out, plots=not args.no_plots)
     print(experiment.format_table(result.summary))
+    if "books" in result.summary:
+        print("Energy books, paper vs sampled (spec §5b):")
+        print(experiment.format_books(result.summary["books"]))
     pngs = sorted(str(p) for name, p in paths.items() if name.endswith(".png"))
-    print(f"simulated {len(result.recordings)} × {config.duration:g} s in {elapsed:.1f} s wall time")
+    runs = len(result.recordings) + sum(len(r) for r in result.other_books.values())
+    print(f"simulated {runs} × {config.duration:g} s in {elapsed:.1f} s wall time")
     print(f"summary: {paths['summary.txt']} (.md, .json)")
     if pngs:
         print(f"figures: {', '.join(pngs)}")
     raws = sorted(str(p) for name, p in paths.items() if name.endswith((".mcap", ".npz")))
     print(f"raw recordings: {', '.join(raws)}")
+    if args.video is not None:
+        from pathlib import Path
+
+        target = Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
+        bar = _ProgressBar() if not args.quiet and sys.stderr.isatty() else None
+        start = time.perf_counter()
+        written = experiment.render(
+            result, target, progress=None if bar is None else (lambda d, n: bar("video", d, n))
+        )
+        print(f"video: {written} ({time.perf_counter() - start:.1f} s to render)")
     return 0
 
 
@@ -179,6 +251,51 @@ def _plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _guide(args: argparse.Namespace) -> int:
+    """Hand-guiding session (nsb.guide): MuJoCo's viewer, or a scripted pull with --headless."""
+    import json
+    from pathlib import Path
+
+    if args.headless and args.timeout is not None:
+        print("nsb guide: --timeout is for the window; --headless runs for --duration", file=sys.stderr)
+        return 2
+    from nsb import guide
+
+    pulls: list[guide.Pull] = []
+    duration = args.duration
+    if args.script is not None:
+        try:
+            pulls, script_duration = guide.read_script(args.script)
+        except ValueError as error:
+            print(f"nsb guide: {error}", file=sys.stderr)
+            return 2
+        if duration is None:
+            duration = script_duration or (pulls[-1].time + 1.0 if pulls else None)
+    if args.headless and duration is None:
+        print("nsb guide: --headless needs --duration or a --script", file=sys.stderr)
+        return 2
+    session = guide.Session(args.variant, log=args.log, params=dict(args.param))
+    try:
+        if args.headless:
+            bar = _ProgressBar() if sys.stderr.isatty() else None
+            progress = None if bar is None else (lambda d, n: bar("guide", d, n))
+            summary = guide.run_script(session, pulls, duration, progress=progress)
+        else:
+            summary = guide.run_viewer(session, timeout=args.timeout, pulls=pulls)
+    except ValueError as error:
+        print(f"nsb guide: {error}", file=sys.stderr)
+        return 2
+    finally:
+        logs = session.close()
+    if not args.headless:
+        script = session.write_pulls(Path(args.log).with_suffix(".script.json"))
+        summary["script"] = str(script)
+    summary["logs"] = [str(p) for p in logs]
+    summary["session_time"] = session.time
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     """The argument parser of :func:`main`."""
     parser = argparse.ArgumentParser(
@@ -189,6 +306,11 @@ def _parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="print a summary of the robot model")
     info.add_argument("--urdf", help="URDF file (default: the bundled Panda)")
     info.add_argument("--tcp", help="TCP link name (required with --urdf)")
+    info.add_argument("--base", help="base link of --urdf (default: its root)")
+    info.add_argument(
+        "--lock", type=_lock, action="append", default=[], metavar="JOINT=VALUE",
+        help="lock a joint of --urdf at VALUE (repeatable; joints off the chain: 0 unless named)",
+    )  # fmt: skip
     info.set_defaults(func=_info)
     experiment = sub.add_parser(
         "experiment",
@@ -226,6 +348,29 @@ def _parser() -> argparse.ArgumentParser:
         "--variant", choices=nsb.VARIANTS, action="append",
         help="run only this controller (repeatable; default: both)",
     )  # fmt: skip
+    experiment.add_argument(
+        "--urdf", help="run on another arm: its URDF file (default: the bundled Panda)"
+    )
+    experiment.add_argument("--tcp", help="TCP link of --urdf (required with it)")
+    experiment.add_argument("--base", help="base link of --urdf (default: its root)")
+    experiment.add_argument(
+        "--lock", type=_lock, action="append", default=[], metavar="JOINT=VALUE",
+        help="lock a joint of --urdf at VALUE (rad or m; repeatable); movable joints off the "
+        "chain are locked at 0 unless named, e.g. --lock panda_finger_joint1=0.04",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--q0", type=_vector7, metavar="Q1,...,Q7",
+        help="start configuration, rad (default: the Panda's q0; mid-range with --urdf)",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--q-desired", type=_vector7, metavar="Q1,...,Q7",
+        help="null-space goal q_d, rad (the parameter q_desired; its default is the Panda's)",
+    )  # fmt: skip
+    experiment.add_argument(
+        "--video", nargs="?", const="", default=None, metavar="PATH",
+        help="also render an MP4 of both runs side by side (30 fps, 960×540; default PATH: "
+        "OUT/experiment.mp4); needs the video extra (imageio-ffmpeg) and, headless, EGL",
+    )  # fmt: skip
     experiment.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     experiment.add_argument("--quiet", action="store_true", help="no progress bar")
     experiment.set_defaults(func=_experiment)
@@ -240,6 +385,33 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("logs", nargs="+", metavar="RUN.mcap", help="MCAP log(s) to plot together")
     plot.add_argument("--out", default=".", help="output folder (default: the current one)")
     plot.set_defaults(func=_plot)
+    guide = sub.add_parser(
+        "guide",
+        help="guide the simulated arm by hand in MuJoCo's viewer",
+        description="The bundled Panda in MuJoCo's viewer, held by an nsb controller at 1 kHz "
+        "(simulated time paced to the wall clock). Pull the arm with Ctrl + right-drag on a "
+        "link (the viewer's perturbation: the force reaches the plant through xfrc_applied, the "
+        "controller only estimates it). F9 switches bypass/constant, F10 resets. "
+        "On exit the session's MCAP log and its pulls (LOG.script.json) are written. "
+        "--headless --script FILE replays pulls without a window.",
+    )
+    guide.add_argument("--variant", choices=["bypass", "constant"], default="bypass",
+                       help="controller to start with (default: %(default)s)")  # fmt: skip
+    guide.add_argument("--log", default="./out/guide/session.mcap",
+                       help="MCAP log of the session (default: %(default)s)")  # fmt: skip
+    guide.add_argument("--headless", action="store_true", help="no window: run --script for --duration")
+    guide.add_argument(
+        "--script", metavar="FILE",
+        help='JSON pulls: [{"time": s, "body": name, "wrench": [fx, fy, fz, mx, my, mz]}, ...] '
+        '(or {"duration": s, "pulls": [...]}); each holds until its body\'s next pull',
+    )  # fmt: skip
+    guide.add_argument("--duration", type=float, help="simulated seconds (headless; default: the script's)")
+    guide.add_argument("--timeout", type=float, help="close the window after this many wall-clock seconds")
+    guide.add_argument(
+        "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+        help="controller parameter (repeatable), as for nsb experiment",
+    )  # fmt: skip
+    guide.set_defaults(func=_guide)
     return parser
 
 

@@ -9,9 +9,12 @@ module imports neither MuJoCo nor the simulation, so the command line can build 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import nsb
+
+if TYPE_CHECKING:
+    from nsb.sim import Plant
 
 Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
 """Start configuration, rad (at rest)."""
@@ -19,6 +22,10 @@ Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
 VARIANTS: tuple[str, ...] = nsb.VARIANTS
 """The controllers, in the order they run: the core's list (:data:`nsb.VARIANTS`, baseline
 first)."""
+
+BOOKS: tuple[str, ...] = nsb.BOOKS
+"""The ways to keep the energy books (the controller parameter ``books``, spec §5b): the core's
+list (:data:`nsb.BOOKS`)."""
 
 PATH_SIDES = 12
 """Sides of the path: two hexagons (:data:`nsb.sim.HEXAGON_A` + :data:`nsb.sim.HEXAGON_B`)."""
@@ -50,6 +57,38 @@ class Config:
     """Controller parameters (``nsb.Controller`` keyword arguments) for both runs."""
     variants: tuple[str, ...] = VARIANTS
     """Which controllers to run."""
+    urdf: str | None = None
+    """Another arm's URDF file (default: the bundled Panda); needs :attr:`tcp`."""
+    tcp: str | None = None
+    """The TCP link of :attr:`urdf`."""
+    base: str | None = None
+    """The base link of :attr:`urdf` (default: its root)."""
+    locked: dict[str, float] = field(default_factory=dict)
+    """Joints of :attr:`urdf` locked at a value (``nsb.Robot.from_urdf``'s ``locked``)."""
+    compare_books: bool = True
+    """Also run every variant with the other energy books (``books`` = ``"paper"`` /
+    ``"sampled"``, spec §5b) and put both side by side in the summary (``summary["books"]``)."""
+
+    def robot(self) -> nsb.Robot:
+        """The controller's robot: the bundled Panda, or :attr:`urdf` with its options."""
+        if self.urdf is None:
+            return nsb.Robot()
+        if self.tcp is None:
+            raise ValueError("tcp: name the TCP link of the URDF")
+        return nsb.Robot.from_urdf(self.urdf, self.tcp, base=self.base, locked=self.locked)
+
+    def plant(self, timestep: float) -> Plant:
+        """The MuJoCo plant of the same model (the same joints locked); needs the ``sim`` extra."""
+        from nsb.sim import Plant
+
+        if self.urdf is None:
+            return Plant(timestep=timestep)
+        return Plant(self.urdf, self.tcp, timestep=timestep, base=self.base, locked=self.locked)
+
+    @property
+    def books(self) -> str:
+        """The book-keeping mode of the main runs (the parameter ``books``, default paper)."""
+        return str(self.params.get("books", "paper"))
 
     @property
     def contact_interval(self) -> tuple[float, float]:

@@ -2,14 +2,91 @@
 //! the adaptive gain β and the coefficients α, σ, ψ, with their edge rules.
 //!
 //! These are pure functions of a few scalars, so that they can be fuzzed and property-tested
-//! alone; [`crate::controller`] calls them in the order of spec §4.
+//! alone; [`crate::controller`] calls them in the order of spec §4. Two ways to keep them
+//! ([`BookKeeping`]): the paper's ([`Books::update`]) and the exact sampled-data books
+//! ([`Books::update_sampled`], with the [`Ledger`] they carry between steps).
+
+use crate::model::VecN;
 
 pub use crate::variant::Variant;
 
 use crate::admittance::TaskErrors;
-use crate::model::{Vec6, VecN};
+use crate::model::Vec6;
 use crate::params::Gains;
 use crate::torque::{Forces, Torques};
+
+/// How the energy books are kept (the parameter `books`, spec §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum BookKeeping {
+    /// The paper's books (eq. 11–24): each power times the period (rectangle rule). Passive in
+    /// continuous time; in the sampled loop they leak what the held torque does beyond the
+    /// rectangle rule (spec §5b).
+    #[default]
+    Paper,
+    /// Exact discrete-time books: `H_c` changes by exactly `−e_{k−1}`, the energy the held torque
+    /// delivered over the last period, `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`,
+    /// less what a full tank refuses; the tank is the closing entry `E_t = H_c − T_adm − V_pi − V_n`.
+    Sampled,
+}
+
+impl BookKeeping {
+    /// The parameter's value names, as in TOML and Python.
+    pub const NAMES: [&'static str; 2] = ["paper", "sampled"];
+
+    /// The value named `name` ([`BookKeeping::NAMES`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(BookKeeping::Paper),
+            "sampled" => Some(BookKeeping::Sampled),
+            _ => None,
+        }
+    }
+
+    /// This value's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BookKeeping::Paper => "paper",
+            BookKeeping::Sampled => "sampled",
+        }
+    }
+}
+
+/// What the sampled books carry from one step to the next: the last step's `q`, `U(q)` and
+/// `H_c` (spec §5b).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Ledger {
+    /// `q_{k−1}`, rad.
+    pub previous_q: VecN,
+    /// `U(q_{k−1})`, the gravitational potential there, J.
+    pub previous_potential: f64,
+    /// `H_c(k−1)`, the controller's energy after the last step (before any step: `E_t,init + w1`), J.
+    pub controller_energy: f64,
+}
+
+impl Ledger {
+    /// The ledger of a run that starts at `q` with potential `potential` and energy `controller_energy`.
+    pub fn start(q: &VecN, potential: f64, controller_energy: f64) -> Self {
+        Ledger { previous_q: *q, previous_potential: potential, controller_energy }
+    }
+
+    /// `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`: the energy the torque
+    /// `previous_torque`, held from the last step to this one, delivered to the robot. Exact for
+    /// any robot and any motion, since a held generalised force does work `τᵀΔq`.
+    #[inline]
+    pub fn delivered(&self, previous_torque: &VecN, q: &VecN, potential: f64) -> f64 {
+        previous_torque.dot(&(q - self.previous_q)) - (potential - self.previous_potential)
+    }
+
+    /// Whether every field is finite (a restored state must be).
+    pub fn is_finite(&self) -> bool {
+        self.previous_q.iter().all(|v| v.is_finite())
+            && self.previous_potential.is_finite()
+            && self.controller_energy.is_finite()
+    }
+}
 
 /// `σ`, eq. 16: the tank valve, 1 while `E_t > 0`.
 #[inline]
@@ -181,6 +258,46 @@ impl Books {
         }
         rules
     }
+
+    /// One update of the sampled books (spec §5b), after this step's storages are known:
+    /// `tank_and_budget = H_c(k−1) − e_{k−1} − T_adm − V_pi` (and `− V_n`, `V_n = ½q̃ᵀK_np q̃`, for
+    /// the constant-gain controller) is what the controller holds, once the energy delivered over
+    /// the last period is booked, in its tank and budget together.
+    ///
+    /// `w2` follows the paper's rule (bypass: `Δw2 = dt(−B + (1 − α)D)`, at least 0: an empty
+    /// budget's deficit is taken by the tank below); the tank is the closing entry,
+    /// `E_t = tank_and_budget − w2`, so `H_c` changes by exactly `−e_{k−1}`, and the β cap's
+    /// excess (already taken off `w2`) returns to the tank rather than being lost. A full tank
+    /// refuses the part of a charge that would leave `E_t` above `max(E_t,max, E_t(k−1))` (the
+    /// only energy these books remove); a draw is never refused.
+    pub fn update_sampled(
+        &mut self,
+        variant: Variant,
+        powers: &Powers,
+        alpha: f64,
+        tank_max: f64,
+        dt: f64,
+        tank_and_budget: f64,
+    ) -> BookRules {
+        let mut rules = BookRules::default();
+        // `w2` by the variant's rule (Variant::book_deltas); it is in `H_c` where it is V_n.
+        let budget = self.budget + variant.book_deltas(powers, alpha, dt).1;
+        if budget < 0.0 {
+            rules.budget_empty = true;
+            self.budget = 0.0;
+        } else {
+            self.budget = budget;
+        }
+        let tank = tank_and_budget - variant.nullspace_potential(self.budget, || 0.0);
+        let limit = tank_max.max(self.tank_energy);
+        if tank > limit {
+            rules.tank_full = true;
+            self.tank_energy = limit;
+        } else {
+            self.tank_energy = tank;
+        }
+        rules
+    }
 }
 
 /// `q̄ = q_d − q` and `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a) at `q`.
@@ -280,24 +397,40 @@ pub struct Storages {
 }
 
 impl Storages {
-    /// The storages after this step's update of `books`.
+    /// The storages outside the books, before this step's update of the books: `T_adm`, `V_pi`
+    /// and the part of `V_n` that is not a book (the baseline's spring; the bypass
+    /// controller's `V_n = w2` is one). [`Storages::close`] completes them.
     #[inline]
-    pub fn compute(
+    pub fn held(
         variant: Variant,
         admittance_energy: f64,
         errors: &TaskErrors,
         forces: &Forces,
         gain: &NullspaceGain,
-        books: &Books,
     ) -> Storages {
         let task_potential = 0.5 * errors.pose_error.dot(&forces.task.stiffness);
-        let nullspace_potential =
-            variant.nullspace_potential(books.budget, || 0.5 * gain.modulated_error.dot(&forces.nullspace.stiffness));
+        let spring = || 0.5 * gain.modulated_error.dot(&forces.nullspace.stiffness);
         Storages {
             admittance_energy,
             task_potential,
-            nullspace_potential,
-            controller_energy: admittance_energy + task_potential + nullspace_potential + books.tank_energy,
+            nullspace_potential: variant.nullspace_potential(0.0, spring),
+            controller_energy: f64::NAN,
         }
+    }
+
+    /// `T_adm + V_pi` and the `V_n` outside the books (what the sampled books' closing entry
+    /// subtracts from `H_c`).
+    #[inline]
+    pub fn outside_books(&self) -> f64 {
+        self.admittance_energy + self.task_potential + self.nullspace_potential
+    }
+
+    /// `V_n` and `H_c = T_adm + V_pi + V_n + E_t` after this step's update of `books`.
+    #[inline]
+    pub fn close(&mut self, variant: Variant, books: &Books) {
+        let outside = self.nullspace_potential;
+        self.nullspace_potential = variant.nullspace_potential(books.budget, || outside);
+        self.controller_energy =
+            self.admittance_energy + self.task_potential + self.nullspace_potential + books.tank_energy;
     }
 }

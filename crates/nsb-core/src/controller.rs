@@ -8,7 +8,7 @@
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
-use crate::books::{self, Books, NullspaceGain, Powers, Storages};
+use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages};
 use crate::dynamics;
 use crate::error::{check_input, Error, InputErrorKind};
 use crate::limits;
@@ -42,8 +42,19 @@ pub struct ControllerState {
     pub observer: MomentumObserver,
     /// `τ_prev`, the last commanded torque.
     pub previous_torque: VecN,
+    /// `g(q)` of the last step: with [`Controller::set_torque_rate_without_gravity`] the rate
+    /// limit acts on `τ − g` around `τ_prev − g_prev`.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub previous_gravity: VecN,
     /// The last good null-space basis `Z` (orients the next one; used while singular).
     pub last_z: RowN,
+    /// `Σ (period − params.dt)` over the measured periods of this run's steps after the first
+    /// (see [`Controller::step_with_period`]): the report's time is `step_index · dt` plus this,
+    /// which stays exactly `0.0` while every period is `params.dt`.
+    pub period_excess: f64,
+    /// The sampled books' `q_{k−1}`, `U(q_{k−1})` and `H_c(k−1)` (kept only with
+    /// `books = "sampled"`; with the paper's books it stays at the run's start).
+    pub ledger: Ledger,
 }
 
 /// The bypass controller or its constant-gain baseline, for one robot.
@@ -56,6 +67,8 @@ pub struct Controller {
     params: Params,
     gains: Gains,
     variant: Variant,
+    /// Rate-limit `τ − g` (libfranka's convention) instead of `τ`.
+    torque_rate_without_gravity: bool,
     state: ControllerState,
     report: Report,
 }
@@ -67,7 +80,17 @@ impl Controller {
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
         let effort_limits = model.effort_limits();
-        Ok(Controller { model, effort_limits, data, params, gains, variant, state, report: Report::default() })
+        Ok(Controller {
+            model,
+            effort_limits,
+            data,
+            params,
+            gains,
+            variant,
+            torque_rate_without_gravity: false,
+            state,
+            report: Report::default(),
+        })
     }
 
     /// The robot model.
@@ -83,6 +106,14 @@ impl Controller {
     /// Which controller this is.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+
+    /// Applies the torque-rate limit (spec §4.9) to `τ − g(q)`, around `τ_prev − g(q_prev)`,
+    /// instead of to `τ`: for a robot that adds gravity compensation itself and checks the rate
+    /// of what it is sent (libfranka's torque command is `τ − g`). The books charge the clipping
+    /// either way (`power_clipping`). Off by default.
+    pub fn set_torque_rate_without_gravity(&mut self, on: bool) {
+        self.torque_rate_without_gravity = on;
     }
 
     /// The report of the last successful step.
@@ -112,7 +143,7 @@ impl Controller {
         check_input("q", q, DOF)?;
         let q = VecN::from_column_slice(q);
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &VecN::zeros());
-        let state = ControllerState::started_at(&self.data, &self.gains, &self.params, &q);
+        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &q);
         if !state.is_finite() {
             return Err(Error::Numerical { quantity: "initial state" });
         }
@@ -122,29 +153,69 @@ impl Controller {
     }
 
     /// One control step from the measured `q`, `dq` (rad, rad/s), with the external wrench
-    /// estimated by the momentum observer. Returns the report; the torque is `report.torque`.
+    /// estimated by the momentum observer, a period `params.dt` after the previous step.
+    /// Returns the report; the torque is `report.torque`.
     pub fn step(&mut self, q: &[f64], dq: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, None)
+        self.step_impl(q, dq, None, None)
     }
 
     /// One control step with a measured TCP wrench `[f; m]` (world axes, at the TCP), which
     /// replaces the observer's estimate as `F_e` (the observer still runs).
     pub fn step_with_wrench(&mut self, q: &[f64], dq: &[f64], wrench: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, Some(wrench))
+        self.step_impl(q, dq, Some(wrench), None)
+    }
+
+    /// [`Controller::step`] `period` seconds after the previous step: the measured control
+    /// period (libfranka and ros2_control hand one to every update). The momentum observer, the
+    /// admittance model and the energy books integrate over `period` instead of `params.dt`, so
+    /// a late cycle (the torque was held longer) is booked as it happened. The torque-rate limit
+    /// stays per command, `τ_rate_max · params.dt` (the robot checks each command against the
+    /// last one it received). The report's `time` is the sum of the periods after the run's
+    /// first step (which is at time 0).
+    ///
+    /// A non-finite period, one ≤ 0 or one above [`MAX_PERIOD_RATIO`] `× params.dt` is
+    /// `Error::Input` naming `period`, and the state is untouched. With `period == params.dt`
+    /// this is bit for bit [`Controller::step`].
+    pub fn step_with_period(&mut self, q: &[f64], dq: &[f64], period: f64) -> Result<&Report, Error> {
+        self.step_impl(q, dq, None, Some(period))
+    }
+
+    /// [`Controller::step_with_wrench`] `period` seconds after the previous step (see
+    /// [`Controller::step_with_period`]).
+    pub fn step_with_wrench_and_period(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: &[f64],
+        period: f64,
+    ) -> Result<&Report, Error> {
+        self.step_impl(q, dq, Some(wrench), Some(period))
     }
 
     /// One step of spec §4, as a sequence of calls (one per spec step, each in the file of its
     /// part: docs/architecture.md has the diagram and the table of equations).
-    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<&Report, Error> {
+    fn step_impl(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: Option<&[f64]>,
+        period: Option<f64>,
+    ) -> Result<&Report, Error> {
         let (q, dq, measured_wrench) = step_inputs(q, dq, wrench)?;
-        let (gains, params, variant, dt) = (&self.gains, &self.params, self.variant, self.params.dt);
+        let (gains, params, variant) = (&self.gains, &self.params, self.variant);
+        let dt = period.map_or(Ok(params.dt), |period| check_period(period, params.dt))?;
 
-        // 1. Model terms.
+        // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
         let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
-        let mut state =
-            if self.state.started { self.state } else { ControllerState::started_at(data, gains, params, &q) };
+        let mut state = if self.state.started {
+            self.state
+        } else {
+            ControllerState::started_at(&self.model, data, gains, params, &q)
+        };
+        let sampled = params.books == BookKeeping::Sampled;
+        let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
 
         // 2. Momentum observer (eq. 25), null space (eq. 3–6), the external wrench.
         let external_torque = state.observe(data, gains, &dq, dt);
@@ -156,8 +227,9 @@ impl Controller {
         let external_wrench =
             measured_wrench.unwrap_or_else(|| nullspace.lambda_x * (nullspace.minv_jt.transpose() * external_torque));
 
-        // 3. Tank valve (eq. 16); 4. admittance model (eq. 8); 5. task errors.
-        let tank_before = state.books.tank_energy;
+        // 3. Tank valve (eq. 16; the sampled books judge `E_t(k−1) − e_{k−1}`); 4. admittance model
+        // (eq. 8); 5. task errors.
+        let tank_before = if sampled { state.books.tank_energy - delivered } else { state.books.tank_energy };
         let sigma = books::tank_valve(tank_before);
         let valved_wrench = external_wrench * sigma;
         state.admittance.update(&gains.virtual_mass_inverse, &gains.virtual_damping, &valved_wrench, dt);
@@ -170,21 +242,28 @@ impl Controller {
 
         // 7. Forces (eq. 9, 10); 8. torque (eq. 7); 9. limits.
         let forces = Forces::compute(gains, &errors, &gain, sigma, valved_wrench);
-        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq);
+        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, sampled);
         let mut torque = torques.unclipped;
+        let rate_reference = self.rate_reference(&state, data);
         let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * dt, &self.effort_limits);
+            limits::clip_torque(&mut torque, &rate_reference, params.torque_rate_max * params.dt, &self.effort_limits);
 
-        // 10. Energy books (§5) and the storages.
+        // 10. Energy books (§5, or §5b sampled) and the storages.
         let powers = Powers::compute(gains, &dq, &state.admittance.twist, &errors, &forces, &gain, &torques, &torque);
         let alpha = variant.tank_share(gain.update.beta, tank_before, params.tank_max);
-        let rules = state.books.update(variant, &powers, alpha, params.tank_max, dt);
-        state.previous_torque = torque;
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
-        let storages = Storages::compute(variant, admittance_energy, &errors, &forces, &gain, &state.books);
+        let mut storages = Storages::held(variant, admittance_energy, &errors, &forces, &gain);
+        let rules = if sampled {
+            let tank_and_budget = state.ledger.controller_energy - delivered - storages.outside_books();
+            state.books.update_sampled(variant, &powers, alpha, params.tank_max, dt, tank_and_budget)
+        } else {
+            state.books.update(variant, &powers, alpha, params.tank_max, dt)
+        };
+        storages.close(variant, &state.books);
+        state.end_step(&torque, data, &q, potential, storages.controller_energy, sampled, dt - params.dt);
 
         let report = Report::assemble(&StepParts {
-            dt,
+            dt: params.dt,
             state: &state,
             data,
             dq: &dq,
@@ -205,6 +284,16 @@ impl Controller {
         self.commit(state, report)
     }
 
+    /// The torque the rate limit is measured from: `τ_prev`, or with the rate limit on `τ − g`
+    /// ([`Controller::set_torque_rate_without_gravity`]) `τ_prev − g_prev + g`.
+    fn rate_reference(&self, state: &ControllerState, data: &Data) -> VecN {
+        if self.torque_rate_without_gravity {
+            state.previous_torque - state.previous_gravity + data.gravity
+        } else {
+            state.previous_torque
+        }
+    }
+
     /// Commits a step's new state and report, only if fully finite (spec §7: never a NaN
     /// torque, state untouched on error).
     fn commit(&mut self, mut state: ControllerState, report: Report) -> Result<&Report, Error> {
@@ -221,6 +310,24 @@ impl Controller {
         self.report = report;
         Ok(&self.report)
     }
+}
+
+/// The largest accepted measured period, in units of `params.dt`
+/// ([`Controller::step_with_period`]): a longer gap is a stalled loop, not a late cycle, and
+/// integrating the observer or the admittance model over it would be meaningless.
+pub const MAX_PERIOD_RATIO: f64 = 100.0;
+
+/// The measured period, if it is finite, positive and at most [`MAX_PERIOD_RATIO`] `× dt`; else
+/// the `Error::Input` naming `period`.
+fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
+    if !period.is_finite() {
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::NonFinite });
+    }
+    if !(period > 0.0 && period <= MAX_PERIOD_RATIO * dt) {
+        let bound = "must be > 0 and at most 100 × params.dt";
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { bound } });
+    }
+    Ok(period)
 }
 
 /// The step's inputs, checked (length, finite; errors name the argument): `q`, `dq` and the
@@ -244,12 +351,15 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: VecN::zeros(),
+            previous_gravity: VecN::zeros(),
             last_z: RowN::zeros(),
+            period_excess: 0.0,
+            ledger: Ledger::start(&VecN::zeros(), 0.0, params.tank_initial),
         }
     }
 
     /// The initial state of spec §3 at `q`, from `data` filled at `q`.
-    fn started_at(data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
+    fn started_at(model: &Model, data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
         let (_, w1) = books::joint_error_energy(gains, q);
         let z = crate::nullspace::generalized_cross_product(&data.jacobian);
         let norm = z.norm();
@@ -262,8 +372,25 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: data.gravity,
+            previous_gravity: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
+            period_excess: 0.0,
+            // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
+            // (constant gain, β = 1); T_adm = V_pi = 0.
+            ledger: Ledger::start(q, dynamics::gravitational_potential(model, data), params.tank_initial + w1),
         }
+    }
+
+    /// The sampled books' `(U(q), e_{k−1})` (spec §5b): the potential at `q` and the energy
+    /// `τ_{k−1}` delivered while it was held from the last step to this one (none before a
+    /// run's first step); `(0, 0)` with the paper's books.
+    fn delivered(&self, model: &Model, data: &Data, q: &VecN, sampled: bool) -> (f64, f64) {
+        if !sampled {
+            return (0.0, 0.0);
+        }
+        let potential = dynamics::gravitational_potential(model, data);
+        let first = !self.observer_started;
+        (potential, if first { 0.0 } else { self.ledger.delivered(&self.previous_torque, q, potential) })
     }
 
     /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first
@@ -286,6 +413,29 @@ impl ControllerState {
         }
     }
 
+    /// What the next step needs of this one: `τ_prev`, `g_prev`, the sampled books' ledger
+    /// (`q`, `U(q)`, `H_c`), and the measured period's excess over `dt` (from the second step on).
+    #[allow(clippy::too_many_arguments)] // the state's fields the step leaves behind
+    fn end_step(
+        &mut self,
+        torque: &VecN,
+        data: &Data,
+        q: &VecN,
+        potential: f64,
+        controller_energy: f64,
+        sampled: bool,
+        period_excess: f64,
+    ) {
+        self.previous_torque = *torque;
+        self.previous_gravity = data.gravity;
+        if sampled {
+            self.ledger = Ledger::start(q, potential, controller_energy);
+        }
+        if self.step_index > 0 {
+            self.period_excess += period_excess;
+        }
+    }
+
     fn is_finite(&self) -> bool {
         let a = &self.admittance;
         a.position.iter().chain(a.rotation.iter()).chain(a.twist.iter()).all(|v| v.is_finite())
@@ -294,6 +444,9 @@ impl ControllerState {
             && self.beta.is_finite()
             && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
             && self.previous_torque.iter().all(|v| v.is_finite())
+            && self.previous_gravity.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
+            && self.period_excess.is_finite()
+            && self.ledger.is_finite()
     }
 }

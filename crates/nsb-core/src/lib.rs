@@ -48,7 +48,7 @@ pub mod torque;
 pub mod urdf;
 pub mod variant;
 
-pub use controller::{Controller, ControllerState, Report, Variant};
+pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};
 pub use params::{Gain, Params};

@@ -6,6 +6,7 @@
 
 use nalgebra::{Cholesky, SMatrix, SVector};
 
+use crate::books::BookKeeping;
 use crate::error::Error;
 use crate::model::{Mat6, MatN, VecN, DOF};
 
@@ -102,6 +103,10 @@ pub struct Params {
     /// Below this manipulability `‖z‖ = √det(J Jᵀ)` the pose counts as singular (spec §7):
     /// `Z` is frozen, and `τ_μ` and the null-space torque are dropped. Default 1e-4.
     pub manipulability_min: f64,
+    /// How the energy books are kept: `"paper"` (eq. 11–24, rectangle rule; the default) or
+    /// `"sampled"` (exact in discrete time: `H_c` changes by the energy the held torque
+    /// delivered, spec §5b).
+    pub books: BookKeeping,
 }
 
 impl Default for Params {
@@ -122,6 +127,7 @@ impl Default for Params {
             dt: 0.001,
             torque_rate_max: 1000.0,
             manipulability_min: 1e-4,
+            books: BookKeeping::Paper,
         }
     }
 }

@@ -18,7 +18,7 @@ macro_rules! report_fields {
     ($callback:ident) => {
         $callback! {
             scalars {
-                time: "Control time of this step, `step_index · dt`, s.",
+                time: "Control time of this step, `step_index · dt` plus the measured periods' excess over `dt`, s.",
                 tank_energy: "`E_t` after this step, J.",
                 budget: "`w2` after this step (eq. 20b), J.",
                 error_energy: "`w1 = ½ q̄ᵀ K_np q̄` (eq. 20a), J.",
@@ -118,7 +118,8 @@ report_fields!(check_lengths);
 /// What one step computed, by part, for [`Report::assemble`].
 #[derive(Debug, Clone, Copy)]
 pub struct StepParts<'a> {
-    /// `dt` of the step, s.
+    /// The parameter `dt` (the nominal period), s; the report's time adds the state's
+    /// `period_excess`.
     pub dt: f64,
     /// The state after the step (books, admittance), before its index advances.
     pub state: &'a crate::controller::ControllerState,
@@ -161,7 +162,7 @@ impl Report {
         let StepParts { state, powers, storages, gain, errors, .. } = *parts;
         Report {
             step_index: state.step_index,
-            time: state.step_index as f64 * parts.dt,
+            time: state.step_index as f64 * parts.dt + state.period_excess,
             tank_energy: state.books.tank_energy,
             budget: state.books.budget,
             error_energy: gain.error_energy,

@@ -48,15 +48,25 @@ pub struct Torques {
 
 impl Torques {
     /// Eq. 7 from the valved task force `σF_a`, the null-space force `F_n` and `σ`. At a
-    /// singular pose the null-space torque and `τμ` are dropped (spec §7).
+    /// singular pose the null-space torque and `τμ` are dropped (spec §7); with the `sampled`
+    /// books so is `τμ` while `σ = 0`: held over a period it does work `τμᵀΔq ≠ 0` (its power
+    /// `dqᵀτμ` is zero only in continuous time), which an empty tank cannot pay for.
     #[inline]
-    pub fn assemble(data: &Data, nullspace: &NullSpace, forces: &Forces, sigma: f64, dq: &VecN) -> Torques {
+    pub fn assemble(
+        data: &Data,
+        nullspace: &NullSpace,
+        forces: &Forces,
+        sigma: f64,
+        dq: &VecN,
+        sampled: bool,
+    ) -> Torques {
         let task_torque = data.jacobian.transpose() * forces.valved_task;
         let (nullspace_torque, decoupling_torque) = if nullspace.singular {
             (VecN::zeros(), VecN::zeros())
         } else {
             let projected = (nullspace.z * forces.nullspace.force)[0] * sigma; // Z σF_n
-            (nullspace.n.transpose() * projected, nullspace.decoupling_torque(&data.jacobian, dq))
+            let decoupling = nullspace.decoupling_torque(&data.jacobian, dq);
+            (nullspace.n.transpose() * projected, if sampled && sigma == 0.0 { VecN::zeros() } else { decoupling })
         };
         Torques {
             nullspace: nullspace_torque,

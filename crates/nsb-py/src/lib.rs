@@ -34,6 +34,8 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
         labels.set_item(v.name(), v.label())?;
     }
     m.add("VARIANT_LABELS", labels)?;
+    // The book-keeping modes (the parameter `books`), from the core.
+    m.add("BOOKS", pyo3::types::PyTuple::new(py, nsb_core::books::BookKeeping::NAMES)?)?;
     // Private: set as an attribute, so that it stays out of `__all__` (and the stubs).
     m.setattr("_bench_rust_step", wrap_pyfunction!(controller::_bench_rust_step, m)?)?;
     // The bundled URDF ships inside the package, next to this extension module.
