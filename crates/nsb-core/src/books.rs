@@ -259,6 +259,26 @@ impl Books {
         rules
     }
 
+    /// One update of the books kept as `mode`: [`Books::update`] (the paper's) or
+    /// [`Books::update_sampled`] (with `tank_and_budget`, what is left for `E_t + w2`).
+    #[allow(clippy::too_many_arguments)] // the union of the two updates' inputs
+    #[inline]
+    pub fn keep(
+        &mut self,
+        mode: BookKeeping,
+        variant: Variant,
+        powers: &Powers,
+        alpha: f64,
+        tank_max: f64,
+        dt: f64,
+        tank_and_budget: f64,
+    ) -> BookRules {
+        match mode {
+            BookKeeping::Paper => self.update(variant, powers, alpha, tank_max, dt),
+            BookKeeping::Sampled => self.update_sampled(variant, powers, alpha, tank_max, dt, tank_and_budget),
+        }
+    }
+
     /// One update of the sampled books (spec §5b), after this step's storages are known:
     /// `tank_and_budget = H_c(k−1) − e_{k−1} − T_adm − V_pi` (and `− V_n`, `V_n = ½q̃ᵀK_np q̃`, for
     /// the constant-gain controller) is what the controller holds, once the energy delivered over

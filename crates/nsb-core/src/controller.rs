@@ -194,38 +194,23 @@ impl Controller {
 
     /// One step of spec §4, as a sequence of calls (one per spec step, each in the file of its
     /// part: docs/architecture.md has the diagram and the table of equations).
-    fn step_impl(
-        &mut self,
-        q: &[f64],
-        dq: &[f64],
-        wrench: Option<&[f64]>,
-        period: Option<f64>,
-    ) -> Result<&Report, Error> {
+    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>, dt: Option<f64>) -> Result<&Report, Error> {
         let (q, dq, measured_wrench) = step_inputs(q, dq, wrench)?;
         let (gains, params, variant) = (&self.gains, &self.params, self.variant);
-        let dt = period.map_or(Ok(params.dt), |period| check_period(period, params.dt))?;
+        let dt = dt.map_or(Ok(params.dt), |period| check_period(period, params.dt))?; // the measured period
 
         // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
         let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
-        let mut state = if self.state.started {
-            self.state
-        } else {
-            ControllerState::started_at(&self.model, data, gains, params, &q)
-        };
+        let start = || ControllerState::started_at(&self.model, data, gains, params, &q);
+        let mut state = if self.state.started { self.state } else { start() };
         let sampled = params.books == BookKeeping::Sampled;
         let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
 
         // 2. Momentum observer (eq. 25), null space (eq. 3–6), the external wrench.
-        let external_torque = state.observe(data, gains, &dq, dt);
-        let nullspace = NullSpace::compute(data, &mass_cholesky, &state.last_z, params.manipulability_min);
-        if !nullspace.singular {
-            state.last_z = nullspace.z;
-        }
-        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
-        let external_wrench =
-            measured_wrench.unwrap_or_else(|| nullspace.lambda_x * (nullspace.minv_jt.transpose() * external_torque));
+        let (external_torque, nullspace, external_wrench) =
+            state.sense(data, gains, &mass_cholesky, params.manipulability_min, &dq, dt, measured_wrench);
 
         // 3. Tank valve (eq. 16; the sampled books judge `E_t(k−1) − e_{k−1}`); 4. admittance model
         // (eq. 8); 5. task errors.
@@ -253,12 +238,8 @@ impl Controller {
         let alpha = variant.tank_share(gain.update.beta, tank_before, params.tank_max);
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
         let mut storages = Storages::held(variant, admittance_energy, &errors, &forces, &gain);
-        let rules = if sampled {
-            let tank_and_budget = state.ledger.controller_energy - delivered - storages.outside_books();
-            state.books.update_sampled(variant, &powers, alpha, params.tank_max, dt, tank_and_budget)
-        } else {
-            state.books.update(variant, &powers, alpha, params.tank_max, dt)
-        };
+        let tank_and_budget = state.ledger.controller_energy - delivered - storages.outside_books(); // sampled only
+        let rules = state.books.keep(params.books, variant, &powers, alpha, params.tank_max, dt, tank_and_budget);
         storages.close(variant, &state.books);
         state.end_step(&torque, data, &q, potential, storages.controller_energy, sampled, dt - params.dt);
 
@@ -391,6 +372,30 @@ impl ControllerState {
         let potential = dynamics::gravitational_potential(model, data);
         let first = !self.observer_started;
         (potential, if first { 0.0 } else { self.ledger.delivered(&self.previous_torque, q, potential) })
+    }
+
+    /// Step 2: the observer's `τ̂_h` ([`ControllerState::observe`]), the null space (eq. 3–6; the
+    /// last good `Z` kept) and `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when
+    /// `τ_h = Jᵀ F`), unless a measured wrench replaces it.
+    #[allow(clippy::too_many_arguments)] // step 2's inputs
+    fn sense(
+        &mut self,
+        data: &Data,
+        gains: &Gains,
+        mass_cholesky: &Cholesky<f64, nalgebra::Const<DOF>>,
+        manipulability_min: f64,
+        dq: &VecN,
+        dt: f64,
+        measured_wrench: Option<Vec6>,
+    ) -> (VecN, NullSpace, Vec6) {
+        let external_torque = self.observe(data, gains, dq, dt);
+        let nullspace = NullSpace::compute(data, mass_cholesky, &self.last_z, manipulability_min);
+        if !nullspace.singular {
+            self.last_z = nullspace.z;
+        }
+        let external_wrench =
+            measured_wrench.unwrap_or_else(|| nullspace.lambda_x * (nullspace.minv_jt.transpose() * external_torque));
+        (external_torque, nullspace, external_wrench)
     }
 
     /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first
