@@ -275,7 +275,9 @@ impl Books {
     ) -> BookRules {
         match mode {
             BookKeeping::Paper => self.update(variant, powers, alpha, tank_max, dt),
-            BookKeeping::Sampled => self.update_sampled(variant, powers, alpha, tank_max, dt, tank_and_budget),
+            BookKeeping::Sampled => {
+                self.update_sampled(variant, variant.book_deltas(powers, alpha, dt).1, tank_max, tank_and_budget)
+            }
         }
     }
 
@@ -290,18 +292,17 @@ impl Books {
     /// excess (already taken off `w2`) returns to the tank rather than being lost. A full tank
     /// refuses the part of a charge that would leave `E_t` above `max(E_t,max, E_t(k−1))` (the
     /// only energy these books remove); a draw is never refused.
+    /// `budget_delta` is the variant's `Δw2` ([`Variant::book_deltas`]).
     pub fn update_sampled(
         &mut self,
         variant: Variant,
-        powers: &Powers,
-        alpha: f64,
+        budget_delta: f64,
         tank_max: f64,
-        dt: f64,
         tank_and_budget: f64,
     ) -> BookRules {
         let mut rules = BookRules::default();
-        // `w2` by the variant's rule (Variant::book_deltas); it is in `H_c` where it is V_n.
-        let budget = self.budget + variant.book_deltas(powers, alpha, dt).1;
+        // `w2` by the variant's rule; it is in `H_c` where it is V_n.
+        let budget = self.budget + budget_delta;
         if budget < 0.0 {
             rules.budget_empty = true;
             self.budget = 0.0;
