@@ -12,6 +12,7 @@
 use nalgebra::{Cholesky, Const, SMatrix};
 
 use crate::model::{Data, Mat6, Mat6N, Vec6, VecN, DOF};
+use crate::params::Gains;
 
 /// A 1×7 row vector.
 pub type RowN = SMatrix<f64, 1, DOF>;
@@ -248,4 +249,22 @@ impl NullSpace {
 fn damped_factor(a: &Mat6) -> Option<Cholesky<f64, Const<6>>> {
     let scale = a.trace().abs().max(1.0);
     Cholesky::new(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
+}
+
+/// The null-space force (eq. 10) with its stiffness product, formed once per step (the books
+/// and the constant-gain controller's storage reuse it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NullspaceForce {
+    /// `K_np q̃`.
+    pub stiffness: VecN,
+    /// `F_n = K_np q̃ + ψ K_nd dq̃` (eq. 10).
+    pub force: VecN,
+}
+
+impl NullspaceForce {
+    /// `F_n` from the modulated errors `q̃ = β q̄`, `dq̃ = −β dq` and the flow valve `ψ` (eq. 10, 21).
+    pub fn compute(gains: &Gains, modulated_error: &VecN, modulated_error_rate: &VecN, psi: f64) -> NullspaceForce {
+        let stiffness = gains.nullspace_stiffness * modulated_error;
+        NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping * modulated_error_rate * psi }
+    }
 }

@@ -399,11 +399,12 @@ fn the_books_parameter_from_toml_and_by_name() {
     assert_eq!(Params::default().books, BookKeeping::Paper);
     assert_eq!(Params::from_toml_str("books = \"sampled\"").unwrap().books, BookKeeping::Sampled);
     assert!(matches!(Params::from_toml_str("books = \"exact\""), Err(Error::Parameter { .. })));
-    let mut p = Params::default();
-    p.set("books", nsb_core::params::ParamValue::Text("sampled".into())).unwrap();
-    assert_eq!(p.books, BookKeeping::Sampled);
-    let err = p.set("books", nsb_core::params::ParamValue::Scalar(1.0)).unwrap_err();
+    // By name, as a binding passes keyword arguments (Params::from_toml_table, through serde).
+    let one =
+        |name: &str, value: toml::Value| Params::from_toml_table(toml::Table::from_iter([(name.to_string(), value)]));
+    assert_eq!(one("books", toml::Value::String("sampled".into())).unwrap().books, BookKeeping::Sampled);
+    let err = one("books", toml::Value::Float(1.0)).unwrap_err();
     assert!(matches!(err, Error::Parameter { ref name, .. } if name == "books"), "{err:?}");
-    let err = p.set("dt", nsb_core::params::ParamValue::Text("1 ms".into())).unwrap_err();
+    let err = one("dt", toml::Value::String("1 ms".into())).unwrap_err();
     assert!(matches!(err, Error::Parameter { ref name, .. } if name == "dt"), "{err:?}");
 }

@@ -6,35 +6,25 @@ use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedAr
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
-use nsb_core::params::{Gain, ParamValue, Params};
+use nsb_core::params::Params;
 use nsb_core::{Variant, DOF};
 
 use crate::convert::vector;
 use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
-/// Parses the `variant` argument.
+/// Parses the `variant` argument: a name of [`Variant::ALL`] (the core's list).
 fn parse_variant(variant: &str) -> NsbResult<Variant> {
-    match variant {
-        "bypass" => Ok(Variant::Bypass),
-        "constant" | "constant_gain" => Ok(Variant::ConstantGain),
-        other => {
-            Err(nsb_core::Error::parameter("variant", format!("must be \"bypass\" or \"constant\", got {other:?}"))
-                .into())
-        }
-    }
+    Variant::from_name(variant).ok_or_else(|| {
+        let names: Vec<String> = Variant::ALL.iter().map(|v| format!("{:?}", v.name())).collect();
+        nsb_core::Error::parameter("variant", format!("must be one of {}, got {variant:?}", names.join(", "))).into()
+    })
 }
 
-fn variant_name(variant: Variant) -> &'static str {
-    match variant {
-        Variant::Bypass => "bypass",
-        Variant::ConstantGain => "constant",
-    }
-}
-
-/// Converts one keyword parameter: a real number, a 1-D sequence (diagonal / vector) or a 2-D
-/// sequence (matrix). Anything else is a `TypeError` naming the parameter.
-fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
+/// Converts one keyword parameter to the value serde reads into [`Params`] (as from TOML): a
+/// real number, a 1-D sequence (diagonal / vector) or a 2-D sequence (matrix). Anything else is
+/// a `TypeError` naming the parameter.
+fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
     let py = value.py();
     let type_error = || {
         NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
@@ -46,10 +36,10 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
         return Err(type_error());
     }
     if let Ok(text) = value.cast::<pyo3::types::PyString>() {
-        if !nsb_core::params::TEXT_PARAM_NAMES.contains(&name) {
-            return Err(type_error());
-        }
-        return Ok(ParamValue::Text(text.to_str()?.to_string()));
+        // A name, for a parameter whose value is one (its default is a string); for the others a
+        // string is the wrong type.
+        let named = Params::default().to_toml_table().get(name).is_some_and(toml::Value::is_str);
+        return if named { Ok(toml::Value::String(text.to_str()?.to_owned())) } else { Err(type_error()) };
     }
     let numpy = py.import("numpy")?;
     let array = numpy.call_method1("asarray", (value,)).map_err(|_| type_error())?;
@@ -59,34 +49,46 @@ fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
     }
     let array = numpy.call_method1("asarray", (array, "float64"))?;
     let ndim: usize = array.getattr("ndim")?.extract()?;
+    let floats = |row: Vec<f64>| toml::Value::Array(row.into_iter().map(toml::Value::Float).collect());
     Ok(match ndim {
-        0 => ParamValue::Scalar(array.call_method0("item")?.extract()?),
-        1 => ParamValue::Vector(array.call_method0("tolist")?.extract()?),
-        2 => ParamValue::Matrix(array.call_method0("tolist")?.extract()?),
+        0 => toml::Value::Float(array.call_method0("item")?.extract()?),
+        1 => floats(array.call_method0("tolist")?.extract()?),
+        2 => {
+            let rows: Vec<Vec<f64>> = array.call_method0("tolist")?.extract()?;
+            toml::Value::Array(rows.into_iter().map(floats).collect())
+        }
         _ => return Err(type_error()),
     })
 }
 
-fn gain_to_py<'py>(py: Python<'py>, gain: &Gain) -> PyResult<Bound<'py, PyAny>> {
-    Ok(match gain {
-        Gain::Scalar(k) => k.into_pyobject(py)?.into_any(),
-        Gain::Diagonal(d) => PyArray1::from_slice(py, d).into_any(),
-        Gain::Full(rows) => PyArray2::from_vec2(py, rows)
-            .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?
-            .into_any(),
+/// A parameter's value as Python sees it: a float, a float64 array (1-D or 2-D), or a name.
+fn param_to_py<'py>(py: Python<'py>, value: &toml::Value) -> PyResult<Bound<'py, PyAny>> {
+    let float = |v: &toml::Value| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)).unwrap_or(f64::NAN);
+    Ok(match value {
+        toml::Value::Array(items) if items.iter().all(|v| v.is_array()) && !items.is_empty() => {
+            let rows: Vec<Vec<f64>> = items
+                .iter()
+                .map(|row| row.as_array().map(|r| r.iter().map(float).collect()).unwrap_or_default())
+                .collect();
+            PyArray2::from_vec2(py, &rows)
+                .map_err(|e| pyo3::exceptions::PyValueError::new_err(e.to_string()))?
+                .into_any()
+        }
+        toml::Value::Array(items) => PyArray1::from_vec(py, items.iter().map(float).collect()).into_any(),
+        toml::Value::String(text) => text.into_pyobject(py)?.into_any(),
+        other => float(other).into_pyobject(py)?.into_any(),
     })
 }
 
 /// The bypass controller of Yun et al., or its constant-gain baseline, for one robot.
 ///
 /// ``Controller(robot=None, variant="bypass", **params)``: ``robot`` defaults to the bundled
-/// Panda; ``variant`` is ``"bypass"`` (adaptive β, the paper's controller) or ``"constant"``
-/// (β = 1, the paper's baseline). Keyword parameters override the paper's defaults (Table I):
-/// ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
-/// ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
-/// diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-/// ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``,
-/// ``books`` (``"paper"``, the default, or ``"sampled"``: exact discrete-time energy books).
+/// Panda; ``variant`` is one of :data:`VARIANTS`: ``"bypass"`` (adaptive β, the paper's
+/// controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
+/// the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
+/// default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
+/// diagonal, or a symmetric positive-definite matrix) or a name (``books``: ``"paper"``, the
+/// default, or ``"sampled"``, exact discrete-time energy books), read by serde as from TOML.
 /// Invalid values raise :class:`ParameterError` naming the parameter.
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the
@@ -111,13 +113,13 @@ impl Controller {
             Some(robot) => robot.model.clone(),
             None => Robot::bundled_model(py)?,
         };
-        let mut core_params = Params::default();
-        if let Some(params) = params {
-            for (key, value) in params.iter() {
-                let name: String = key.extract()?;
-                core_params.set(&name, param_value(&name, &value)?)?;
-            }
+        let mut table = toml::Table::new();
+        for (key, value) in params.iter().flat_map(|p| p.iter()) {
+            let name: String = key.extract()?;
+            let value = param_value(&name, &value)?;
+            table.insert(name, value);
         }
+        let core_params = Params::from_toml_table(table)?;
         Ok(Controller { inner: nsb_core::Controller::new(model, core_params, variant)? })
     }
 
@@ -209,33 +211,24 @@ impl Controller {
         Ok(self.inner.restore(&state.inner)?)
     }
 
-    /// The parameters in effect, as a dict (gains as float, 1-D diagonal or 2-D matrix).
+    /// The parameters in effect, as a dict (gains as float, 1-D diagonal or 2-D matrix), in the
+    /// order of :class:`nsb_core::Params`'s fields.
     #[getter]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let p = self.inner.params();
+        let table = self.inner.params().to_toml_table();
         let dict = PyDict::new(py);
-        dict.set_item("virtual_mass", gain_to_py(py, &p.virtual_mass)?)?;
-        dict.set_item("virtual_damping", gain_to_py(py, &p.virtual_damping)?)?;
-        dict.set_item("observer_gain", gain_to_py(py, &p.observer_gain)?)?;
-        dict.set_item("task_velocity_gain", gain_to_py(py, &p.task_velocity_gain)?)?;
-        dict.set_item("task_position_gain", gain_to_py(py, &p.task_position_gain)?)?;
-        dict.set_item("nullspace_stiffness", gain_to_py(py, &p.nullspace_stiffness)?)?;
-        dict.set_item("nullspace_damping", gain_to_py(py, &p.nullspace_damping)?)?;
-        dict.set_item("tank_initial", p.tank_initial)?;
-        dict.set_item("tank_max", p.tank_max)?;
-        dict.set_item("q_desired", PyArray1::from_slice(py, &p.q_desired))?;
-        dict.set_item("beta_max", p.beta_max)?;
-        dict.set_item("dt", p.dt)?;
-        dict.set_item("torque_rate_max", p.torque_rate_max)?;
-        dict.set_item("manipulability_min", p.manipulability_min)?;
-        dict.set_item("books", p.books.name())?;
+        for name in Params::names() {
+            if let Some(value) = table.get(*name) {
+                dict.set_item(*name, param_to_py(py, value)?)?;
+            }
+        }
         Ok(dict)
     }
 
-    /// ``"bypass"`` or ``"constant"``.
+    /// The variant's name, one of :data:`nsb.VARIANTS`.
     #[getter]
     fn variant(&self) -> &'static str {
-        variant_name(self.inner.variant())
+        self.inner.variant().name()
     }
 
     /// The control period, s.
@@ -250,22 +243,29 @@ impl Controller {
         Robot::from_model(self.inner.model().clone())
     }
 
-    /// Benchmark hook (not API): runs ``iterations`` core steps at ``(q, dq)`` inside Rust and
-    /// returns the mean seconds per step, so bench/step_bench.py can compare a Python ``step``
-    /// call with the Rust step alone in the same process. Advances the controller's state.
-    fn _bench_rust_step(&mut self, q: &Bound<'_, PyAny>, dq: &Bound<'_, PyAny>, iterations: u32) -> NsbResult<f64> {
-        let q = vector::<DOF>(q, "q")?;
-        let dq = vector::<DOF>(dq, "dq")?;
-        let start = std::time::Instant::now();
-        for _ in 0..iterations {
-            std::hint::black_box(self.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
-        }
-        Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
-    }
-
     fn __repr__(&self) -> String {
         format!("Controller(robot={:?}, variant={:?})", self.inner.model().name, self.variant())
     }
+}
+
+/// Benchmark hook, not API (a private module function, not a method of the public class): runs
+/// ``iterations`` core steps of ``controller`` at ``(q, dq)`` inside Rust and returns the mean
+/// seconds per step, so bench/step_bench.py can compare a Python ``step`` call with the Rust
+/// step alone in the same process. Advances the controller's state.
+#[pyfunction]
+pub fn _bench_rust_step(
+    mut controller: PyRefMut<'_, Controller>,
+    q: &Bound<'_, PyAny>,
+    dq: &Bound<'_, PyAny>,
+    iterations: u32,
+) -> NsbResult<f64> {
+    let q = vector::<DOF>(q, "q")?;
+    let dq = vector::<DOF>(dq, "dq")?;
+    let start = std::time::Instant::now();
+    for _ in 0..iterations {
+        std::hint::black_box(controller.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
+    }
+    Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
 }
 
 /// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`: `TypeError`
@@ -378,13 +378,13 @@ pub struct Report {
     pub(crate) inner: nsb_core::Report,
 }
 
-/// Declares the report's fields once: the getters, `as_dict`, `COLUMNS` and the flattening
-/// all come from this list (which mirrors `nsb_core::Report`).
-macro_rules! report_fields {
+/// The getters, `as_dict`, `COLUMNS` and the flattening, from the core's one list of the
+/// report's fields ([`nsb_core::report_fields!`]).
+macro_rules! py_report {
     (
         scalars { $($s:ident : $sdoc:literal),* $(,)? }
         flags { $($f:ident : $fdoc:literal),* $(,)? }
-        vectors { $($v:ident [$n:literal] : $vdoc:literal),* $(,)? }
+        vectors { $($v:ident : $vty:ty [$n:literal] : $vdoc:literal),* $(,)? }
     ) => {
         /// Number of columns of a flattened report.
         const REPORT_WIDTH: usize = 1 + $( { let _ = stringify!($s); 1 } + )* $( { let _ = stringify!($f); 1 } + )* $( $n + )* 0;
@@ -425,7 +425,7 @@ macro_rules! report_fields {
 
             $( #[doc = $sdoc] #[getter] fn $s(&self) -> f64 { self.inner.$s } )*
             $( #[doc = $fdoc] #[getter] fn $f(&self) -> bool { self.inner.$f } )*
-            $( #[doc = $vdoc] #[getter] fn $v<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+            $( #[doc = concat!($vdoc, " Shape (", stringify!($n), ",).")] #[getter] fn $v<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
                 PyArray1::from_slice(py, self.inner.$v.as_slice())
             } )*
 
@@ -449,49 +449,4 @@ macro_rules! report_fields {
     };
 }
 
-report_fields! {
-    scalars {
-        time: "Control time of this step, s.",
-        tank_energy: "``E_t`` after this step, J.",
-        budget: "``w2`` after this step (eq. 20b), J.",
-        error_energy: "``w1 = ½ q̄ᵀ K_np q̄`` (eq. 20a), J.",
-        beta: "``β`` (eq. 19).",
-        alpha: "``α`` (eq. 15); 1 for the constant-gain controller.",
-        sigma: "``σ`` (eq. 16).",
-        psi: "``ψ`` (eq. 21).",
-        power_task: "``P_a = dxᵀσF_a``, W.",
-        power_nullspace: "``P_n = (N dq)(Z σF_n)``, W.",
-        power_external: "``P_e = v_dᵀσF_e``, W.",
-        power_bypass: "``B = dx̃ᵀK_ai x̃ + D_pi``, W.",
-        power_dissipation: "``D = D_adm + D_pi``, W.",
-        power_clipping: "``dqᵀ(τ_clipped − τ)``, the power the limits added, W.",
-        power_out: "``P_out = dqᵀ(τ − g)``, the power into the robot, W.",
-        admittance_energy: "``T_adm = ½ v_dᵀΛ̄v_d``, J.",
-        task_potential: "``V_pi = ½ x̃ᵀK_ai x̃``, J.",
-        nullspace_potential: "``V_n`` (``w2`` for the bypass controller), J.",
-        controller_energy: "``H_c = T_adm + V_pi + V_n + E_t``, J.",
-        manipulability: "``‖z‖ = √det(J Jᵀ)``.",
-    }
-    flags {
-        rate_limited: "The torque-rate limit changed the torque.",
-        effort_limited: "The effort limits changed the torque.",
-        tank_full: "A full tank refused (part of) a charge.",
-        budget_empty: "``w2`` ran out; the deficit came from the tank.",
-        beta_capped: "β was capped at ``beta_max``.",
-        w1_zero: "``w1 = 0``; β kept its last value.",
-        singular: "Singular pose: ``Z`` frozen, ``τ_μ`` and the null-space torque dropped.",
-        tank_empty: "``σ = 0``: no admittance input and no task or null-space force.",
-        wrench_measured: "The step used a measured wrench.",
-    }
-    vectors {
-        torque[7]: "``τ``, the commanded joint torque, N·m, shape (7,).",
-        external_wrench[6]: "``F_e``, the wrench the admittance model sees, shape (6,).",
-        external_torque[7]: "``τ̂_h = r``, the observer's external joint torque, shape (7,).",
-        pose_error[6]: "``x̃ = [p_d − p; Log(R_d Rᵀ)]``, shape (6,).",
-        twist_error[6]: "``dx̃ = v_d − J dq``, shape (6,).",
-        joint_error[7]: "``q̄ = q_d − q``, shape (7,).",
-        desired_position[3]: "``p_d``, shape (3,).",
-        desired_twist[6]: "``v_d``, shape (6,).",
-        tcp_position[3]: "``p``, the TCP position, shape (3,).",
-    }
-}
+nsb_core::report_fields!(py_report);
