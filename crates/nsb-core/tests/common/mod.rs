@@ -46,34 +46,42 @@ impl Rng {
 pub const N: usize = DOF;
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
-/// Wraps the system allocator and counts `alloc`, `alloc_zeroed` and `realloc` calls. A test
-/// binary installs it with `#[global_allocator] static GLOBAL: common::Counting = common::Counting;`
-/// and keeps a single test, so no other test thread allocates while it counts.
+/// Wraps the system allocator and counts `alloc`, `alloc_zeroed` and `realloc` calls, per
+/// thread: a test counts what its own thread allocates, so libtest's other threads (its
+/// timing and output machinery, busy on a loaded machine) never show up in the count. A test
+/// binary installs it with `#[global_allocator] static GLOBAL: common::Counting = common::Counting;`.
 pub struct Counting;
 
-/// Allocation calls seen by [`Counting`].
-pub static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // `const` initialised and without a destructor: reading it never allocates (which would
+    // recurse into the allocator) and works during thread teardown.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
 
-/// The number of allocation calls so far.
+fn count_one() {
+    let _ = ALLOCATIONS.try_with(|count| count.set(count.get() + 1));
+}
+
+/// The number of allocation calls this thread has made so far.
 pub fn allocations() -> usize {
-    ALLOCATIONS.load(Ordering::SeqCst)
+    ALLOCATIONS.try_with(Cell::get).unwrap_or(0)
 }
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_one();
         // SAFETY: forwarded unchanged to the system allocator.
         unsafe { System.alloc(layout) }
     }
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_one();
         // SAFETY: forwarded unchanged to the system allocator.
         unsafe { System.alloc_zeroed(layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count_one();
         // SAFETY: forwarded unchanged to the system allocator.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
