@@ -7,6 +7,9 @@ to Null Space on Redundant Manipulators*, implemented in Rust (``nsb-core``) and
   with its rigid-body dynamics ``M``, ``C``, ``g``, ``J``, ``dJ``, RNEA and TCP pose.
 - :class:`Controller`: the bypass controller (or its constant-gain baseline); ``step(q, dq)``
   returns the joint torque and keeps a :class:`Report` of every quantity the spec names.
+- :class:`ControllerBatch`: ``n`` controllers over one shared model, stepped in parallel with
+  the GIL released (``step(q[n, 7], dq[n, 7]) -> tau[n, 7]``, reports as arrays); a keyword
+  parameter is shared or :class:`PerMember`.
 - :data:`PANDA_URDF`: path of the Panda URDF installed with the package.
 - Errors: every error is an :class:`NsbError`; :class:`UrdfError` for models,
   :class:`ParameterError` and :class:`InputError` (both also ``ValueError``) for parameters and
@@ -21,6 +24,7 @@ from nsb._nsb import (
     PANDA_TCP,
     PANDA_URDF,
     Controller,
+    ControllerBatch,
     ControllerState,
     InputError,
     LogError,
@@ -28,6 +32,7 @@ from nsb._nsb import (
     NsbError,
     NumericalError,
     ParameterError,
+    PerMember,
     Report,
     Robot,
     UrdfError,
@@ -41,6 +46,7 @@ __all__ = [
     "PANDA_TCP",
     "PANDA_URDF",
     "Controller",
+    "ControllerBatch",
     "ControllerState",
     "InputError",
     "LogError",
@@ -48,6 +54,7 @@ __all__ = [
     "NsbError",
     "NumericalError",
     "ParameterError",
+    "PerMember",
     "Report",
     "Robot",
     "UrdfError",

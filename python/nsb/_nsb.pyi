@@ -10,6 +10,7 @@ import numpy.typing as npt
 
 __all__ = [
     "Controller",
+    "ControllerBatch",
     "ControllerState",
     "InputError",
     "LogError",
@@ -19,6 +20,7 @@ __all__ = [
     "PANDA_TCP",
     "PANDA_URDF",
     "ParameterError",
+    "PerMember",
     "Report",
     "Robot",
     "UrdfError",
@@ -392,6 +394,69 @@ class Controller:
     @property
     def robot(self) -> Robot:
         """The robot this controller is for (a new :class:`Robot` with its own workspace)."""
+
+@final
+class PerMember:
+    """One value per member of a :class:`ControllerBatch` for one keyword parameter:
+    ``ControllerBatch(robot, 3, nullspace_stiffness=PerMember([5, 10, 20]))``."""
+
+    def __new__(cls, values: npt.ArrayLike) -> PerMember: ...
+    @property
+    def values(self) -> list[_ParamValue]:
+        """The values, member by member."""
+    def __len__(self) -> int: ...
+
+@final
+class ControllerBatch:
+    """``n`` controllers of one variant over one shared robot model, stepped together with the
+    GIL released, on ``threads`` threads (``None``: one per core; ``1``: the calling thread).
+
+    Each keyword parameter is as for :class:`Controller` and shared by every member, or a
+    :class:`PerMember` of ``n`` values. Member ``i`` is bit for bit a :class:`Controller` with
+    its parameters stepped with row ``i``. A bad parameter raises :class:`ParameterError`.
+    """
+
+    def __new__(
+        cls,
+        robot: Robot | None = None,
+        n: int = 1,
+        variant: str = "bypass",
+        threads: int | None = None,
+        **params: _ParamValue | PerMember,
+    ) -> ControllerBatch: ...
+    def step(
+        self,
+        q: npt.ArrayLike,
+        dq: npt.ArrayLike,
+        dt: float | None = None,
+        out: _F64Array | None = None,
+    ) -> _F64Array:
+        """One step of every member (row ``i`` of ``q``, ``dq``, shape ``(n, 7)``, is member
+        ``i``'s), GIL released; returns the torques ``(n, 7)`` or writes them into ``out``.
+
+        Every input is checked first: a bad one raises :class:`InputError` naming the member;
+        a failed member step (:class:`NumericalError`) puts every member back. Either way no
+        member's state changes and ``out`` is untouched.
+        """
+    def reset(self, q: npt.ArrayLike) -> None:
+        """Starts a new run of every member, member ``i`` at ``q[i]``; all or nothing."""
+    def report_rows(self, out: _F64Array | None = None) -> _F64Array:
+        """Every member's last report in :attr:`Report.COLUMNS` order, shape ``(n, columns)``."""
+    @property
+    def report(self) -> dict[str, npt.NDArray[np.float64 | np.bool_ | np.int64]]:
+        """Every member's last report as arrays, one row per member, by field name (``(n,)``
+        for scalars and flags, ``(n, k)`` for vectors); a new dict."""
+    def state(self, i: int) -> ControllerState:
+        """A copy of member ``i``'s full state."""
+    def restore(self, i: int, state: ControllerState) -> None:
+        """Replaces member ``i``'s state with one from :meth:`state` or :meth:`Controller.state`."""
+    def __len__(self) -> int: ...
+    @property
+    def threads(self) -> int:
+        """The number of threads that step the members."""
+    @property
+    def variant(self) -> str:
+        """``"bypass"`` or ``"constant"``."""
 
 _LogStats = dict[str, int]
 """Logger counters: ``pushed``, ``dropped``, ``written``, ``flushed``, ``chunks``."""

@@ -5,6 +5,8 @@
 //! changes the state: it works on a copy of the (small, `Copy`) [`ControllerState`] and commits
 //! the copy only when every output is finite.
 
+use std::sync::Arc;
+
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
@@ -142,7 +144,8 @@ pub struct Report {
 /// The bypass controller or its constant-gain baseline, for one robot.
 #[derive(Debug, Clone)]
 pub struct Controller {
-    model: Model,
+    /// Shared, immutable: the members of a [`crate::batch::ControllerBatch`] hold one model.
+    model: Arc<Model>,
     /// The model's effort limits, read once here rather than rebuilt every step.
     effort_limits: VecN,
     data: Data,
@@ -158,6 +161,11 @@ pub struct Controller {
 impl Controller {
     /// A controller for `model` with `params`; errors name the invalid parameter.
     pub fn new(model: Model, params: Params, variant: Variant) -> Result<Self, Error> {
+        Self::with_shared_model(Arc::new(model), params, variant)
+    }
+
+    /// [`Controller::new`] over a model shared with other controllers (no copy of it).
+    pub fn with_shared_model(model: Arc<Model>, params: Params, variant: Variant) -> Result<Self, Error> {
         let gains = params.resolve()?;
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
@@ -178,6 +186,18 @@ impl Controller {
     /// The robot model.
     pub fn model(&self) -> &Model {
         &self.model
+    }
+
+    /// The shared handle of the robot model.
+    pub fn shared_model(&self) -> &Arc<Model> {
+        &self.model
+    }
+
+    /// Puts back a state and report taken from [`Controller::state`] and
+    /// [`Controller::report`] of this controller (a batch's rollback; no checks needed).
+    pub(crate) fn roll_back(&mut self, state: ControllerState, report: Report) {
+        self.state = state;
+        self.report = report;
     }
 
     /// The parameters.
@@ -510,7 +530,7 @@ pub const MAX_PERIOD_RATIO: f64 = 100.0;
 
 /// The measured period, if it is finite, positive and at most [`MAX_PERIOD_RATIO`] `× dt`; else
 /// the `Error::Input` naming `period`.
-fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
+pub(crate) fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
     if !period.is_finite() {
         return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::NonFinite });
     }

@@ -21,12 +21,14 @@
 //! | [`limits`] | §4.9 torque rate and effort limits |
 //! | [`params`] | §6 parameters (Table I) |
 //! | [`controller`] | §3–§4 state and one step, which only calls the others |
+//! | [`batch`] | many controllers over one shared model, stepped in parallel |
 //! | [`log`] | MCAP logging (feature `mcap`) |
 
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(missing_docs)]
 
 pub mod admittance;
+pub mod batch;
 pub mod books;
 pub mod controller;
 pub mod dynamics;
@@ -42,6 +44,7 @@ pub mod so3;
 #[cfg(feature = "urdf")]
 pub mod urdf;
 
+pub use batch::{BatchError, ControllerBatch};
 pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};

@@ -14,7 +14,7 @@ use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
 /// Parses the `variant` argument.
-fn parse_variant(variant: &str) -> NsbResult<Variant> {
+pub(crate) fn parse_variant(variant: &str) -> NsbResult<Variant> {
     match variant {
         "bypass" => Ok(Variant::Bypass),
         "constant" | "constant_gain" => Ok(Variant::ConstantGain),
@@ -25,7 +25,7 @@ fn parse_variant(variant: &str) -> NsbResult<Variant> {
     }
 }
 
-fn variant_name(variant: Variant) -> &'static str {
+pub(crate) fn variant_name(variant: Variant) -> &'static str {
     match variant {
         Variant::Bypass => "bypass",
         Variant::ConstantGain => "constant",
@@ -34,7 +34,7 @@ fn variant_name(variant: Variant) -> &'static str {
 
 /// Converts one keyword parameter: a real number, a 1-D sequence (diagonal / vector) or a 2-D
 /// sequence (matrix). Anything else is a `TypeError` naming the parameter.
-fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
+pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<ParamValue> {
     let py = value.py();
     let type_error = || {
         NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
@@ -270,7 +270,7 @@ impl Controller {
 
 /// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`: `TypeError`
 /// for another type or dtype, :class:`InputError` for another shape or a strided view.
-fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+pub(crate) fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -> NsbResult<Bound<'py, PyArray1<f64>>> {
     let array = match obj.cast::<PyArray1<f64>>() {
         Ok(a) => a.clone(),
         Err(_) => {
@@ -298,14 +298,14 @@ fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -
     Ok(array)
 }
 
-fn describe(obj: &Bound<'_, PyAny>) -> String {
+pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
     match obj.cast::<numpy::PyUntypedArray>() {
         Ok(a) => format!("an array of dtype {} and shape {:?}", a.dtype(), a.shape()),
         Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_default(),
     }
 }
 
-fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
+pub(crate) fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
     let mut view = array.try_readwrite().map_err(|e| {
         // Read-only, or borrowed elsewhere.
         NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))
@@ -321,7 +321,7 @@ fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()>
 #[pyclass(module = "nsb._nsb", name = "ControllerState", frozen, eq)]
 #[derive(PartialEq)]
 pub struct ControllerState {
-    inner: nsb_core::ControllerState,
+    pub(crate) inner: nsb_core::ControllerState,
 }
 
 #[pymethods]
@@ -375,9 +375,12 @@ macro_rules! report_fields {
         vectors { $($v:ident [$n:literal] : $vdoc:literal),* $(,)? }
     ) => {
         /// Number of columns of a flattened report.
-        const REPORT_WIDTH: usize = 1 + $( { let _ = stringify!($s); 1 } + )* $( { let _ = stringify!($f); 1 } + )* $( $n + )* 0;
+        pub(crate) const REPORT_WIDTH: usize = 1 + $( { let _ = stringify!($s); 1 } + )* $( { let _ = stringify!($f); 1 } + )* $( $n + )* 0;
 
-        fn flatten(report: &nsb_core::Report, row: &mut [f64; REPORT_WIDTH]) {
+        /// Names of the flag columns (booleans, flattened as 0/1).
+        pub(crate) const FLAG_NAMES: &[&str] = &[$(stringify!($f)),*];
+
+        pub(crate) fn flatten(report: &nsb_core::Report, row: &mut [f64; REPORT_WIDTH]) {
             let mut i = 0;
             row[i] = report.step_index as f64;
             i += 1;
@@ -387,7 +390,7 @@ macro_rules! report_fields {
             debug_assert_eq!(i, REPORT_WIDTH);
         }
 
-        fn column_names() -> Vec<String> {
+        pub(crate) fn column_names() -> Vec<String> {
             let mut names = vec!["step_index".to_string()];
             $( names.push(stringify!($s).to_string()); )*
             $( names.push(stringify!($f).to_string()); )*

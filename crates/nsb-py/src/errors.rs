@@ -12,6 +12,7 @@
 //! | `Error::Numerical` | `nsb.NumericalError` | `NsbError`, `ArithmeticError` |
 //! | `Error::Log` | `nsb.LogError` | `NsbError`, `OSError` |
 //! | [`NsbPyError::Shape`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
+//! | [`NsbPyError::Member`] (a batch member's core error) | as its core error | |
 //! | [`NsbPyError::Type`] (binding) | `TypeError` | |
 //!
 //! `NsbError` itself subclasses `Exception`. The classes are created once per process (Python
@@ -44,6 +45,9 @@ pub enum NsbPyError {
         /// The shape it had.
         shape: Vec<usize>,
     },
+    /// An error of one member of a `ControllerBatch` (`None`: of the whole batch), raised as
+    /// the member's core error would be, its message prefixed with `member i: `.
+    Member(nsb_core::BatchError),
     /// An error already expressed as a Python exception.
     Py(PyErr),
 }
@@ -78,13 +82,13 @@ impl From<NsbPyError> for PyErr {
                     Err(_) => PyValueError::new_err(message),
                 }
             }),
-            NsbPyError::Core(e) => Python::attach(|py| core_to_pyerr(py, &e)),
+            NsbPyError::Core(e) => Python::attach(|py| core_to_pyerr(py, &e, e.to_string())),
+            NsbPyError::Member(e) => Python::attach(|py| core_to_pyerr(py, &e.error, e.to_string())),
         }
     }
 }
 
-fn core_to_pyerr(py: Python<'_>, e: &nsb_core::Error) -> PyErr {
-    let message = e.to_string();
+fn core_to_pyerr(py: Python<'_>, e: &nsb_core::Error, message: String) -> PyErr {
     let class = match e {
         nsb_core::Error::Urdf { .. } => urdf_error(py),
         nsb_core::Error::Parameter { .. } => parameter_error(py),

@@ -5,6 +5,7 @@
 //! exceptions in one place ([`errors`]). One module per exposed class: [`robot`] (and, next to
 //! it, `controller`), registered in [`_nsb`] below.
 
+mod batch;
 mod controller;
 mod convert;
 mod errors;
@@ -23,6 +24,8 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::Controller>()?;
     m.add_class::<controller::Report>()?;
     m.add_class::<controller::ControllerState>()?;
+    m.add_class::<batch::ControllerBatch>()?;
+    m.add_class::<batch::PerMember>()?;
     m.add_class::<log::Logger>()?;
     m.add("PANDA_TCP", robot::PANDA_TCP)?;
     // The bundled URDF ships inside the package, next to this extension module.

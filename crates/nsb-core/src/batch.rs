@@ -1,0 +1,275 @@
+//! Many controllers over one shared [`Model`], stepped together (in parallel with rayon): a
+//! parameter sweep or a fleet of simulated arms in one call, like Pinocchio's `ModelPool` /
+//! `rneaInParallel` and MuJoCo's `rollout`.
+//!
+//! Each member is an ordinary [`Controller`] (its own parameters, `Data` and state) holding the
+//! same `Arc<Model>`, so a batch step is bit for bit the members' own steps. A batch step is
+//! all-or-nothing: every member's input is checked before any member steps, and if a member's
+//! step fails numerically every member is put back as it was.
+//!
+//! The thread pool is built once, at construction; the step itself allocates no buffer (the
+//! rollback copies and error slots are preallocated). With one thread the members are stepped in
+//! the caller's thread, without rayon at all.
+
+use std::fmt;
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::controller::{check_period, Controller, ControllerState, Report, Variant};
+use crate::error::{check_input, Error, InputErrorKind};
+use crate::model::{Model, DOF};
+use crate::params::Params;
+
+/// An error of a batch step (or construction): the member it concerns, if one, and the error.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BatchError {
+    /// The member whose input (or parameters) was bad, or whose step failed; `None` when the
+    /// error concerns the whole batch (e.g. an input of the wrong total length).
+    pub member: Option<usize>,
+    /// What went wrong, as for one controller.
+    pub error: Error,
+}
+
+impl fmt::Display for BatchError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.member {
+            Some(i) => write!(f, "member {i}: {}", self.error),
+            None => write!(f, "{}", self.error),
+        }
+    }
+}
+
+impl std::error::Error for BatchError {}
+
+/// `n` controllers of one variant over one shared model, each with its own parameters.
+pub struct ControllerBatch {
+    members: Vec<Controller>,
+    /// `None` for one thread: then the members step in the caller's thread.
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
+    /// Each member's state and report before the step in progress (the rollback).
+    saved: Vec<(ControllerState, Report)>,
+    /// Each member's step error, if any, of the step in progress.
+    failures: Vec<Option<Error>>,
+}
+
+impl fmt::Debug for ControllerBatch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ControllerBatch").field("len", &self.members.len()).field("threads", &self.threads).finish()
+    }
+}
+
+impl ControllerBatch {
+    /// One member per entry of `params`, all of `variant`, over `model`; `threads` members step
+    /// at once (`0`: one per available core). A bad parameter is an error naming its member.
+    pub fn new(model: Arc<Model>, params: Vec<Params>, variant: Variant, threads: usize) -> Result<Self, BatchError> {
+        let members = params
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                Controller::with_shared_model(Arc::clone(&model), p, variant)
+                    .map_err(|error| BatchError { member: Some(i), error })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
+        let pool = if threads > 1 {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("nsb-batch-{i}"))
+                .build()
+                .map_err(|e| BatchError { member: None, error: Error::parameter("threads", e.to_string()) })?;
+            Some(pool)
+        } else {
+            None
+        };
+        let saved = members.iter().map(|c| (c.state(), *c.report())).collect();
+        let failures = vec![None; members.len()];
+        Ok(ControllerBatch { members, pool, threads, saved, failures })
+    }
+
+    /// The number of members.
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    /// Whether the batch has no member.
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
+    /// The number of threads that step the members.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// The members, in order.
+    pub fn members(&self) -> &[Controller] {
+        &self.members
+    }
+
+    /// Member `i`, mutably (to reset or restore it alone).
+    pub fn member_mut(&mut self, i: usize) -> Option<&mut Controller> {
+        self.members.get_mut(i)
+    }
+
+    /// Starts a new run of every member, member `i` at `q[7i..7i+7]`; all or nothing.
+    pub fn reset(&mut self, q: &[f64]) -> Result<(), BatchError> {
+        self.check_all("q", q, None)?;
+        self.save();
+        for (i, (member, q)) in self.members.iter_mut().zip(q.chunks_exact(DOF)).enumerate() {
+            if let Err(error) = member.reset(q) {
+                self.roll_back_all();
+                return Err(BatchError { member: Some(i), error });
+            }
+        }
+        Ok(())
+    }
+
+    /// One step of every member: member `i` gets `q[7i..7i+7]`, `dq[7i..7i+7]` and writes its
+    /// torque into `torque[7i..7i+7]`; with `period`, each member steps as
+    /// [`Controller::step_with_period`], else as [`Controller::step`]. Every input is checked
+    /// before any member steps (an error names the first bad member); if a member's step fails,
+    /// every member is put back as it was and `torque` is left as it was.
+    pub fn step(&mut self, q: &[f64], dq: &[f64], period: Option<f64>, torque: &mut [f64]) -> Result<(), BatchError> {
+        self.check_all("q", q, None)?;
+        self.check_all("dq", dq, period)?;
+        let expected = self.members.len() * DOF;
+        if torque.len() != expected {
+            let kind = InputErrorKind::WrongLength { expected, got: torque.len() };
+            return Err(BatchError { member: None, error: Error::Input { argument: "torque", index: None, kind } });
+        }
+        self.save();
+        let step_one = |(((member, failure), q), dq): (((&mut Controller, &mut Option<Error>), &[f64]), &[f64])| {
+            let result = match period {
+                Some(p) => member.step_with_period(q, dq, p),
+                None => member.step(q, dq),
+            };
+            *failure = result.err();
+        };
+        let members = self.members.iter_mut().zip(self.failures.iter_mut());
+        match &self.pool {
+            None => members.zip(q.chunks_exact(DOF)).zip(dq.chunks_exact(DOF)).for_each(step_one),
+            Some(pool) => pool.install(|| {
+                self.members
+                    .par_iter_mut()
+                    .zip(self.failures.par_iter_mut())
+                    .zip(q.par_chunks_exact(DOF))
+                    .zip(dq.par_chunks_exact(DOF))
+                    .for_each(step_one)
+            }),
+        }
+        if let Some(i) = self.failures.iter().position(Option::is_some) {
+            let error = self.failures[i].take().unwrap_or(Error::Numerical { quantity: "torque" });
+            self.failures.iter_mut().for_each(|f| *f = None);
+            self.roll_back_all();
+            return Err(BatchError { member: Some(i), error });
+        }
+        for (member, out) in self.members.iter().zip(torque.chunks_exact_mut(DOF)) {
+            out.copy_from_slice(member.report().torque.as_slice());
+        }
+        Ok(())
+    }
+
+    /// Checks one member-stacked input (`n × 7` values, each member's finite) and, with
+    /// `period`, the period against every member's `dt`; errors name the first bad member.
+    fn check_all(&self, argument: &'static str, values: &[f64], period: Option<f64>) -> Result<(), BatchError> {
+        let expected = self.members.len() * DOF;
+        if values.len() != expected {
+            let kind = InputErrorKind::WrongLength { expected, got: values.len() };
+            return Err(BatchError { member: None, error: Error::Input { argument, index: None, kind } });
+        }
+        for (i, (member, chunk)) in self.members.iter().zip(values.chunks_exact(DOF)).enumerate() {
+            check_input(argument, chunk, DOF).map_err(|error| BatchError { member: Some(i), error })?;
+            if let Some(p) = period {
+                check_period(p, member.params().dt).map_err(|error| BatchError { member: Some(i), error })?;
+            }
+        }
+        Ok(())
+    }
+
+    fn save(&mut self) {
+        for (slot, member) in self.saved.iter_mut().zip(&self.members) {
+            *slot = (member.state(), *member.report());
+        }
+    }
+
+    fn roll_back_all(&mut self) {
+        for ((state, report), member) in self.saved.iter().zip(self.members.iter_mut()) {
+            member.roll_back(*state, *report);
+        }
+    }
+}
+
+#[cfg(all(test, feature = "urdf"))]
+mod tests {
+    use super::*;
+
+    fn panda() -> Arc<Model> {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
+        Arc::new(crate::urdf::model_from_urdf_file(path, crate::urdf::PANDA_TCP).expect("panda"))
+    }
+
+    const Q0: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+
+    /// Members with different parameters, stepped by the batch (1 and 2 threads), against the
+    /// same controllers stepped one by one: bit-identical reports.
+    #[test]
+    fn batch_equals_separate_controllers() {
+        let model = panda();
+        let n = 5;
+        let params: Vec<Params> = (0..n)
+            .map(|i| {
+                let mut p = Params::default();
+                p.beta_max = 1.2 + 0.1 * i as f64;
+                p.tank_initial = 5.0 + i as f64;
+                p
+            })
+            .collect();
+        for threads in [1, 2] {
+            let mut batch = ControllerBatch::new(Arc::clone(&model), params.clone(), Variant::Bypass, threads).unwrap();
+            let mut alone: Vec<Controller> = params
+                .iter()
+                .map(|p| Controller::new((*model).clone(), p.clone(), Variant::Bypass).unwrap())
+                .collect();
+            let mut torque = vec![0.0; n * DOF];
+            for k in 0..50 {
+                let mut q = Vec::new();
+                let mut dq = Vec::new();
+                for i in 0..n {
+                    for j in 0..DOF {
+                        q.push(Q0[j] + 0.01 * ((k + i + j) as f64).sin());
+                        dq.push(0.1 * ((k * 3 + i + 2 * j) as f64).cos());
+                    }
+                }
+                batch.step(&q, &dq, None, &mut torque).unwrap();
+                for (i, c) in alone.iter_mut().enumerate() {
+                    let r = *c.step(&q[i * DOF..][..DOF], &dq[i * DOF..][..DOF]).unwrap();
+                    assert_eq!(&r, batch.members()[i].report(), "member {i}, step {k}, {threads} threads");
+                    assert_eq!(r.torque.as_slice(), &torque[i * DOF..][..DOF]);
+                }
+            }
+        }
+    }
+
+    /// A NaN in member 2's `dq` is an input error naming member 2, and no member steps.
+    #[test]
+    fn bad_member_input_changes_nothing() {
+        let mut batch = ControllerBatch::new(panda(), vec![Params::default(); 4], Variant::Bypass, 2).unwrap();
+        let q: Vec<f64> = (0..4).flat_map(|_| Q0).collect();
+        let mut dq = vec![0.01; 4 * DOF];
+        let mut torque = vec![0.0; 4 * DOF];
+        batch.step(&q, &dq, None, &mut torque).unwrap();
+        let before: Vec<_> = batch.members().iter().map(|c| (c.state(), *c.report())).collect();
+        dq[2 * DOF + 3] = f64::NAN;
+        torque.iter_mut().for_each(|t| *t = -1.0);
+        let err = batch.step(&q, &dq, None, &mut torque).unwrap_err();
+        assert_eq!(err.member, Some(2));
+        assert!(matches!(err.error, Error::Input { argument: "dq", index: Some(3), .. }), "{err}");
+        let after: Vec<_> = batch.members().iter().map(|c| (c.state(), *c.report())).collect();
+        assert_eq!(before, after);
+        assert!(torque.iter().all(|&t| t == -1.0));
+        let err = batch.step(&q, &dq[..DOF], None, &mut torque).unwrap_err();
+        assert_eq!(err.member, None);
+    }
+}
