@@ -1,0 +1,69 @@
+"""Time per member-step of ``nsb.ControllerBatch.step`` (1 and 2 threads) against one
+``nsb.Controller.step`` per member in a Python loop, for 1, 8, 64 and 512 members, in one
+process (issue 17's goals: ≥ 5× per member-step at n ≥ 64 on one thread, ≥ 1.7× more from 2
+threads on a 2-core machine).
+
+    .venv/bin/python bench/batch_bench.py [--repeats 7] [--member-steps 20000] [--sizes 1 8 64 512]
+
+Each repeat runs the three ways interleaved (loop, batch on 1 thread, batch on 2 threads) on the
+same inputs, so machine load hits all alike; the medians over the repeats and their ratios are
+printed. The loop is what a user writes without the batch:
+``for i, c in enumerate(controllers): c.step(q[i], dq[i], out=tau[i])``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+import nsb
+
+Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--member-steps", type=int, default=20000, help="member-steps per way per repeat")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1, 8, 64, 512])
+    args = parser.parse_args()
+
+    robot = nsb.Robot()
+    print(f"cores: {os.cpu_count()}, load average: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+    print(
+        f"{'n':>5} {'loop µs':>10} {'batch 1t µs':>12} {'batch 2t µs':>12} "
+        f"{'1t vs loop':>11} {'2t vs 1t':>9}   (µs per member-step, medians)"
+    )
+    for n in args.sizes:
+        rng = np.random.default_rng(n)
+        q = Q0 + 0.01 * rng.standard_normal((n, 7))
+        dq = 0.05 * rng.standard_normal((n, 7))
+        controllers = [nsb.Controller(robot) for _ in range(n)]
+        batches = {threads: nsb.ControllerBatch(robot, n, threads=threads) for threads in (1, 2)}
+        tau = np.zeros((n, 7))
+        rows = [tau[i] for i in range(n)]
+        q_rows, dq_rows = list(q), list(dq)
+        iterations = max(1, args.member_steps // n)
+        times: dict[str, list[float]] = {"loop": [], "1": [], "2": []}
+        for _ in range(args.repeats):
+            start = time.perf_counter_ns()
+            for _ in range(iterations):
+                for c, qi, dqi, out in zip(controllers, q_rows, dq_rows, rows):
+                    c.step(qi, dqi, out=out)
+            times["loop"].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
+            for threads, batch in batches.items():
+                start = time.perf_counter_ns()
+                for _ in range(iterations):
+                    batch.step(q, dq, out=tau)
+                times[str(threads)].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
+        loop, one, two = (statistics.median(times[k]) for k in ("loop", "1", "2"))
+        print(f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {loop / one:10.2f}× {one / two:8.2f}×")
+    print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
+
+
+if __name__ == "__main__":
+    main()
