@@ -8,6 +8,9 @@ Subcommands:
   into ``DIR``.
 - ``nsb plot RUN.mcap [RUN2.mcap ...] [--out DIR]``: redraws the plots that need only controller
   signals (tank level, β, stored energy, joint error) from MCAP logs.
+- ``nsb sweep [--grid NAME=V1,V2,...] [--random N --range NAME=LOW:HIGH] [--ray [ADDRESS]]``:
+  the experiment over a grid or a random sample of controller parameters and settings
+  (nsb.sweep), in worker processes or on Ray; a tidy CSV table (resumable) and plots.
 - ``nsb guide [--headless --script FILE]``: guide the simulated arm by hand in MuJoCo's viewer
   (nsb.guide), or replay scripted pulls without a window.
 """
@@ -295,6 +298,78 @@ def _guide(args: argparse.Namespace) -> int:
     return 0
 
 
+def _axis(text: str) -> tuple[str, list[object]]:
+    """``name=v1,v2,...`` (numbers; JSON lists allowed with ``;`` between them, e.g. for q0)."""
+    import json
+
+    name, sep, values = text.partition("=")
+    if not sep or not name.strip() or not values.strip():
+        raise argparse.ArgumentTypeError(f"expected name=v1,v2,..., got {text!r}")
+    parts = values.split(";") if "[" in values else values.split(",")
+    parsed: list[object] = []
+    for part in parts:
+        try:
+            parsed.append(json.loads(part) if "[" in part else float(part))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name}: value {part!r} is not a number") from None
+    return name.strip(), parsed
+
+
+def _range(text: str) -> tuple[str, tuple[float, float]]:
+    """``name=low:high`` → ``(name, (low, high))``."""
+    name, sep, values = text.partition("=")
+    low, colon, high = values.partition(":")
+    try:
+        if not sep or not colon:
+            raise ValueError
+        return name.strip(), (float(low), float(high))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected name=low:high, got {text!r}") from None
+
+
+DEFAULT_SWEEP = {"nullspace_stiffness": [0.5, 1.0, 2.0, 4.0, 8.0], "hand_stiffness": [100.0, 200.0, 300.0, 400.0, 500.0]}
+"""``nsb sweep`` without --grid or --random: K_np × hand stiffness, 5 × 5."""
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    """Runs a sweep of the experiment (nsb.sweep), writes its table and plots."""
+    import time
+
+    from nsb import experiment
+    from nsb import sweep
+
+    if args.random is not None:
+        if not args.range:
+            print("nsb sweep: --random needs at least one --range NAME=LOW:HIGH", file=sys.stderr)
+            return 2
+        points = sweep.random_points(dict(args.range), args.random, seed=args.seed)
+        axes = [name for name, _ in args.range]
+    else:
+        axes_values = dict(args.grid) if args.grid else DEFAULT_SWEEP
+        points = sweep.grid(axes_values)
+        axes = list(axes_values)
+    base = experiment.Config(
+        duration=args.duration,
+        params=dict(args.param),
+        variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
+        compare_books=False,
+    )
+    ray: bool | str = False if args.ray is None else (args.ray or True)
+    bar = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
+    start = time.perf_counter()
+    rows = sweep.sweep(
+        points, args.out, base, workers=args.workers, ray=ray,
+        progress=None if bar is None else (lambda done, total: bar("runs", done, total)),
+    )  # fmt: skip
+    elapsed = time.perf_counter() - start
+    print(f"{sweep.describe(points)}: {len(rows)} rows in {args.out}/{sweep.TABLE} ({elapsed:.1f} s)")
+    if not args.no_plots:
+        written = sweep.plot(rows, axes, args.out)
+        if written:
+            print(f"figures: {', '.join(str(p) for p in sorted(written.values()))}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     """The argument parser of :func:`main`."""
     parser = argparse.ArgumentParser(
@@ -384,6 +459,45 @@ def _parser() -> argparse.ArgumentParser:
     plot.add_argument("logs", nargs="+", metavar="RUN.mcap", help="MCAP log(s) to plot together")
     plot.add_argument("--out", default=".", help="output folder (default: the current one)")
     plot.set_defaults(func=_plot)
+    sweep = sub.add_parser(
+        "sweep",
+        help="run the experiment over a grid or random sample of parameters",
+        description="Runs the paper's experiment (both controllers) at every point of a grid "
+        "(--grid, repeatable) or of a random sample (--random N with --range, repeatable) over "
+        "controller parameters (nsb.Controller keywords) and experiment settings "
+        "(hand_stiffness, hand_damping, side_length, side_time, contact_start, q0, duration, "
+        "...), in worker processes (every core by default) or on Ray (--ray). Writes "
+        "OUT/table.csv (one row per run, every summary figure; a rerun skips finished rows) and "
+        "heatmaps / line plots of the drawdown ratio, stored-energy swing, β min and joint-limit "
+        "steps. Without --grid or --random: nullspace_stiffness × hand_stiffness, 5 × 5.",
+    )
+    sweep.add_argument(
+        "--grid", type=_axis, action="append", default=[], metavar="NAME=V1,V2,...",
+        help="a swept axis and its values (repeatable; q0 values as JSON lists separated by ;)",
+    )  # fmt: skip
+    sweep.add_argument("--random", type=int, metavar="N", help="N random points instead of a grid")
+    sweep.add_argument(
+        "--range", type=_range, action="append", default=[], metavar="NAME=LOW:HIGH",
+        help="a uniformly sampled axis of --random (repeatable)",
+    )  # fmt: skip
+    sweep.add_argument("--seed", type=int, default=0, help="seed of --random (default: %(default)s)")
+    sweep.add_argument("--duration", type=float, default=30.0, help="length of each run, s (default: %(default)s)")
+    sweep.add_argument(
+        "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+        help="a fixed controller parameter for every point (repeatable), as for nsb experiment",
+    )  # fmt: skip
+    sweep.add_argument("--variant", choices=["constant", "bypass"], action="append",
+                       help="run only this controller (repeatable; default: both)")  # fmt: skip
+    sweep.add_argument("--out", default="./out/sweep", help="output folder (default: %(default)s)")
+    sweep.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    sweep.add_argument(
+        "--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+        help="run the points as Ray tasks: on the cluster at ADDRESS, or without one where "
+        "ray.init() finds or starts it (needs the ray extra)",
+    )  # fmt: skip
+    sweep.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=_sweep)
     guide = sub.add_parser(
         "guide",
         help="guide the simulated arm by hand in MuJoCo's viewer",

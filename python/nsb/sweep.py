@@ -1,0 +1,313 @@
+"""Parameter sweeps of the paper's experiment (``nsb sweep``): a grid or a random sample over
+controller parameters and experiment settings, one :func:`nsb.experiment.run` per point, in
+worker processes (every core by default) or on a Ray cluster, into a tidy CSV table.
+
+- :func:`grid` / :func:`random_points` make the points: dicts ``{axis: value}``. An axis is a
+  setting of :class:`nsb.experiment.Config` (:data:`SETTINGS`: ``hand_stiffness``,
+  ``side_length``, ``q0``, ...) or else a controller parameter (``nullspace_stiffness``,
+  ``tank_max``, ``beta_max``, ...; any keyword of :class:`nsb.Controller`).
+- :func:`run_point` runs the experiment at one point and returns its row: the point's values,
+  then every figure of the summary, flattened (``bypass.non_passive_energy``,
+  ``between.non_passive_ratio``, ...).
+- :func:`sweep` runs every point not already in the table (resume: a rerun skips the finished
+  rows, matched by the ``point`` column, the point as JSON), appends each row to ``table.csv``
+  as it finishes, and returns the whole table in point order. The executor is
+  ``concurrent.futures.ProcessPoolExecutor`` or, with ``ray=True``/an address, Ray tasks; both
+  go through the same submit → future → row path (no scheduler of our own).
+- :func:`plot` draws heatmaps (two swept axes) and line plots (each axis) of the drawdown ratio,
+  the stored-energy swing, β min and the joint-limit steps.
+
+Library code prints nothing; progress goes through a callback.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import csv
+import itertools
+import json
+import math
+import multiprocessing
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsb import experiment
+
+SETTINGS = tuple(
+    f.name for f in fields(experiment.Config) if f.name not in ("params", "variants", "locked")
+)
+"""Axes that are experiment settings (fields of :class:`nsb.experiment.Config`); any other
+axis is a controller parameter."""
+
+TABLE = "table.csv"
+"""The table's file name inside the output folder."""
+
+METRICS = {
+    "between.non_passive_ratio": "drawdown ratio (constant / bypass)",
+    "bypass.stored_energy_swing": "bypass: stored-energy swing [J]",
+    "bypass.beta_min": "bypass: β min",
+    "bypass.joint_limit_steps": "bypass: joint-limit steps",
+}
+"""The plotted figures (table columns) and their labels."""
+
+Point = dict[str, Any]
+Row = dict[str, Any]
+Progress = Callable[[int, int], None]
+"""``progress(runs_done, runs_total)`` as the points finish (resumed ones count as done)."""
+
+
+def grid(axes: Mapping[str, Sequence[Any]]) -> list[Point]:
+    """Every combination of the axes' values (the last axis varies fastest)."""
+    names = list(axes)
+    return [dict(zip(names, values)) for values in itertools.product(*(axes[n] for n in names))]
+
+
+def random_points(ranges: Mapping[str, tuple[float, float]], n: int, seed: int = 0) -> list[Point]:
+    """``n`` points drawn uniformly from ``ranges`` (``{axis: (low, high)}``), reproducibly."""
+    rng = np.random.default_rng(seed)
+    draws = {name: rng.uniform(low, high, n) for name, (low, high) in ranges.items()}
+    return [{name: float(draws[name][i]) for name in ranges} for i in range(n)]
+
+
+def point_key(point: Mapping[str, Any]) -> str:
+    """The point as JSON (sorted keys): its identity in the table's ``point`` column."""
+    return json.dumps({k: _plain(v) for k, v in point.items()}, sort_keys=True)
+
+
+def config_at(point: Mapping[str, Any], base: experiment.Config | None = None) -> experiment.Config:
+    """``base`` (default: the experiment's defaults without the books comparison) with the
+    point's settings and controller parameters."""
+    base = base or experiment.Config(compare_books=False)
+    settings = {k: _setting(k, v) for k, v in point.items() if k in SETTINGS}
+    params = {k: v for k, v in point.items() if k not in SETTINGS}
+    return replace(base, **settings, params={**base.params, **params})
+
+
+def _setting(name: str, value: Any) -> Any:
+    return tuple(float(x) for x in value) if name == "q0" else value
+
+
+def run_point(point: Mapping[str, Any], base: experiment.Config | None = None) -> Row:
+    """Runs the experiment at ``point`` and returns its table row (module-level, so worker
+    processes and Ray tasks can run it)."""
+    config = config_at(point, base)
+    result = experiment.run(config, log=False)
+    row: Row = {"point": point_key(point)}
+    row.update({k: _cell(v) for k, v in point.items()})
+    row.update(flatten_summary(result.summary))
+    return row
+
+
+def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """Every figure of an experiment summary as one flat dict: ``<variant>.<figure>`` and
+    ``between.<figure>`` (the paper's values and the contact interval are left out)."""
+    flat: dict[str, Any] = {}
+    for variant, figures in summary["runs"].items():
+        flat.update({f"{variant}.{k}": v for k, v in figures.items()})
+    flat.update({f"between.{k}": v for k, v in summary.get("between", {}).items()})
+    return flat
+
+
+def read_table(path: str | Path) -> list[Row]:
+    """The rows of a sweep table (numbers as float, other cells as text)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    with path.open(newline="") as f:
+        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def sweep(
+    points: Sequence[Point],
+    out: str | Path,
+    base: experiment.Config | None = None,
+    *,
+    workers: int | None = None,
+    ray: bool | str = False,
+    progress: Progress | None = None,
+) -> list[Row]:
+    """Runs :func:`run_point` for every point whose row is not yet in ``out/table.csv``,
+    appending each row as it finishes; returns every point's row, in the order of ``points``.
+
+    ``workers``: processes (default: one per core). ``ray``: ``True`` runs the points as Ray
+    tasks on the cluster ``ray.init()`` finds (or a new local one; an already initialized Ray
+    is used as it is), a string is the cluster's address.
+    """
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    table = folder / TABLE
+    done = {str(row["point"]): row for row in read_table(table)}
+    keys = [point_key(p) for p in points]
+    if len(set(keys)) != len(keys):
+        raise ValueError("points: the same point appears twice")
+    todo = [p for p, k in zip(points, keys) if k not in done]
+    total = len(points)
+    if progress is not None:
+        progress(total - len(todo), total)
+    if todo:
+        with _executor(workers, ray) as submit:
+            futures = [submit(p, base) for p in todo]
+            for finished, future in enumerate(concurrent.futures.as_completed(futures), 1):
+                row = future.result()
+                _append(table, row)
+                done[str(row["point"])] = read_table_row(row)
+                if progress is not None:
+                    progress(total - len(todo) + finished, total)
+    return [done[k] for k in keys]
+
+
+def read_table_row(row: Row) -> Row:
+    """``row`` as :func:`read_table` gives it back (cells through their CSV text)."""
+    return {k: _parse(_text(v)) for k, v in row.items()}
+
+
+class _executor:
+    """``submit(point, base) -> Future`` on worker processes or Ray tasks, as a context."""
+
+    def __init__(self, workers: int | None, ray: bool | str) -> None:
+        self.workers = workers or os.cpu_count() or 1
+        self.ray = ray
+        self.pool: concurrent.futures.ProcessPoolExecutor | None = None
+
+    def __enter__(self) -> Callable[[Point, experiment.Config | None], concurrent.futures.Future[Row]]:
+        if self.ray is False:
+            # spawn: a fresh interpreter per worker (no forked MuJoCo/GL or thread state).
+            context = multiprocessing.get_context("spawn")
+            self.pool = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=context)
+            pool = self.pool
+            return lambda point, base: pool.submit(run_point, point, base)
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(address=None if self.ray is True else str(self.ray))
+        task = ray.remote(run_point)
+        return lambda point, base: task.remote(point, base).future()
+
+    def __exit__(self, *exc: object) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _append(table: Path, row: Row) -> None:
+    """Appends ``row`` to the CSV (with the header if the file is new); a row with columns the
+    header lacks is an error (the table would no longer be tidy)."""
+    new = not table.exists() or table.stat().st_size == 0
+    if new:
+        header = list(row)
+    else:
+        with table.open(newline="") as f:
+            header = next(csv.reader(f))
+        extra = set(row) - set(header)
+        if extra:
+            raise ValueError(f"{table}: row has columns {sorted(extra)} that the table lacks")
+    with table.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=header)
+        if new:
+            writer.writeheader()
+        writer.writerow({k: _text(row.get(k, "")) for k in header})
+        f.flush()
+
+
+def _plain(v: Any) -> Any:
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_plain(x) for x in v]
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    return v
+
+
+def _cell(v: Any) -> Any:
+    v = _plain(v)
+    return json.dumps(v) if isinstance(v, list) else v
+
+
+def _text(v: Any) -> str:
+    # repr() of a float round-trips exactly, so a reread table equals the computed one.
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def _parse(text: str) -> Any:
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+# ---- plots ---------------------------------------------------------------------------------
+
+
+def plot(rows: Sequence[Row], axes: Sequence[str], out: str | Path) -> dict[str, Path]:
+    """Heatmaps (when exactly two numeric axes were swept) and line plots (one per numeric
+    axis; one line per value of the other axis when there are two) of :data:`METRICS`, as
+    ``heatmap_<metric>.png`` and ``<metric>_vs_<axis>.png`` in ``out``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    numeric = [a for a in axes if all(isinstance(r.get(a), float) for r in rows)]
+    written: dict[str, Path] = {}
+    for metric, label in METRICS.items():
+        if not rows or metric not in rows[0]:
+            continue
+        name = metric.split(".", 1)[1]
+        if len(numeric) == 2:
+            x_axis, y_axis = numeric
+            xs = sorted({float(r[x_axis]) for r in rows})
+            ys = sorted({float(r[y_axis]) for r in rows})
+            grid_values = np.full((len(ys), len(xs)), np.nan)
+            for r in rows:
+                grid_values[ys.index(float(r[y_axis])), xs.index(float(r[x_axis]))] = float(r[metric])
+            fig = Figure(figsize=(5.6, 4.4), dpi=120, layout="constrained")
+            FigureCanvasAgg(fig)
+            ax = fig.add_subplot()
+            image = ax.imshow(grid_values, origin="lower", aspect="auto", cmap="viridis")
+            ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
+            ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+            for (j, i), value in np.ndenumerate(grid_values):
+                if math.isfinite(value):
+                    ax.text(i, j, f"{value:.3g}", ha="center", va="center", color="w", fontsize=7)
+            ax.set_xlabel(x_axis)
+            ax.set_ylabel(y_axis)
+            ax.set_title(label)
+            fig.colorbar(image, ax=ax)
+            path = folder / f"heatmap_{name}.png"
+            fig.savefig(path)
+            written[path.name] = path
+        for axis in numeric:
+            others = [a for a in numeric if a != axis]
+            fig = Figure(figsize=(5.6, 3.6), dpi=120, layout="constrained")
+            FigureCanvasAgg(fig)
+            ax = fig.add_subplot()
+            groups: dict[Any, list[Row]] = {}
+            for r in rows:
+                groups.setdefault(r[others[0]] if len(others) == 1 else None, []).append(r)
+            for group, members in sorted(groups.items(), key=lambda g: (g[0] is None, g[0])):
+                members = sorted(members, key=lambda r: float(r[axis]))
+                ax.plot(
+                    [float(r[axis]) for r in members], [float(r[metric]) for r in members],
+                    marker="o", lw=1.2, label=None if group is None else f"{others[0]} = {group:g}",
+                )  # fmt: skip
+            ax.set_xlabel(axis)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            if len(others) == 1:
+                ax.legend(fontsize=7)
+            path = folder / f"{name}_vs_{axis}.png"
+            fig.savefig(path)
+            written[path.name] = path
+    return written
+
+
+def describe(points: Iterable[Point]) -> str:
+    """One line: how many points over which axes."""
+    points = list(points)
+    axes = sorted({k for p in points for k in p})
+    return f"{len(points)} points over {', '.join(axes) or 'no axis'}"
