@@ -228,10 +228,8 @@ mod tests {
             .collect();
         for threads in [1, 2] {
             let mut batch = ControllerBatch::new(Arc::clone(&model), params.clone(), Variant::Bypass, threads).unwrap();
-            let mut alone: Vec<Controller> = params
-                .iter()
-                .map(|p| Controller::new((*model).clone(), p.clone(), Variant::Bypass).unwrap())
-                .collect();
+            let mut alone: Vec<Controller> =
+                params.iter().map(|p| Controller::new((*model).clone(), p.clone(), Variant::Bypass).unwrap()).collect();
             let mut torque = vec![0.0; n * DOF];
             for k in 0..50 {
                 let mut q = Vec::new();

@@ -93,10 +93,12 @@ fn read_matrix(obj: &Bound<'_, PyAny>, argument: &'static str, rows: usize, buff
         Ok(a) => a,
         Err(_) => {
             let numpy = py.import("numpy")?;
-            let type_error = || NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
-                "argument `{argument}`: expected an array of real numbers of shape ({rows}, {DOF}), got {}",
-                obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
-            )));
+            let type_error = || {
+                NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+                    "argument `{argument}`: expected an array of real numbers of shape ({rows}, {DOF}), got {}",
+                    obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+                )))
+            };
             let any = numpy.call_method1("asarray", (obj,)).map_err(|_| type_error())?;
             let kind: String = any.getattr("dtype")?.getattr("kind")?.extract()?;
             if !matches!(kind.as_str(), "i" | "u" | "f") {
@@ -122,7 +124,8 @@ fn read_matrix(obj: &Bound<'_, PyAny>, argument: &'static str, rows: usize, buff
             format!("argument `{argument}` has shape {:?}, expected ({rows}, {DOF})", array.shape()),
         ));
     }
-    let view = array.try_readonly().map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?;
+    let view =
+        array.try_readonly().map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?;
     for (slot, value) in buffer.iter_mut().zip(view.as_array().iter()) {
         *slot = *value;
     }
@@ -228,7 +231,9 @@ impl ControllerBatch {
         match out {
             Some(array) => {
                 let mut view = array.try_readwrite().map_err(|e| {
-                    NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))
+                    NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
+                        "argument `out` is not writable: {e}"
+                    )))
                 })?;
                 view.as_slice_mut()
                     .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?
@@ -273,13 +278,21 @@ impl ControllerBatch {
                 if array.shape() != [n, REPORT_WIDTH] || !array.is_c_contiguous() {
                     return Err(shape_error(
                         py,
-                        format!("argument `out` has shape {:?}, expected C-contiguous ({n}, {REPORT_WIDTH})", array.shape()),
+                        format!(
+                            "argument `out` has shape {:?}, expected C-contiguous ({n}, {REPORT_WIDTH})",
+                            array.shape()
+                        ),
                     ));
                 }
                 let mut view = array.try_readwrite().map_err(|e| {
-                    NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))
+                    NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
+                        "argument `out` is not writable: {e}"
+                    )))
                 })?;
-                write(view.as_slice_mut().map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?);
+                write(
+                    view.as_slice_mut()
+                        .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?,
+                );
                 drop(view);
                 Ok(array.clone().into_any())
             }
@@ -366,7 +379,12 @@ impl ControllerBatch {
     }
 
     fn __repr__(&self) -> String {
-        format!("ControllerBatch(n={}, variant={:?}, threads={})", self.inner.len(), self.variant(), self.inner.threads())
+        format!(
+            "ControllerBatch(n={}, variant={:?}, threads={})",
+            self.inner.len(),
+            self.variant(),
+            self.inner.threads()
+        )
     }
 }
 

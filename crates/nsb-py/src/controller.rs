@@ -270,7 +270,7 @@ impl Controller {
 
 /// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`: `TypeError`
 /// for another type or dtype, :class:`InputError` for another shape or a strided view.
-pub(crate) fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -> NsbResult<Bound<'py, PyArray1<f64>>> {
     let array = match obj.cast::<PyArray1<f64>>() {
         Ok(a) => a.clone(),
         Err(_) => {
@@ -305,7 +305,7 @@ pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
     }
 }
 
-pub(crate) fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
+fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
     let mut view = array.try_readwrite().map_err(|e| {
         // Read-only, or borrowed elsewhere.
         NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))
