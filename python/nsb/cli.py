@@ -357,10 +357,14 @@ def _sweep(args: argparse.Namespace) -> int:
     ray: bool | str = False if args.ray is None else (args.ray or True)
     bar = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
-    rows = sweep.sweep(
-        points, args.out, base, workers=args.workers, ray=ray,
-        progress=None if bar is None else (lambda done, total: bar("runs", done, total)),
-    )  # fmt: skip
+    try:
+        rows = sweep.sweep(
+            points, args.out, base, workers=args.workers, ray=ray,
+            progress=None if bar is None else (lambda done, total: bar("runs", done, total)),
+        )  # fmt: skip
+    except ImportError as error:
+        print(f"nsb sweep: {error}", file=sys.stderr)
+        return 1
     elapsed = time.perf_counter() - start
     print(f"{sweep.describe(points)}: {len(rows)} rows in {args.out}/{sweep.TABLE} ({elapsed:.1f} s)")
     if not args.no_plots:

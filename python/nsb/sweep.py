@@ -181,8 +181,10 @@ class _executor:
             self.pool = concurrent.futures.ProcessPoolExecutor(self.workers, mp_context=context)
             pool = self.pool
             return lambda point, base: pool.submit(run_point, point, base)
-        import ray
-
+        try:
+            import ray
+        except ImportError as error:
+            raise ImportError(f"sweeps on Ray need the ray extra: pip install 'nsb[ray]' ({error})") from error
         if not ray.is_initialized():
             ray.init(address=None if self.ray is True else str(self.ray))
         task = ray.remote(run_point)
