@@ -25,12 +25,14 @@
 //! | [`report`] | §4–§5 the step's report: its one field list |
 //! | [`controller`] | §3–§4 state and one step, which only calls the others |
 //! | [`variant`] | the variants (bypass, constant gain): their list and names |
+//! | [`batch`] | many controllers over one shared model, stepped in parallel |
 //! | [`log`] | MCAP logging (feature `mcap`) |
 
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(missing_docs)]
 
 pub mod admittance;
+pub mod batch;
 pub mod books;
 pub mod controller;
 pub mod dynamics;
@@ -49,6 +51,7 @@ pub mod torque;
 pub mod urdf;
 pub mod variant;
 
+pub use batch::{BatchError, ControllerBatch};
 pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};

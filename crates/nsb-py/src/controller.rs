@@ -14,7 +14,7 @@ use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
 /// Parses the `variant` argument: a name of [`Variant::ALL`] (the core's list).
-fn parse_variant(variant: &str) -> NsbResult<Variant> {
+pub(crate) fn parse_variant(variant: &str) -> NsbResult<Variant> {
     Variant::from_name(variant).ok_or_else(|| {
         let names: Vec<String> = Variant::ALL.iter().map(|v| format!("{:?}", v.name())).collect();
         nsb_core::Error::parameter("variant", format!("must be one of {}, got {variant:?}", names.join(", "))).into()
@@ -24,7 +24,7 @@ fn parse_variant(variant: &str) -> NsbResult<Variant> {
 /// Converts one keyword parameter to the value serde reads into [`Params`] (as from TOML): a
 /// real number, a 1-D sequence (diagonal / vector) or a 2-D sequence (matrix). Anything else is
 /// a `TypeError` naming the parameter.
-fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
+pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
     let py = value.py();
     let type_error = || {
         NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
@@ -298,7 +298,7 @@ fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -
     Ok(array)
 }
 
-fn describe(obj: &Bound<'_, PyAny>) -> String {
+pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
     match obj.cast::<numpy::PyUntypedArray>() {
         Ok(a) => format!("an array of dtype {} and shape {:?}", a.dtype(), a.shape()),
         Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_default(),
@@ -333,7 +333,7 @@ fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()>
 #[pyclass(module = "nsb._nsb", name = "ControllerState", frozen, eq)]
 #[derive(PartialEq)]
 pub struct ControllerState {
-    inner: nsb_core::ControllerState,
+    pub(crate) inner: nsb_core::ControllerState,
 }
 
 #[pymethods]
@@ -387,9 +387,12 @@ macro_rules! py_report {
         vectors { $($v:ident : $vty:ty [$n:literal] : $vdoc:literal),* $(,)? }
     ) => {
         /// Number of columns of a flattened report.
-        const REPORT_WIDTH: usize = 1 + $( { let _ = stringify!($s); 1 } + )* $( { let _ = stringify!($f); 1 } + )* $( $n + )* 0;
+        pub(crate) const REPORT_WIDTH: usize = 1 + $( { let _ = stringify!($s); 1 } + )* $( { let _ = stringify!($f); 1 } + )* $( $n + )* 0;
 
-        fn flatten(report: &nsb_core::Report, row: &mut [f64; REPORT_WIDTH]) {
+        /// Names of the flag columns (booleans, flattened as 0/1).
+        pub(crate) const FLAG_NAMES: &[&str] = &[$(stringify!($f)),*];
+
+        pub(crate) fn flatten(report: &nsb_core::Report, row: &mut [f64; REPORT_WIDTH]) {
             let mut i = 0;
             row[i] = report.step_index as f64;
             i += 1;
@@ -399,7 +402,7 @@ macro_rules! py_report {
             debug_assert_eq!(i, REPORT_WIDTH);
         }
 
-        fn column_names() -> Vec<String> {
+        pub(crate) fn column_names() -> Vec<String> {
             let mut names = vec!["step_index".to_string()];
             $( names.push(stringify!($s).to_string()); )*
             $( names.push(stringify!($f).to_string()); )*

@@ -9,6 +9,7 @@
 // `cargo doc -p nsb-py --document-private-items` (scripts/test.sh), where these links resolve.
 #![allow(rustdoc::private_intra_doc_links)]
 
+mod batch;
 mod controller;
 mod convert;
 mod errors;
@@ -27,6 +28,8 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::Controller>()?;
     m.add_class::<controller::Report>()?;
     m.add_class::<controller::ControllerState>()?;
+    m.add_class::<batch::ControllerBatch>()?;
+    m.add_class::<batch::PerMember>()?;
     m.add_class::<log::Logger>()?;
     m.add("PANDA_TCP", nsb_core::urdf::PANDA_TCP)?;
     // The variants and their names come from the core (baseline first): the CLI, the plots and
