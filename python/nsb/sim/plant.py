@@ -198,15 +198,10 @@ class Plant:
             everything = {
                 j.name: values.get(j.name, 0.0) for j in spec_joints if j.name not in chain
             }
-            if not everything and base is None and gravity is None:
-                # Nothing to lock, base and gravity as in the file: compiled exactly as the
-                # bundled model is (geometry kept), so Plant(nsb.PANDA_URDF, tcp) == Plant().
-                model = compile_urdf(urdf, tcp, timestep=timestep, integrator=integrator)
-            else:
-                model = compile_urdf(
-                    urdf, tcp, timestep=timestep, integrator=integrator,
-                    gravity=list(robot.gravity_vector), locked=everything, base=robot.base,
-                )  # fmt: skip
+            model = compile_urdf(
+                urdf, tcp, timestep=timestep, integrator=integrator,
+                gravity=list(robot.gravity_vector), locked=everything, base=robot.base,
+            )  # fmt: skip
             joint_names = robot.joint_names if joint_names is None else joint_names
         self._setup(model, TCP_SITE, joint_names)
 
