@@ -22,7 +22,7 @@ import numpy.typing as npt
 import pytest
 
 import nsb
-from nsb.sim import HexagonPath, Person, Plant, PolylinePath, simulate
+from nsb.sim import TCP_SITE, HexagonPath, Person, Plant, PolylinePath, compile_urdf, simulate
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
 Array = npt.NDArray[np.float64]
@@ -207,7 +207,9 @@ def test_meshes_do_not_change_the_simulation(robot: nsb.Robot, tmp_path: Path) -
     text = Path(nsb.PANDA_URDF).read_text()
     bare_urdf = tmp_path / "panda_bare.urdf"
     bare_urdf.write_text(re.sub(r"<visual>\s*<.*?</visual>", "", text, flags=re.S))
-    bare = Plant(bare_urdf, nsb.PANDA_TCP)
+    # Compiled the way Plant() compiles the bundled file (Plant(path, tcp) goes through the
+    # joint-locking path, which drops geometry and compiles the base differently).
+    bare = Plant.from_model(compile_urdf(bare_urdf, nsb.PANDA_TCP), TCP_SITE)
     visual = Plant()
     assert bare.model.ngeom == 0 and visual.model.ngeom == 20
     p0, _ = robot.tcp_pose(Q0)
