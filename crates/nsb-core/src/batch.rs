@@ -60,6 +60,10 @@ impl fmt::Debug for ControllerBatch {
     }
 }
 
+/// One member's share of a batch step, as the zipped iterators hand it out: the member, its
+/// failure slot, its `q` and its `dq`.
+type MemberStep<'a> = (((&'a mut Controller, &'a mut Option<Error>), &'a [f64]), &'a [f64]);
+
 impl ControllerBatch {
     /// One member per entry of `params`, all of `variant`, over `model`; `threads` members step
     /// at once (`0`: one per available core). A bad parameter is an error naming its member.
@@ -140,7 +144,7 @@ impl ControllerBatch {
             return Err(BatchError { member: None, error: Error::Input { argument: "torque", index: None, kind } });
         }
         self.save();
-        let step_one = |(((member, failure), q), dq): (((&mut Controller, &mut Option<Error>), &[f64]), &[f64])| {
+        let step_one = |(((member, failure), q), dq): MemberStep<'_>| {
             let result = match period {
                 Some(p) => member.step_with_period(q, dq, p),
                 None => member.step(q, dq),
@@ -219,12 +223,7 @@ mod tests {
         let model = panda();
         let n = 5;
         let params: Vec<Params> = (0..n)
-            .map(|i| {
-                let mut p = Params::default();
-                p.beta_max = 1.2 + 0.1 * i as f64;
-                p.tank_initial = 5.0 + i as f64;
-                p
-            })
+            .map(|i| Params { beta_max: 1.2 + 0.1 * i as f64, tank_initial: 5.0 + i as f64, ..Params::default() })
             .collect();
         for threads in [1, 2] {
             let mut batch = ControllerBatch::new(Arc::clone(&model), params.clone(), Variant::Bypass, threads).unwrap();
@@ -235,8 +234,8 @@ mod tests {
                 let mut q = Vec::new();
                 let mut dq = Vec::new();
                 for i in 0..n {
-                    for j in 0..DOF {
-                        q.push(Q0[j] + 0.01 * ((k + i + j) as f64).sin());
+                    for (j, q0) in Q0.iter().enumerate() {
+                        q.push(q0 + 0.01 * ((k + i + j) as f64).sin());
                         dq.push(0.1 * ((k * 3 + i + 2 * j) as f64).cos());
                     }
                 }

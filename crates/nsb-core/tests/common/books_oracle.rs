@@ -48,7 +48,7 @@ impl SpecPowers {
     }
 
     /// The same powers as the code under test takes them.
-    pub fn to_powers(&self) -> Powers {
+    pub fn to_powers(self) -> Powers {
         Powers {
             task: self.p_a,
             nullspace: self.p_n,
