@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from hypothesis import HealthCheck, Phase, settings
+from hypothesis import HealthCheck, Phase, assume, settings
 from hypothesis import strategies as st
 from hypothesis.database import DirectoryBasedExampleDatabase
 
@@ -125,7 +125,7 @@ def params(
     lo, hi = gains
     tank_max = draw(decades(*tank))
     fraction = draw(decades(-3.0, 0.0))
-    return {
+    drawn = {
         "virtual_mass": draw(diagonal(6, lo, hi)),
         "virtual_damping": draw(diagonal(6, lo, hi)),
         "observer_gain": draw(diagonal(7, lo, hi)),
@@ -139,6 +139,11 @@ def params(
         "dt": draw(decades(*LOG_DT)),  # 0.25 ms … 4 ms
         "torque_rate_max": draw(st.one_of(st.just(1000.0), decades(2.0, 4.0))),
     }
+    # Since issue 12 the controller refuses an admittance model unstable at its dt (an
+    # eigenvalue of dt Λ̄⁻¹μ̄ ≥ 2; diagonal gains here, so per axis): a few percent of draws.
+    rate = np.diag(gain_matrix(drawn["virtual_damping"], 6)) / np.diag(gain_matrix(drawn["virtual_mass"], 6))
+    assume(float(np.max(rate)) * drawn["dt"] < 2.0)
+    return drawn
 
 
 def gain_matrix(value: Any, n: int) -> Array:

@@ -144,7 +144,10 @@ def controller() -> nsb.Controller:
         ({"q": "seven"}, TypeError, "q"),
         ({"dq": np.zeros(7, dtype=complex)}, TypeError, "dq"),
         ({"q": np.zeros((7, 1))}, nsb.InputError, "q"),
-        ({"dq": [1e200] * 7}, nsb.NumericalError, "controller state|torque|mass_matrix"),
+        # Beyond the velocity policy (issue 12 item 18): velocity_limit_factor × the URDF limit.
+        ({"dq": [1e200] * 7}, nsb.InputError, "dq"),
+        ({"dq": [0, 0, 0, 1000.0, 0, 0, 0]}, nsb.InputError, "dq"),
+        ({"wrench": [1e200] * 6}, nsb.NumericalError, "controller state|torque|mass_matrix"),
     ],
 )
 def test_bad_step_input_raises_and_leaves_the_state(

@@ -364,22 +364,25 @@ def test_logger_api_and_errors(tmp_path: Path) -> None:
     log = nsb.read_log(path)
     assert log.complete and len(log) == 2 and log.variant == "constant"
     np.testing.assert_array_equal(log.step_index, [0, 1])
-    # The same step twice is not a log of a run: read_log refuses it.
+    # The same step twice is not a log of a run: the logger refuses the second push (issue 12
+    # item 6; it used to accept it, and read_log then refused the whole file).
     dup = tmp_path / "dup.mcap"
     with nsb.Logger(dup, c) as logger:
         logger.push(c, q, dq)
-        logger.push(c, q, dq)
-    with pytest.raises(nsb.LogError, match="duplicated"):
-        nsb.read_log(dup)
+        with pytest.raises(nsb.LogError, match="not after"):
+            logger.push(c, q, dq)
+    assert len(nsb.read_log(dup)) == 1
 
 
 def test_a_full_queue_drops_and_counts(tmp_path: Path) -> None:
     c = nsb.Controller()
     q, dq = trajectory(0)
     c.reset(q)
-    c.step(q, dq)
     logger = nsb.Logger(tmp_path / "small.mcap", c, queue_capacity=4)
-    results = [logger.push(c, q, dq) for _ in range(2000)]
+    results = []
+    for _ in range(2000):
+        c.step(q, dq)  # a new step each time: the logger refuses the same report twice
+        results.append(logger.push(c, q, dq))
     stats = logger.finish()
     assert stats["pushed"] + stats["dropped"] == 2000
     assert stats["pushed"] == sum(results) and stats["dropped"] == results.count(False)

@@ -231,7 +231,12 @@ fuzz_target!(|input: Input| {
         let mut state = before;
         changes.apply(&mut state);
         match controller.restore(&state) {
-            Ok(()) => assert_eq!(controller.state(), state, "restore did not take the state"),
+            Ok(()) => {
+                assert_eq!(controller.state(), state, "restore did not take the state");
+                // Issue 12: an accepted state fits this controller's parameters.
+                assert!(state.books.tank_energy <= params.tank_max, "restored a tank above tank_max");
+                assert!(state.books.budget >= 0.0, "restored a negative w2");
+            }
             Err(_) => assert_eq!(controller.state(), before, "a rejected restore changed the state"),
         }
     }

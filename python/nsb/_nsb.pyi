@@ -3,6 +3,7 @@
 import os
 import pathlib
 from types import TracebackType
+from collections.abc import Mapping
 from typing import ClassVar, Final, final
 
 import numpy as np
@@ -279,6 +280,9 @@ class Report:
     def wrench_measured(self) -> bool:
         """The step used a measured wrench."""
     @property
+    def beyond_joint_limits(self) -> bool:
+        """A measured ``q`` was outside the URDF joint limits (accepted, flagged)."""
+    @property
     def torque(self) -> _F64Array:
         """``τ``, the commanded joint torque, N·m, shape (7,)."""
     @property
@@ -318,8 +322,13 @@ class Controller:
     ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
     ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
     diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``.
-    Invalid values raise :class:`ParameterError` naming the parameter.
+    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``,
+    ``velocity_limit_factor`` (a step with ``|dq_i|`` above this × the URDF velocity limit is an
+    :class:`InputError`; default 2). Invalid or absurd values (outside the sanity bounds of
+    ``docs/spec/controller.md`` §6) raise :class:`ParameterError` naming the parameter.
+
+    :meth:`step` releases the GIL around the core step; each call is atomic, so one controller
+    may be shared between threads.
     """
 
     def __new__(
@@ -363,7 +372,7 @@ class Controller:
         """The robot this controller is for (a new :class:`Robot` with its own workspace)."""
 
 _LogStats = dict[str, int]
-"""Logger counters: ``pushed``, ``dropped``, ``written``, ``flushed``, ``chunks``."""
+"""Logger counters: ``pushed``, ``dropped``, ``written``, ``flushed``, ``chunks``, ``refused``."""
 
 @final
 class Logger:
@@ -385,13 +394,13 @@ class Logger:
         cls,
         path: str | os.PathLike[str],
         controller: Controller,
-        extra: dict[str, str] | None = None,
+        extra: Mapping[str, str] | None = None,
         *,
         queue_capacity: int | None = None,
         chunk_size: int | None = None,
         flush_interval: float | None = None,
         compression: str = "zstd",
-        start_time_ns: int = 0,
+        start_time_ns: int | None = None,
     ) -> Logger: ...
     def push(
         self, source: Controller | Report, q: _Vector, dq: _Vector, *, block: bool = False
@@ -401,11 +410,14 @@ class Logger:
 
         Never waits for the disk: returns ``False`` (a drop, counted) if the queue was full. With
         ``block=True`` it waits for room instead (GIL released). Raises :class:`LogError` after
-        :meth:`finish` or :meth:`abort`.
+        :meth:`finish` or :meth:`abort`, and for a report that is not a new step (no step since
+        the controller was created, reset or restored; the same report again after a failed
+        step; a new run after a reset), which a log cannot hold in order.
         """
-    def finish(self) -> _LogStats:
+    def finish(self, *, status: str | None = None) -> _LogStats:
         """Drains the queue, writes the last chunk, summary and footer, syncs the file, stops the
-        writer; returns the counters (again on a second call)."""
+        writer; returns the counters (again on a second call). ``status`` (default
+        ``"complete"``) is recorded as how the run ended (metadata ``nsb_end``)."""
     def abort(self) -> _LogStats:
         """Stops the writer as a crash would (no footer; the open chunk and the queue are
         discarded); returns the counters, ``flushed`` = the steps the file holds."""
@@ -421,8 +433,9 @@ class Logger:
     def __enter__(self) -> Logger: ...
     def __exit__(
         self,
-        _exc_type: type[BaseException] | None = None,
+        exc_type: type[BaseException] | None = None,
         _exc_value: BaseException | None = None,
         _traceback: TracebackType | None = None,
     ) -> bool:
-        """Finishes the log (also when the block raised); never suppresses the exception."""
+        """Finishes the log (also when the block raised: the end status is then
+        ``interrupted: <exception type>``); never suppresses the exception."""

@@ -13,8 +13,9 @@ Subcommands:
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -72,7 +73,8 @@ class _ProgressBar:
 
 
 def _param(text: str) -> tuple[str, object]:
-    """``name=value`` with ``value`` a float or JSON (e.g. a list) → ``(name, value)``."""
+    """``name=value`` with ``value`` a number or a JSON list (of lists) of numbers →
+    ``(name, value)``; anything else (``true``, ``null``, a string) is an argument error."""
     import json
 
     name, sep, value = text.partition("=")
@@ -87,12 +89,43 @@ def _param(text: str) -> tuple[str, object]:
             raise argparse.ArgumentTypeError(
                 f"{name}: value {value!r} is neither a number nor JSON"
             ) from None
+
+    def numeric(v: object) -> bool:
+        if isinstance(v, list):
+            return all(numeric(x) for x in v)
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if not numeric(parsed):
+        raise argparse.ArgumentTypeError(
+            f"{name}: value {value!r} is not a number or a list of numbers"
+        )
     return name.strip(), parsed
+
+
+def _number(minimum: float, strict: bool) -> Callable[[str], float]:
+    """An argparse type: a finite float ``> minimum`` (``strict``) or ``≥ minimum``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+            bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+            raise argparse.ArgumentTypeError(f"must be finite and {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+_POSITIVE = _number(0.0, strict=True)
+_NON_NEGATIVE = _number(0.0, strict=False)
 
 
 def _experiment(args: argparse.Namespace) -> int:
     """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
     import time
+    from pathlib import Path
 
     from nsb import experiment
 
@@ -107,6 +140,23 @@ def _experiment(args: argparse.Namespace) -> int:
         params=dict(args.param),
         variants=tuple(args.variant) if args.variant else experiment.VARIANTS,
     )
+    # Every setting is checked before the runs (which take seconds): a clean message, rc 2.
+    try:
+        config.validate()
+        for variant in config.variants:
+            nsb.Controller(variant=variant, **config.params)
+    except (nsb.NsbError, ValueError, TypeError) as error:
+        print(f"nsb experiment: {error}", file=sys.stderr)
+        return 2
+    try:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".nsb-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        print(f"nsb experiment: --out {args.out}: cannot write there: {error.strerror or error}", file=sys.stderr)
+        return 1
     progress = None if args.quiet else _ProgressBar()
     start = time.perf_counter()
     # The logs go straight into --out (experiment.write then finds them in place).
@@ -197,24 +247,24 @@ def _parser() -> argparse.ArgumentParser:
         "once with the bypass controller; writes summary.{txt,md,json}, six PNG plots and the "
         "raw recordings (.mcap logs and .npz) into --out, and prints the summary table.",
     )
-    experiment.add_argument("--duration", type=float, default=30.0, help="length of each run, s (default: %(default)s)")
+    experiment.add_argument("--duration", type=_POSITIVE, default=30.0, help="length of each run, s (default: %(default)s)")
     experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
     experiment.add_argument(
-        "--hand-stiffness", type=float, default=300.0, help="hand spring stiffness, N/m (default: %(default)s)"
+        "--hand-stiffness", type=_NON_NEGATIVE, default=300.0, help="hand spring stiffness, N/m (default: %(default)s)"
     )
     experiment.add_argument(
-        "--hand-damping", type=float, default=30.0, help="hand damping, N·s/m (default: %(default)s)"
+        "--hand-damping", type=_NON_NEGATIVE, default=30.0, help="hand damping, N·s/m (default: %(default)s)"
     )
     experiment.add_argument(
-        "--hand-rotational-stiffness", type=float, default=5.0,
+        "--hand-rotational-stiffness", type=_NON_NEGATIVE, default=5.0,
         help="orientation-hold stiffness, N·m/rad (default: %(default)s)",
     )  # fmt: skip
     experiment.add_argument(
-        "--hand-rotational-damping", type=float, default=0.5,
+        "--hand-rotational-damping", type=_NON_NEGATIVE, default=0.5,
         help="orientation-hold damping, N·m·s/rad (default: %(default)s)",
     )  # fmt: skip
-    experiment.add_argument("--side-length", type=float, default=0.10, help="hexagon side, m (default: %(default)s)")
-    experiment.add_argument("--side-time", type=float, default=2.0, help="time per side, s (default: %(default)s)")
+    experiment.add_argument("--side-length", type=_POSITIVE, default=0.10, help="hexagon side, m (default: %(default)s)")
+    experiment.add_argument("--side-time", type=_POSITIVE, default=2.0, help="time per side, s (default: %(default)s)")
     experiment.add_argument(
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="controller parameter for both runs (repeatable), named as nsb.Controller's "
@@ -243,13 +293,24 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``nsb`` command; returns the exit status."""
+    """Entry point of the ``nsb`` command; returns the exit status: 0 on success, 1 when the
+    work failed (an nsb error, a file that cannot be read or written, a diverged simulation),
+    2 for bad arguments, 130 when interrupted (Ctrl-C). Failures print one line, no traceback."""
     args = _parser().parse_args(argv)
     try:
         status: int = args.func(args)
     except nsb.NsbError as error:
         print(f"nsb {args.command}: {error}", file=sys.stderr)
         return 1
+    except OSError as error:
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"nsb {args.command}: {where}{error.strerror or error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        # Files written so far are whole (written atomically); a log left by the interrupted
+        # run is finished with the end status "interrupted: KeyboardInterrupt".
+        print(f"nsb {args.command}: interrupted", file=sys.stderr)
+        return 130
     return status
 
 

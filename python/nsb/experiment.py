@@ -100,6 +100,39 @@ class Config:
     variants: tuple[str, ...] = VARIANTS
     """Which controllers to run."""
 
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first setting that cannot make an experiment: a
+        non-finite or non-positive length or time, a negative or non-finite hand gain, a run
+        that ends before the contact starts (its figures are taken over the contact), an unknown
+        variant."""
+        def finite(name: str, minimum: float, strict: bool) -> float:
+            value = getattr(self, name)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: expected a number, got {value!r}") from None
+            if not math.isfinite(v) or v < minimum or (strict and v == minimum):
+                bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+                raise ValueError(f"{name}: must be finite and {bound}, got {value!r}")
+            return v
+
+        duration = finite("duration", 0.0, True)
+        for name in ("side_length", "side_time"):
+            finite(name, 0.0, True)
+        for name in ("hand_stiffness", "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping"):
+            finite(name, 0.0, False)
+        start = finite("contact_start", 0.0, False)
+        if duration <= start:
+            raise ValueError(
+                f"duration: {duration:g} s ends before the contact starts ({start:g} s); the "
+                "experiment's figures are taken over the contact interval"
+            )
+        if len(self.q0) != 7 or not all(math.isfinite(float(v)) for v in self.q0):
+            raise ValueError(f"q0: expected 7 finite joint positions, got {self.q0!r}")
+        for v in self.variants:
+            if v not in VARIANTS:
+                raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
+
     @property
     def contact_interval(self) -> tuple[float, float]:
         """``[start, end]`` of the contact, clipped to the run."""
@@ -188,9 +221,7 @@ def run(
     :class:`Result` (:func:`write` copies the logs into its output folder).
     """
     config = config or Config()
-    for v in config.variants:
-        if v not in VARIANTS:
-            raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
+    config.validate()
     tmp = None
     folder: Path | None = None
     if log:
@@ -404,18 +435,34 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+def _atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
+    """Writes ``path`` through ``write(file)`` into a temporary file next to it, then renames it
+    into place: an interruption (SIGINT) leaves the old file or none, never half a file."""
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def write_npz(rec: Recording, stem: Path) -> Path:
-    """Writes ``rec`` as ``<stem>.npz`` (every array, the report with its column names)."""
+    """Writes ``rec`` as ``<stem>.npz`` (every array, the report with its column names);
+    atomically (a temporary file renamed into place)."""
     path = stem.with_suffix(".npz")
     arrays = {name: getattr(rec, name) for name in Recording.ARRAYS}
-    np.savez_compressed(
+    return _atomic_write(
         path,
-        dt=np.float64(rec.dt),
-        columns=np.array(rec.columns, dtype=str),
-        meta=np.array(json.dumps(_jsonable(rec.meta))),
-        **arrays,
+        lambda f: np.savez_compressed(
+            f,
+            dt=np.float64(rec.dt),
+            columns=np.array(rec.columns, dtype=str),
+            meta=np.array(json.dumps(_jsonable(rec.meta))),
+            **arrays,
+        ),
     )
-    return path
 
 
 def read_npz(path: str | Path) -> Recording:
@@ -440,7 +487,8 @@ def write_mcap(rec: Recording, stem: Path) -> Path:
     path = stem.with_suffix(".mcap")
     src = Path(source)
     if not (path.exists() and path.resolve() == src.resolve()):
-        shutil.copyfile(src, path)
+        with open(src, "rb") as source:
+            _atomic_write(path, lambda f: shutil.copyfileobj(source, f))
     return path
 
 
@@ -471,10 +519,15 @@ def write(
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     summary = result.summary or summarize(result.recordings, result.config.contact_interval)
-    (out / "summary.txt").write_text(format_table(summary))
-    (out / "summary.md").write_text(format_table(summary, markdown=True))
     doc = {"config": _jsonable(asdict(result.config)), **_jsonable(summary)}
-    (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
+    texts = {
+        "summary.txt": format_table(summary),
+        "summary.md": format_table(summary, markdown=True),
+        "summary.json": json.dumps(doc, indent=2, allow_nan=True) + "\n",
+    }
+    for name, text in texts.items():
+        data = text.encode()
+        _atomic_write(out / name, lambda f: f.write(data))  # noqa: B023 - called at once
     for name in ("summary.txt", "summary.md", "summary.json"):
         paths[name] = out / name
     if formats is None:

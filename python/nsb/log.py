@@ -14,11 +14,12 @@ arrays (:class:`Log`). Needs the ``mcap`` package (in the ``sim`` and ``test`` e
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -49,8 +50,8 @@ class Log:
     ``log.vector("joint_error")`` read them (the last two as :class:`nsb.sim.Recording` does, so
     :mod:`nsb.plots` draws logs and recordings alike). ``metadata`` is the ``nsb`` record with
     ``params`` parsed from JSON and ``dof``/``start_time_ns`` as ints. ``complete`` is False for
-    a file without summary (a crash, or :meth:`nsb.Logger.abort`: no footer either), which was
-    read up to its last complete chunk.
+    a file without footer (a crash, :meth:`nsb.Logger.abort`, a cut), which was read up to its
+    last complete chunk, and for a finished run whose ``end_status`` says it was cut short.
     """
 
     path: Path
@@ -63,6 +64,14 @@ class Log:
     complete: bool
     schemas: dict[str, str] = field(default_factory=dict)
     """JSON Schema text of each topic."""
+    damage: str | None = None
+    """Where and how a file cut short ends (None for a finished file)."""
+    lost_steps: int = 0
+    """Steps known to be missing: gaps in ``step_index`` (dropped, or in a lost chunk) and the
+    steps of a chunk cut in half (counted from its header's time range)."""
+    end_status: str | None = None
+    """How the run ended (the ``nsb_end`` metadata): ``"complete"``, e.g. ``"interrupted:
+    KeyboardInterrupt"``, or None (no such record: a crash, or an older file)."""
 
     def __len__(self) -> int:
         return len(self.t)
@@ -139,103 +148,323 @@ def _error(message: str) -> Exception:
     return nsb.LogError(message)
 
 
-def _stream_messages(f: IO[bytes], complete: bool) -> Iterator[tuple[Any, Any, Any]]:
-    """Yields ``(schema, channel, message)`` in file order; stops at a crashed file's end."""
-    from mcap.exceptions import EndOfFile
-    from mcap.reader import NonSeekingReader, SeekingReader
-
-    if complete:
-        yield from SeekingReader(f).iter_messages(log_time_order=False)
-        return
-    # No summary: a file cut after its last complete chunk. Read it as a stream (the seeking
-    # reader starts at the footer); `log_time_order=False`, since sorting would read the whole
-    # stream, hit the end of file and yield nothing.
-    try:
-        yield from NonSeekingReader(f).iter_messages(log_time_order=False)
-    except EndOfFile:
-        return
-
-
-def _read_metadata(path: Path, complete: bool) -> dict[str, str]:
-    from mcap.exceptions import EndOfFile
-    from mcap.reader import NonSeekingReader, SeekingReader
-
-    with open(path, "rb") as f:
-        if complete:
-            for record in SeekingReader(f).iter_metadata():
-                if record.name == METADATA_NAME:
-                    return dict(record.metadata)
-            return {}
-        try:
-            # The metadata record precedes the first chunk: stop at it.
-            for record in NonSeekingReader(f).iter_metadata():
-                if record.name == METADATA_NAME:
-                    return dict(record.metadata)
-        except EndOfFile:
-            pass
-    return {}
-
-
 _MAGIC = b"\x89MCAP0\r\n"
 
+END_METADATA_NAME = "nsb_end"
+"""Name of the metadata record the logger writes last: how the run ended (``status``)."""
+STATUS_COMPLETE = "complete"
+"""The ``status`` of a run that ended normally."""
 
-def _has_summary(path: Path) -> bool:
-    """Whether ``path`` ends with a footer (and magic) that points to a summary section."""
-    from mcap.exceptions import McapError
-    from mcap.reader import SeekingReader
+MAX_CHUNK_BYTES = 1 << 30
+"""Largest uncompressed chunk :func:`read_log` decompresses (the logger writes at most 256 MiB
+plus one step): a damaged size field is refused before anything is allocated for it."""
 
-    with open(path, "rb") as f:
-        f.seek(0, 2)
-        if f.tell() < 2 * len(_MAGIC):
-            return False
-        f.seek(-len(_MAGIC), 2)
-        if f.read(len(_MAGIC)) != _MAGIC:
-            return False  # cut off: no footer
-        f.seek(0)
+
+class _Damaged(Exception):
+    """A structural problem found while scanning (mapped to :class:`nsb.LogError`)."""
+
+
+@functools.lru_cache(maxsize=1)
+def _exact_stream_class() -> Any:
+    """A ``mcap.data_stream.ReadDataStream`` over one record's body that refuses short reads
+    (mcap's own returns fewer bytes silently, which a damaged length field would exploit).
+    Built once, on first use (``mcap`` is imported lazily)."""
+    import io
+
+    from mcap.data_stream import ReadDataStream
+
+    class ExactStream(ReadDataStream):
+        def __init__(self, data: bytes) -> None:
+            super().__init__(io.BytesIO(b""))
+            self._data = data
+            self._pos = 0
+
+        @property
+        def count(self) -> int:
+            return self._pos
+
+        def read(self, length: int) -> bytes:
+            if length < 0 or self._pos + length > len(self._data):
+                raise _Damaged(f"a field of {length} bytes runs past its record")
+            out = self._data[self._pos : self._pos + length]
+            self._pos += length
+            return out
+
+        def remaining(self) -> int:
+            return len(self._data) - self._pos
+
+    return ExactStream
+
+
+@dataclass
+class _Scan:
+    """What one pass over the file's records found."""
+
+    header: bool = False
+    metadata: dict[str, str] | None = None
+    end: dict[str, str] | None = None
+    schemas: dict[int, Any] = field(default_factory=dict)
+    channels: dict[int, Any] = field(default_factory=dict)
+    messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+    footer: bool = False
+    damage: str | None = None
+    cut_chunk_end_time: int | None = None
+
+
+def _records(data: bytes, start: int, end: int) -> Iterator[tuple[int, int, bytes]]:
+    """``(offset, opcode, body)`` of the records in ``data[start:end]``; stops (without error)
+    at a record that runs past ``end`` after recording nothing: the caller checks ``offset``."""
+    pos = start
+    while pos + 9 <= end:
+        opcode = data[pos]
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if pos + 9 + length > end:
+            return
+        yield pos, opcode, data[pos + 9 : pos + 9 + length]
+        pos += 9 + length
+
+
+def _decompress(chunk: Any) -> bytes:
+    """A chunk's records, decompressed with a bounded output and checked against its CRC."""
+    import zlib
+
+    size = chunk.uncompressed_size
+    if size > MAX_CHUNK_BYTES:
+        raise _Damaged(f"chunk claims {size} uncompressed bytes (more than {MAX_CHUNK_BYTES})")
+    if chunk.compression == "":
+        records = bytes(chunk.data)
+    elif chunk.compression == "zstd":
+        import io
+
+        import zstandard
+
+        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data))
+        records = reader.read(size + 1)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+
+        decompressor = lz4.frame.LZ4FrameDecompressor()
+        records = decompressor.decompress(chunk.data, max_length=size + 1)
+    else:
+        raise _Damaged(f"chunk has an unknown compression {chunk.compression!r}")
+    if len(records) != size:
+        raise _Damaged(f"chunk decompresses to {len(records)} bytes, its header says {size}")
+    crc = zlib.crc32(records)
+    if crc != chunk.uncompressed_crc:
+        raise _Damaged(
+            f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}, computed {crc:#010x})"
+        )
+    return records
+
+
+def _scan(data: bytes) -> _Scan:
+    """Walks the file record by record (the ``mcap`` package parses each record), validating
+    every CRC the writer stores: each chunk's (its records, after decompression), the data
+    section's (``DataEnd``) and the summary's (``Footer``). Stops at a cut (a record that runs
+    past the end of the file), noting it in ``damage``; raises ``_Damaged`` for anything else."""
+    import zlib
+
+    from mcap.opcode import Opcode
+    from mcap.records import (
+        Channel,
+        Chunk,
+        DataEnd,
+        Footer,
+        Header,
+        Message,
+        Metadata,
+        Schema,
+    )
+
+    scan = _Scan(messages={t: [] for t in TOPICS})
+    if len(data) == 0:
+        raise _Damaged("the file is empty")
+    if data[: len(_MAGIC)] != _MAGIC:
+        raise _Damaged("not an MCAP file (no MCAP magic at the start)")
+    if len(data) == len(_MAGIC):
+        raise _Damaged("the file ends after the MCAP magic: no header record")
+
+    def add_message(message: Any, into: dict[str, list[tuple[int, bytes]]]) -> None:
+        channel = scan.channels.get(message.channel_id)
+        if channel is None:
+            raise _Damaged(f"message on channel {message.channel_id}, which was never declared")
+        sink = into.get(channel.topic)
+        if sink is not None:
+            sink.append((message.log_time, message.data))
+
+    def parse(opcode: int, body: bytes, inside_chunk: bool) -> Any:
+        stream = _exact_stream_class()(body)
+        record: Any
+        if opcode == Opcode.SCHEMA:
+            record = Schema.read(stream)
+        elif opcode == Opcode.CHANNEL:
+            record = Channel.read(stream)
+        elif opcode == Opcode.MESSAGE:
+            record = Message.read(stream, len(body))
+        elif inside_chunk:
+            raise _Damaged(f"record opcode {opcode:#04x} inside a chunk")
+        elif opcode == Opcode.HEADER:
+            record = Header.read(stream)
+        elif opcode == Opcode.METADATA:
+            record = Metadata.read(stream)
+        elif opcode == Opcode.CHUNK:
+            record = Chunk.read(stream)
+        elif opcode == Opcode.DATA_END:
+            record = DataEnd.read(stream)
+        elif opcode == Opcode.FOOTER:
+            record = Footer.read(stream)
+        elif opcode in (
+            Opcode.MESSAGE_INDEX, Opcode.CHUNK_INDEX, Opcode.METADATA_INDEX, Opcode.STATISTICS,
+            Opcode.SUMMARY_OFFSET, Opcode.ATTACHMENT, Opcode.ATTACHMENT_INDEX,
+        ):  # fmt: skip
+            return None  # indexes and statistics: not needed to read the steps
+        else:
+            raise _Damaged(f"unknown record opcode {opcode:#04x}")
+        if stream.remaining():
+            raise _Damaged(f"{type(record).__name__} record has {stream.remaining()} stray bytes")
+        return record
+
+    pos = len(_MAGIC)
+    in_summary = False
+    while True:
+        if pos == len(data):
+            scan.damage = "no footer: the file ends after its last complete record (a crash?)"
+            return scan
+        if len(data) - pos < 9:
+            scan.damage = f"cut inside a record header at byte {pos}"
+            return scan
+        opcode = data[pos]
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        end = pos + 9 + length
+        if end > len(data):
+            name = Opcode(opcode).name if opcode in Opcode._value2member_map_ else f"{opcode:#04x}"
+            scan.damage = f"cut inside a {name} record at byte {pos} ({end - len(data)} bytes missing)"
+            if opcode == Opcode.CHUNK and len(data) >= pos + 9 + 16:
+                # The chunk's header survived: its last log time says how much was lost.
+                scan.cut_chunk_end_time = int.from_bytes(data[pos + 17 : pos + 25], "little")
+            return scan
+        body = data[pos + 9 : end]
+        if not scan.header and opcode != Opcode.HEADER:
+            raise _Damaged(f"the first record is not a header (opcode {opcode:#04x})")
         try:
-            return SeekingReader(f).get_summary() is not None
-        except (McapError, OSError, ValueError, EOFError):
-            return False
+            record = parse(opcode, body, inside_chunk=False)
+        except _Damaged as e:
+            raise _Damaged(f"record at byte {pos}: {e}") from None
+        if isinstance(record, Header):
+            if scan.header:
+                raise _Damaged(f"a second header at byte {pos}")
+            scan.header = True
+        elif isinstance(record, Metadata) and not in_summary:
+            if record.name == METADATA_NAME:
+                scan.metadata = dict(record.metadata)
+            elif record.name == END_METADATA_NAME:
+                scan.end = dict(record.metadata)
+        elif isinstance(record, (Schema, Channel)):
+            target = scan.schemas if isinstance(record, Schema) else scan.channels
+            target.setdefault(record.id, record)
+        elif isinstance(record, Message):
+            add_message(record, scan.messages)
+        elif isinstance(record, Chunk):
+            try:
+                records = _decompress(record)
+                staged: dict[str, list[tuple[int, bytes]]] = {t: [] for t in TOPICS}
+                inner_end = 0
+                for offset, inner_opcode, inner_body in _records(records, 0, len(records)):
+                    inner = parse(inner_opcode, inner_body, inside_chunk=True)
+                    inner_end = offset + 9 + len(inner_body)
+                    if isinstance(inner, (Schema, Channel)):
+                        target = scan.schemas if isinstance(inner, Schema) else scan.channels
+                        target.setdefault(inner.id, inner)
+                    elif isinstance(inner, Message):
+                        add_message(inner, staged)
+                if inner_end != len(records):
+                    raise _Damaged("its records do not fill it")
+            except _Damaged as e:
+                raise _Damaged(f"chunk at byte {pos}: {e}") from None
+            # The whole chunk is good: commit its messages.
+            for topic, items in staged.items():
+                scan.messages[topic].extend(items)
+        elif isinstance(record, DataEnd):
+            crc = zlib.crc32(data[:pos])
+            if record.data_section_crc not in (0, crc):
+                raise _Damaged(
+                    f"data section CRC mismatch (stored {record.data_section_crc:#010x}, "
+                    f"computed {crc:#010x})"
+                )
+            in_summary = True
+        elif isinstance(record, Footer):
+            start = record.summary_start or pos
+            crc = zlib.crc32(data[start : pos + 9 + 16])
+            if record.summary_crc not in (0, crc):
+                raise _Damaged(
+                    f"summary CRC mismatch (stored {record.summary_crc:#010x}, computed {crc:#010x})"
+                )
+            tail = data[end:]
+            if tail != _MAGIC:
+                if len(tail) < len(_MAGIC) and _MAGIC.startswith(tail):
+                    scan.damage = "cut inside the closing magic"
+                    return scan
+                raise _Damaged(f"{len(tail)} bytes after the footer are not the closing magic")
+            scan.footer = True
+            return scan
+        pos = end
 
 
 def read_log(path: str | Path) -> Log:
     """Reads an MCAP log of :class:`nsb.Logger` into a :class:`Log` of numpy arrays.
 
-    A finished file (summary and footer present) is read with ``mcap``'s seeking reader. A file
-    without summary — the process died, or :meth:`nsb.Logger.abort` — is read with the
-    non-seeking (streaming) reader, ``NonSeekingReader.iter_messages(log_time_order=False)``,
-    up to its last complete chunk (the writer only ever writes whole chunks, so that is every
-    step it had flushed: ``flushed`` of the logger's counters); ``Log.complete`` is then
-    False.
+    The file is read record by record with the ``mcap`` package's record parsers, and every CRC
+    the writer stores is checked: each chunk's (after a decompression bounded by the chunk's
+    declared size), the data section's and the summary's. Any damage — a CRC mismatch, a
+    malformed record, an empty file or a bare magic, a missing ``nsb`` metadata record — raises
+    :class:`nsb.LogError` (never another exception, never data a CRC disowns).
+
+    A file cut short (the process died, :meth:`nsb.Logger.abort`, or bytes lost at the end) is
+    read up to its last complete chunk: every step in it is returned, ``Log.complete`` is False,
+    ``Log.damage`` says where the file ends, and ``Log.lost_steps`` counts the steps known to be
+    missing (gaps in the step indices, and the steps of a chunk cut in half, from its header's
+    time range). A finished file whose run was cut short (``with Logger(...)`` left by an
+    exception) has the end status ``Log.end_status`` (e.g. ``"interrupted: KeyboardInterrupt"``)
+    and is not ``complete`` either.
 
     Checks that the three topics hold the same steps (same log times), with strictly
-    increasing step indices (in file order, no duplicates; gaps are dropped steps); raises
-    :class:`nsb.LogError` otherwise, or if the file is not an MCAP file.
+    increasing step indices (in file order, no duplicates; gaps are dropped steps).
     """
-    from mcap.exceptions import McapError
-
     path = Path(path)
-    complete = _has_summary(path)
-    state: list[dict[str, Any]] = []
-    command: list[dict[str, Any]] = []
-    report: list[dict[str, Any]] = []
-    times: dict[str, list[int]] = {t: [] for t in TOPICS}
-    schemas: dict[str, str] = {}
-    sinks = {TOPIC_STATE: state, TOPIC_COMMAND: command, TOPIC_CONTROLLER: report}
-    loads = json.loads
     try:
-        with open(path, "rb") as f:
-            for schema, channel, message in _stream_messages(f, complete):
-                sink = sinks.get(channel.topic)
-                if sink is None:
-                    continue
-                if channel.topic not in schemas and schema is not None:
-                    schemas[channel.topic] = schema.data.decode()
-                sink.append(loads(message.data))
-                times[channel.topic].append(message.log_time)
-        metadata = _parse_metadata(_read_metadata(path, complete))
-    except McapError as e:
-        raise _error(f"{path}: not a readable MCAP file: {e}") from e
+        data = path.read_bytes()
+    except OSError as e:
+        raise _error(f"{path}: cannot read: {e.strerror or e}") from e
+    try:
+        return _read(path, data)
+    except Exception as e:
+        import nsb
+
+        if isinstance(e, nsb.LogError):
+            raise
+        # Any other failure of the reader (a malformed JSON message, a bad metadata value, …)
+        # means a damaged file: LogError, with the cause.
+        detail = str(e) if isinstance(e, _Damaged) else f"{type(e).__name__}: {e}"
+        raise _error(f"{path}: damaged or not an nsb log: {detail}") from e
+
+
+def _read(path: Path, data: bytes) -> Log:
+    scan = _scan(data)
+    if scan.metadata is None:
+        raise _Damaged(f"no `{METADATA_NAME}` metadata record: not an nsb log (or cut before it)")
+    metadata = _parse_metadata(scan.metadata)
+    schemas: dict[str, str] = {}
+    for channel in scan.channels.values():
+        schema = scan.schemas.get(channel.schema_id)
+        if channel.topic in TOPICS and schema is not None:
+            schemas.setdefault(channel.topic, schema.data.decode())
+    loads = json.loads
+    state = [loads(d) for _, d in scan.messages[TOPIC_STATE]]
+    command = [loads(d) for _, d in scan.messages[TOPIC_COMMAND]]
+    report = [loads(d) for _, d in scan.messages[TOPIC_CONTROLLER]]
+    for rows, topic in ((state, TOPIC_STATE), (command, TOPIC_COMMAND), (report, TOPIC_CONTROLLER)):
+        if any(not isinstance(r, dict) for r in rows):
+            raise _Damaged(f"a {topic} message is not a JSON object")
 
     n = len(report)
     if not (len(state) == len(command) == n):
@@ -243,12 +472,15 @@ def read_log(path: str | Path) -> Log:
             f"{path}: topics disagree: {len(state)} state, {len(command)} command, "
             f"{n} controller messages"
         )
-    log_time = np.array(times[TOPIC_CONTROLLER], dtype=np.int64)
+    log_time = np.array([t for t, _ in scan.messages[TOPIC_CONTROLLER]], dtype=np.int64)
     for topic in (TOPIC_STATE, TOPIC_COMMAND):
-        if not np.array_equal(np.array(times[topic], dtype=np.int64), log_time):
+        times = np.array([t for t, _ in scan.messages[topic]], dtype=np.int64)
+        if not np.array_equal(times, log_time):
             raise _error(f"{path}: {topic} and {TOPIC_CONTROLLER} have different log times")
     fields = _columns(report, path)
     steps = fields.get("step_index", np.zeros(0, dtype=np.int64))
+    if len(steps) != n:
+        raise _Damaged("controller messages without a step_index")
     if n and np.any(np.diff(steps) <= 0):
         k = int(np.argmax(np.diff(steps) <= 0))
         raise _error(
@@ -260,7 +492,20 @@ def read_log(path: str | Path) -> Log:
     def vec(rows: list[dict[str, Any]], key: str) -> Array:
         if not rows:
             return np.zeros((0, dof))
-        return np.array([r[key] for r in rows], dtype=np.float64)
+        out = np.array([r[key] for r in rows], dtype=np.float64)
+        if out.shape != (len(rows), dof):
+            raise _Damaged(f"`{key}` has shape {out.shape}, expected ({len(rows)}, {dof})")
+        return out
+
+    # Steps known to be missing: gaps in the indices, and the steps of a cut chunk.
+    lost = int(np.sum(np.diff(steps) - 1)) if n > 1 else 0
+    if scan.cut_chunk_end_time is not None:
+        dt_ns = float(metadata.get("params", {}).get("dt", 0.0)) * 1e9
+        last = int(log_time[-1]) if n else start - int(round(dt_ns))
+        if dt_ns > 0 and scan.cut_chunk_end_time > last:
+            lost += int(round((scan.cut_chunk_end_time - last) / dt_ns))
+    end_status = None if scan.end is None else scan.end.get("status")
+    complete = scan.footer and end_status in (None, STATUS_COMPLETE)
 
     return Log(
         path=path,
@@ -272,7 +517,10 @@ def read_log(path: str | Path) -> Log:
         metadata=metadata,
         complete=complete,
         schemas=schemas,
+        damage=scan.damage,
+        lost_steps=lost,
+        end_status=end_status,
     )
 
 
-__all__ = ["Log", "TOPICS", "TOPIC_COMMAND", "TOPIC_CONTROLLER", "TOPIC_STATE", "read_log"]
+__all__ = ["END_METADATA_NAME", "Log", "STATUS_COMPLETE", "TOPICS", "TOPIC_COMMAND", "TOPIC_CONTROLLER", "TOPIC_STATE", "read_log"]

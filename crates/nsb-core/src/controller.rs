@@ -125,6 +125,10 @@ pub struct Report {
     pub tank_empty: bool,
     /// The step used a measured wrench instead of the observer's estimate.
     pub wrench_measured: bool,
+    /// A measured `q_i` was outside the URDF joint limits (accepted, and flagged: a real arm
+    /// reports a small overshoot at a limit, and a reading far beyond it is for the caller to
+    /// judge).
+    pub beyond_joint_limits: bool,
 }
 
 /// The bypass controller or its constant-gain baseline, for one robot.
@@ -133,6 +137,12 @@ pub struct Controller {
     model: Model,
     /// The model's effort limits, read once here rather than rebuilt every step.
     effort_limits: VecN,
+    /// `velocity_limit_factor ×` the model's velocity limits: the largest `|dq_i|` accepted.
+    velocity_bound: VecN,
+    /// The model's joint position limits, for [`Report::beyond_joint_limits`].
+    lower_limits: VecN,
+    /// See `lower_limits`.
+    upper_limits: VecN,
     data: Data,
     params: Params,
     gains: Gains,
@@ -148,7 +158,21 @@ impl Controller {
         let data = Data::new(&model);
         let state = ControllerState::unstarted(&params);
         let effort_limits = model.effort_limits();
-        Ok(Controller { model, effort_limits, data, params, gains, variant, state, report: Report::default() })
+        let velocity_bound = model.velocity_limits() * params.velocity_limit_factor;
+        let (lower_limits, upper_limits) = (model.lower_limits(), model.upper_limits());
+        Ok(Controller {
+            model,
+            effort_limits,
+            velocity_bound,
+            lower_limits,
+            upper_limits,
+            data,
+            params,
+            gains,
+            variant,
+            state,
+            report: Report::default(),
+        })
     }
 
     /// The robot model.
@@ -176,12 +200,14 @@ impl Controller {
         self.state
     }
 
-    /// Replaces the state with `state` (e.g. one from [`Controller::state`]); a non-finite
-    /// field is an error naming `state`, and leaves the controller unchanged.
+    /// Replaces the state with `state` (e.g. one from [`Controller::state`], of this or another
+    /// controller). The state is validated against this controller's parameters first, and an
+    /// invalid one is an error naming `state` and the field, which leaves the controller
+    /// unchanged: every field finite, `E_t ≤ E_t,max` (a fuller tank would hand out energy this
+    /// controller never budgeted), `w2 ≥ 0`, `R_d` a rotation, `Z` of unit length (or zero,
+    /// before the first good pose). β is not checked: the step clamps a kept β to `[0, β_max]`.
     pub fn restore(&mut self, state: &ControllerState) -> Result<(), Error> {
-        if !state.is_finite() {
-            return Err(Error::Input { argument: "state", index: None, kind: InputErrorKind::NonFinite });
-        }
+        state.check_against(&self.params)?;
         self.state = *state;
         Ok(())
     }
@@ -217,6 +243,19 @@ impl Controller {
     fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<&Report, Error> {
         check_input("q", q, DOF)?;
         check_input("dq", dq, DOF)?;
+        // The velocity policy (Params::velocity_limit_factor): a sample far above what the joint
+        // can do is a glitch, not a motion; refused before anything changes.
+        if let Some(i) = (0..DOF).find(|&i| !(dq[i].abs() <= self.velocity_bound[i])) {
+            return Err(Error::Input {
+                argument: "dq",
+                index: Some(i),
+                kind: InputErrorKind::AboveLimit {
+                    value: dq[i],
+                    limit: self.velocity_bound[i],
+                    bound: "velocity_limit_factor × the URDF velocity limit, rad/s",
+                },
+            });
+        }
         let measured_wrench = match wrench {
             Some(w) => {
                 check_input("wrench", w, 6)?;
@@ -373,6 +412,7 @@ impl Controller {
             singular: nullspace.singular,
             tank_empty: sigma == 0.0,
             wrench_measured: measured_wrench.is_some(),
+            beyond_joint_limits: (0..DOF).any(|i| !(q[i] >= self.lower_limits[i] && q[i] <= self.upper_limits[i])),
         };
         // Wrapping: a restored state may carry any index, and the step must not panic (overflow
         // checks in debug builds).
@@ -390,6 +430,10 @@ impl Controller {
         Ok(&self.report)
     }
 }
+
+/// How far from orthonormal a restored `R_d` (and from unit length a restored `Z`) may be: the
+/// step's own updates drift by rounding only (~1e-16 per step).
+const ROTATION_TOLERANCE: f64 = 1e-6;
 
 impl ControllerState {
     /// A state whose next step starts a run.
@@ -424,6 +468,34 @@ impl ControllerState {
             previous_torque: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
         }
+    }
+
+    /// Checks a state to be restored against `params` (see [`Controller::restore`]).
+    fn check_against(&self, params: &Params) -> Result<(), Error> {
+        let invalid = |field, value, requirement| Error::Input {
+            argument: "state",
+            index: None,
+            kind: InputErrorKind::InvalidState { field, value, requirement },
+        };
+        if !self.is_finite() {
+            return Err(Error::Input { argument: "state", index: None, kind: InputErrorKind::NonFinite });
+        }
+        if self.books.tank_energy > params.tank_max {
+            return Err(invalid("tank_energy", self.books.tank_energy, "must not exceed this controller's tank_max"));
+        }
+        if self.books.budget < 0.0 {
+            return Err(invalid("budget", self.books.budget, "w2 must be ≥ 0"));
+        }
+        let rotation = &self.admittance.rotation;
+        let orthogonality = (rotation.transpose() * rotation - Matrix3::identity()).abs().max();
+        if orthogonality > ROTATION_TOLERANCE || rotation.determinant() <= 0.0 {
+            return Err(invalid("admittance.rotation", orthogonality, "R_d must be a rotation (RᵀR = I, det R = 1)"));
+        }
+        let z_norm = self.last_z.norm();
+        if z_norm != 0.0 && (z_norm - 1.0).abs() > ROTATION_TOLERANCE {
+            return Err(invalid("last_z", z_norm, "Z must have unit length (or be zero)"));
+        }
+        Ok(())
     }
 
     fn is_finite(&self) -> bool {

@@ -6,19 +6,43 @@
 
 use std::fmt;
 
-/// What is wrong with one step input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What is wrong with one step input. Only `Copy` data, so returning one never allocates.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum InputErrorKind {
     /// An element is NaN or ±inf.
     NonFinite,
     /// An output buffer is a strided view where a contiguous one is required.
     NotContiguous,
+    /// An output buffer is read-only.
+    ReadOnly,
+    /// An output buffer is borrowed elsewhere (e.g. by another thread's call) for writing.
+    Borrowed,
     /// The slice has the wrong number of elements.
     WrongLength {
         /// The length the argument must have.
         expected: usize,
         /// The length it had.
         got: usize,
+    },
+    /// An element's magnitude is above the bound the controller accepts for it (a joint
+    /// velocity above `velocity_limit_factor` × the URDF limit: an encoder glitch or a dropped
+    /// packet rather than a motion).
+    AboveLimit {
+        /// The element's value.
+        value: f64,
+        /// The bound on its magnitude.
+        limit: f64,
+        /// What the bound is.
+        bound: &'static str,
+    },
+    /// A restored state does not fit this controller's parameters or model.
+    InvalidState {
+        /// The state's field.
+        field: &'static str,
+        /// Its value (the first offending element for a vector).
+        value: f64,
+        /// What it must satisfy.
+        requirement: &'static str,
     },
 }
 
@@ -27,8 +51,16 @@ impl fmt::Display for InputErrorKind {
         match self {
             InputErrorKind::NonFinite => write!(f, "is not finite (NaN or inf)"),
             InputErrorKind::NotContiguous => write!(f, "must be C-contiguous (got a strided view)"),
+            InputErrorKind::ReadOnly => write!(f, "is read-only (flags.writeable is False)"),
+            InputErrorKind::Borrowed => write!(f, "is borrowed elsewhere and cannot be written now"),
             InputErrorKind::WrongLength { expected, got } => {
                 write!(f, "has length {got}, expected {expected}")
+            }
+            InputErrorKind::AboveLimit { value, limit, bound } => {
+                write!(f, "is {value}, beyond ±{limit} ({bound})")
+            }
+            InputErrorKind::InvalidState { field, value, requirement } => {
+                write!(f, "has {field} = {value}: {requirement}")
             }
         }
     }

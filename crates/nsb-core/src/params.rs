@@ -58,8 +58,28 @@ impl Gain {
         if Cholesky::new(matrix).is_none() {
             return Err(Error::parameter(name, "is not positive definite"));
         }
+        let eigenvalues = symmetric_eigenvalues(&matrix);
+        let (low, high) = (eigenvalues.min(), eigenvalues.max());
+        if !(low >= PARAM_MIN && high <= PARAM_MAX) {
+            return Err(Error::parameter(
+                name,
+                format!("eigenvalues must lie within [{PARAM_MIN:e}, {PARAM_MAX:e}], got {low:e} … {high:e}"),
+            ));
+        }
         Ok(matrix)
     }
+}
+
+/// The eigenvalues of a symmetric matrix, symmetrised first (the asymmetry `to_matrix` lets
+/// through is rounding). Load time only: the dynamic matrix allocates.
+fn symmetric_eigenvalues<const N: usize>(matrix: &SMatrix<f64, N, N>) -> nalgebra::DVector<f64> {
+    let symmetric = (matrix + matrix.transpose()) * 0.5;
+    nalgebra::DMatrix::from_iterator(N, N, symmetric.iter().copied()).symmetric_eigenvalues()
+}
+
+/// The largest eigenvalue of a symmetric matrix.
+fn largest_eigenvalue<const N: usize>(matrix: &SMatrix<f64, N, N>) -> f64 {
+    symmetric_eigenvalues(matrix).max()
 }
 
 /// The controller parameters, with the paper's defaults (Table I) from [`Params::default`].
@@ -102,7 +122,26 @@ pub struct Params {
     /// Below this manipulability `‖z‖ = √det(J Jᵀ)` the pose counts as singular (spec §7):
     /// `Z` is frozen, and `τ_μ` and the null-space torque are dropped. Default 1e-4.
     pub manipulability_min: f64,
+    /// `k`: a step whose `|dq_i|` exceeds `k ×` the URDF velocity limit of joint `i` is refused
+    /// as an input error, state untouched (one sample of 1000 rad/s, an encoder glitch or a
+    /// dropped packet, would otherwise be taken for a motion and drain the tank by hundreds of
+    /// joules). Default 2; at least 1.
+    pub velocity_limit_factor: f64,
 }
+
+/// Sanity bounds (spec §6): a parameter outside them is refused at construction, so that the
+/// step's "overflowed from finite but extreme inputs" never blames the inputs for absurd
+/// parameters. Every gain's eigenvalues, and every positive scalar, lie in
+/// `[PARAM_MIN, PARAM_MAX]`.
+pub const PARAM_MIN: f64 = 1e-9;
+/// See [`PARAM_MIN`].
+pub const PARAM_MAX: f64 = 1e9;
+/// The control period must lie in `[DT_MIN, DT_MAX]`, s (10 µs … 100 ms).
+pub const DT_MIN: f64 = 1e-5;
+/// See [`DT_MIN`].
+pub const DT_MAX: f64 = 0.1;
+/// `|q_desired_i|` must not exceed this, rad.
+pub const Q_DESIRED_MAX: f64 = 100.0;
 
 impl Default for Params {
     fn default() -> Self {
@@ -122,6 +161,7 @@ impl Default for Params {
             dt: 0.001,
             torque_rate_max: 1000.0,
             manipulability_min: 1e-4,
+            velocity_limit_factor: 2.0,
         }
     }
 }
@@ -138,7 +178,7 @@ pub enum ParamValue {
 }
 
 /// The names of every field of [`Params`], in declaration order.
-pub const PARAM_NAMES: [&str; 14] = [
+pub const PARAM_NAMES: [&str; 15] = [
     "virtual_mass",
     "virtual_damping",
     "observer_gain",
@@ -153,6 +193,7 @@ pub const PARAM_NAMES: [&str; 14] = [
     "dt",
     "torque_rate_max",
     "manipulability_min",
+    "velocity_limit_factor",
 ];
 
 /// Validated, fixed-size parameters: what the step uses.
@@ -205,29 +246,45 @@ impl Params {
             "dt" => self.dt = scalar(value)?,
             "torque_rate_max" => self.torque_rate_max = scalar(value)?,
             "manipulability_min" => self.manipulability_min = scalar(value)?,
+            "velocity_limit_factor" => self.velocity_limit_factor = scalar(value)?,
             "q_desired" => match value {
                 ParamValue::Vector(v) if v.len() == DOF => self.q_desired.copy_from_slice(&v),
                 _ => return Err(Error::parameter(name, format!("must be a sequence of {DOF} numbers"))),
             },
-            _ => return Err(Error::parameter(name, format!("unknown parameter; known: {}", PARAM_NAMES.join(", ")))),
+            _ => return Err(Params::unknown(name)),
         }
         Ok(())
     }
 
-    /// Parses parameters from TOML (every key optional; unknown keys are errors).
+    /// `Ok` if `name` is a field of [`Params`], else the error naming it as unknown. Bindings
+    /// call it before converting a value, so that a misspelt name is reported as such rather
+    /// than as a value of the wrong type.
+    pub fn check_name(name: &str) -> Result<(), Error> {
+        if PARAM_NAMES.contains(&name) {
+            Ok(())
+        } else {
+            Err(Params::unknown(name))
+        }
+    }
+
+    fn unknown(name: &str) -> Error {
+        Error::parameter(name, format!("unknown parameter `{name}`; known: {}", PARAM_NAMES.join(", ")))
+    }
+
+    /// Parses parameters from TOML (every key optional; unknown keys are errors). Each key is
+    /// read on its own, so that a value of the wrong type (`dt = true`) is reported under its
+    /// key; only a TOML syntax error is reported as `toml` (with its line and column).
     #[cfg(feature = "serde")]
     pub fn from_toml_str(text: &str) -> Result<Params, Error> {
-        let params: Params = toml::from_str(text).map_err(|e| {
-            let message = e.message().to_string();
-            // Name the offending key where TOML tells us which one it is.
-            let name = e
-                .span()
-                .and_then(|span| text.get(span))
-                .map(|key| key.trim().to_string())
-                .filter(|key| PARAM_NAMES.contains(&key.as_str()) || message.contains("unknown field"))
-                .unwrap_or_else(|| "toml".to_string());
-            Error::parameter(name, message)
-        })?;
+        let table: toml::Table = toml::from_str(text).map_err(|e| Error::parameter("toml", e.to_string()))?;
+        for (key, value) in &table {
+            Params::check_name(key)?;
+            let mut one = toml::Table::new();
+            one.insert(key.clone(), value.clone());
+            toml::Value::Table(one).try_into::<Params>().map_err(|e| Error::parameter(key, e.message().to_string()))?;
+        }
+        let params: Params =
+            toml::Value::Table(table).try_into().map_err(|e| Error::parameter("toml", e.message().to_string()))?;
         params.resolve()?;
         Ok(params)
     }
@@ -243,37 +300,73 @@ impl Params {
     /// Checks every parameter and returns the fixed-size [`Gains`]; the error names the first
     /// invalid parameter.
     pub fn resolve(&self) -> Result<Gains, Error> {
-        let positive = |name: &str, value: f64| {
-            if value.is_finite() && value > 0.0 {
+        let bounded = |name: &str, value: f64, min: f64, max: f64| {
+            if value.is_finite() && value >= min && value <= max {
                 Ok(value)
             } else {
-                Err(Error::parameter(name, format!("must be finite and > 0, got {value}")))
+                Err(Error::parameter(name, format!("must be finite and within [{min:e}, {max:e}], got {value}")))
             }
         };
-        positive("tank_max", self.tank_max)?;
-        positive("tank_initial", self.tank_initial)?;
+        bounded("tank_max", self.tank_max, PARAM_MIN, PARAM_MAX)?;
+        bounded("tank_initial", self.tank_initial, PARAM_MIN, PARAM_MAX)?;
         if self.tank_initial > self.tank_max {
             return Err(Error::parameter("tank_initial", "must not exceed tank_max"));
         }
-        positive("beta_max", self.beta_max)?;
-        positive("dt", self.dt)?;
-        positive("torque_rate_max", self.torque_rate_max)?;
-        if !(self.manipulability_min.is_finite() && self.manipulability_min >= 0.0) {
-            return Err(Error::parameter("manipulability_min", "must be finite and ≥ 0"));
+        bounded("beta_max", self.beta_max, PARAM_MIN, PARAM_MAX)?;
+        bounded("dt", self.dt, DT_MIN, DT_MAX)?;
+        bounded("torque_rate_max", self.torque_rate_max, PARAM_MIN, PARAM_MAX)?;
+        bounded("velocity_limit_factor", self.velocity_limit_factor, 1.0, PARAM_MAX)?;
+        if !(self.manipulability_min.is_finite() && self.manipulability_min >= 0.0 && self.manipulability_min <= 1.0) {
+            return Err(Error::parameter("manipulability_min", "must be finite and within [0, 1]"));
         }
         if let Some(i) = self.q_desired.iter().position(|v| !v.is_finite()) {
             return Err(Error::parameter("q_desired", format!("entry {i} is not finite")));
+        }
+        if let Some(i) = self.q_desired.iter().position(|v| v.abs() > Q_DESIRED_MAX) {
+            return Err(Error::parameter("q_desired", format!("entry {i} is beyond ±{Q_DESIRED_MAX} rad")));
         }
         let virtual_mass = self.virtual_mass.to_matrix::<6>("virtual_mass")?;
         let virtual_mass_inverse = virtual_mass
             .try_inverse()
             .filter(|m| m.iter().all(|v| v.is_finite()))
             .ok_or_else(|| Error::parameter("virtual_mass", "cannot be inverted"))?;
+        let virtual_damping = self.virtual_damping.to_matrix::<6>("virtual_damping")?;
+        let observer_gain = self.observer_gain.to_matrix::<DOF>("observer_gain")?;
+        // The discrete updates must be stable at this dt: the admittance model's explicit
+        // damping step `v ← v − dt Λ̄⁻¹μ̄ v` (eq. 8) and the observer's `r ← (I − dt K_O) r + …`
+        // (eq. 25) diverge when an eigenvalue of `dt Λ̄⁻¹μ̄` or `dt K_O` reaches 2.
+        let mass_factor_inverse = virtual_mass
+            .cholesky()
+            .and_then(|c| c.l().try_inverse())
+            .ok_or_else(|| Error::parameter("virtual_mass", "cannot be inverted"))?;
+        // Λ̄⁻¹μ̄ is similar to L⁻¹μ̄L⁻ᵀ (Λ̄ = LLᵀ), which is symmetric.
+        let damping_rate = largest_eigenvalue(&(mass_factor_inverse * virtual_damping * mass_factor_inverse.transpose()));
+        if !(damping_rate * self.dt < 2.0) {
+            return Err(Error::parameter(
+                "virtual_damping",
+                format!(
+                    "dt·Λ̄⁻¹μ̄ has an eigenvalue {:.3} ≥ 2: the admittance model's update diverges at dt = {} s",
+                    damping_rate * self.dt,
+                    self.dt
+                ),
+            ));
+        }
+        let observer_rate = largest_eigenvalue(&observer_gain);
+        if !(observer_rate * self.dt < 2.0) {
+            return Err(Error::parameter(
+                "observer_gain",
+                format!(
+                    "dt·K_O has an eigenvalue {:.3} ≥ 2: the momentum observer diverges at dt = {} s",
+                    observer_rate * self.dt,
+                    self.dt
+                ),
+            ));
+        }
         Ok(Gains {
             virtual_mass_inverse,
             virtual_mass,
-            virtual_damping: self.virtual_damping.to_matrix::<6>("virtual_damping")?,
-            observer_gain: self.observer_gain.to_matrix::<DOF>("observer_gain")?,
+            virtual_damping,
+            observer_gain,
             task_velocity_gain: self.task_velocity_gain.to_matrix::<6>("task_velocity_gain")?,
             task_position_gain: self.task_position_gain.to_matrix::<6>("task_position_gain")?,
             nullspace_stiffness: self.nullspace_stiffness.to_matrix::<DOF>("nullspace_stiffness")?,

@@ -63,6 +63,7 @@ pub fn model_from_urdf_str(urdf: &str, tcp: &str) -> Result<Model, Error> {
     if urdf.trim().is_empty() {
         return Err(Error::urdf("document", "is empty"));
     }
+    check_root_element(urdf)?;
     let robot =
         urdf_rs::read_from_string(urdf).map_err(|e| Error::urdf("document", format!("is not a valid URDF: {e}")))?;
     let presence = scan_presence(urdf);
@@ -77,6 +78,37 @@ pub fn model_from_urdf_file(path: impl AsRef<Path>, tcp: &str) -> Result<Model, 
     let text = std::fs::read_to_string(path)
         .map_err(|e| Error::urdf("document", format!("cannot read {}: {e}", path.display())))?;
     model_from_urdf_str(&text, tcp)
+}
+
+/// The document's root element must be `<robot>` (urdf-rs reads any root element, so that
+/// `<notarobot/>` would otherwise be reported as a missing TCP link).
+fn check_root_element(urdf: &str) -> Result<(), Error> {
+    let mut rest = urdf.trim_start_matches('\u{feff}').trim_start();
+    // Skip the XML declaration, comments, processing instructions and a DOCTYPE.
+    loop {
+        let skip = if rest.starts_with("<?") {
+            rest.find("?>").map(|i| i + 2)
+        } else if rest.starts_with("<!--") {
+            rest.find("-->").map(|i| i + 3)
+        } else if rest.starts_with("<!") {
+            rest.find('>').map(|i| i + 1)
+        } else {
+            break;
+        };
+        match skip {
+            Some(i) => rest = rest[i..].trim_start(),
+            None => return Err(Error::urdf("document", "is not a valid URDF: unterminated XML declaration or comment")),
+        }
+    }
+    let Some(tag) = rest.strip_prefix('<') else {
+        return Err(Error::urdf("document", "is not a valid URDF: no root element"));
+    };
+    let name: String = tag.chars().take_while(|c| !c.is_whitespace() && !matches!(c, '>' | '/')).collect();
+    if name == "robot" {
+        Ok(())
+    } else {
+        Err(Error::urdf("document", format!("is not a URDF: its root element is <{name}>, expected <robot>")))
+    }
 }
 
 /// `x > 0`, false for NaN.

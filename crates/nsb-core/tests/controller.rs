@@ -225,8 +225,11 @@ fn bad_input_is_an_error_and_leaves_the_state_unchanged() {
         let err = controller.step_with_wrench(&Q0, &[0.0; 7], &[0.0; 5]).unwrap_err();
         assert!(matches!(err, Error::Input { argument: "wrench", kind: InputErrorKind::WrongLength { .. }, .. }));
 
-        // Finite but absurd velocities overflow the dynamics: an error, not a NaN torque.
+        // Finite but absurd velocities are refused by the velocity policy (issue 12 item 18)...
         let err = controller.step(&Q0, &[1e200; 7]).unwrap_err();
+        assert!(matches!(err, Error::Input { argument: "dq", kind: InputErrorKind::AboveLimit { .. }, .. }), "{err:?}");
+        // ... and a finite but absurd wrench overflows the books: an error, not a NaN torque.
+        let err = controller.step_with_wrench(&Q0, &[0.0; 7], &[1e200; 6]).unwrap_err();
         assert!(matches!(err, Error::Numerical { .. }), "{err:?}");
 
         assert_eq!(controller.state(), before, "{variant:?}: state changed by a rejected step");
@@ -485,3 +488,113 @@ fn measured_wrench_replaces_the_estimate_and_observer_tracks_an_applied_wrench()
 
 #[allow(dead_code)]
 fn _types(_: MatN) {}
+
+// ---- issue 12 (reliability, second round) ---------------------------------------------------
+
+const Q_START: [f64; DOF] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+
+/// Item 9: absurd but finite parameters are refused at construction, by name (they used to be
+/// accepted, and the steps then failed "from finite but extreme inputs", blaming the inputs).
+#[test]
+fn issue12_absurd_parameters_are_refused_by_name() {
+    let cases: Vec<(Params, &str)> = vec![
+        (Params { virtual_mass: Gain::Scalar(1e-300), ..Params::default() }, "virtual_mass"),
+        (Params { dt: 1.0, ..Params::default() }, "dt"),
+        (Params { observer_gain: Gain::Scalar(1e300), ..Params::default() }, "observer_gain"),
+        // dt·K_O = 3 ≥ 2: the discrete observer diverges, although K_O alone is moderate.
+        (Params { observer_gain: Gain::Scalar(3000.0), ..Params::default() }, "observer_gain"),
+        // dt·μ̄/Λ̄ = 2.5 ≥ 2: the admittance model's explicit damping step diverges.
+        (Params { virtual_damping: Gain::Scalar(2500.0), ..Params::default() }, "virtual_damping"),
+        (Params { tank_max: 1e300, tank_initial: 10.0, ..Params::default() }, "tank_max"),
+        (Params { velocity_limit_factor: 0.9, ..Params::default() }, "velocity_limit_factor"),
+        (Params { velocity_limit_factor: f64::INFINITY, ..Params::default() }, "velocity_limit_factor"),
+    ];
+    for (params, name) in cases {
+        match Controller::new(panda(), params, Variant::Bypass) {
+            Err(Error::Parameter { name: got, .. }) => assert_eq!(got, name),
+            other => panic!("{name}: expected a parameter error, got {:?}", other.map(|_| ())),
+        }
+    }
+    // The edges of the bounds are accepted.
+    let edge = Params { observer_gain: Gain::Scalar(1999.0), dt: 1e-3, ..Params::default() };
+    assert!(edge.resolve().is_ok());
+}
+
+/// Item 16: a TOML value of the wrong type is reported under its key, not as `toml`.
+#[test]
+fn issue12_typed_toml_keys_are_named() {
+    for (text, key) in [("dt = true\n", "dt"), ("virtual_mass = \"heavy\"\n", "virtual_mass"), ("beta_max = [1]\n", "beta_max")]
+    {
+        match Params::from_toml_str(text) {
+            Err(Error::Parameter { name, .. }) => assert_eq!(name, key, "{text}"),
+            other => panic!("{text}: {other:?}"),
+        }
+    }
+    match Params::from_toml_str("varient = 3\n") {
+        Err(Error::Parameter { name, reason }) => {
+            assert_eq!(name, "varient");
+            assert!(reason.contains("unknown parameter"), "{reason}");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(Params::from_toml_str("dt = = 1\n"), Err(Error::Parameter { name, .. }) if name == "toml"));
+    assert_eq!(Params::from_toml_str("dt = 0.002\n").unwrap().dt, 0.002);
+}
+
+/// Item 7: a restored state is validated against this controller's parameters.
+#[test]
+fn issue12_restore_validates_against_the_parameters() {
+    let big = Params { tank_max: 1e7, tank_initial: 1e6, ..Params::default() };
+    let mut source = Controller::new(panda(), big, Variant::Bypass).unwrap();
+    source.step(&Q_START, &[0.0; DOF]).unwrap();
+    let mut controller = Controller::new(panda(), Params::default(), Variant::Bypass).unwrap();
+    controller.step(&Q_START, &[0.0; DOF]).unwrap();
+    let before = controller.state();
+    let err = controller.restore(&source.state()).unwrap_err();
+    assert!(matches!(err, Error::Input { argument: "state", kind: InputErrorKind::InvalidState { field: "tank_energy", .. }, .. }));
+    assert_eq!(controller.state(), before);
+
+    let mut negative_budget = before;
+    negative_budget.books.budget = -1.0;
+    assert!(controller.restore(&negative_budget).is_err());
+    let mut skewed = before;
+    skewed.admittance.rotation[(0, 1)] += 0.1;
+    assert!(controller.restore(&skewed).is_err());
+    let mut long_z = before;
+    long_z.last_z *= 2.0;
+    assert!(controller.restore(&long_z).is_err());
+    assert_eq!(controller.state(), before);
+    // Its own states, at any point of a run, are accepted.
+    let mut other = Controller::new(panda(), Params::default(), Variant::Bypass).unwrap();
+    assert!(controller.restore(&other.state()).is_ok());
+    for k in 0..50 {
+        let q: Vec<f64> = Q_START.iter().map(|v| v + 0.001 * k as f64).collect();
+        other.step(&q, &[0.01; DOF]).unwrap();
+        controller.restore(&other.state()).unwrap();
+    }
+}
+
+/// Item 18: the velocity policy and the joint-limit flag.
+#[test]
+fn issue12_velocity_spikes_are_refused_and_q_beyond_limits_flagged() {
+    let model = panda();
+    let limits = model.velocity_limits();
+    let mut controller = Controller::new(model.clone(), Params::default(), Variant::Bypass).unwrap();
+    controller.step(&Q_START, &[0.0; DOF]).unwrap();
+    assert!(!controller.report().beyond_joint_limits);
+    let before = controller.state();
+    let mut dq = [0.0; DOF];
+    dq[2] = 1000.0;
+    match controller.step(&Q_START, &dq) {
+        Err(Error::Input { argument: "dq", index: Some(2), kind: InputErrorKind::AboveLimit { limit, .. } }) => {
+            assert_eq!(limit, 2.0 * limits[2]);
+        }
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(controller.state(), before);
+    dq[2] = -2.0 * limits[2];
+    controller.step(&Q_START, &dq).unwrap();
+    let mut q = Q_START;
+    q[6] = model.upper_limits()[6] + 1e6;
+    assert!(controller.step(&q, &[0.0; DOF]).unwrap().beyond_joint_limits);
+}

@@ -403,11 +403,52 @@ fn start_errors_are_log_errors() {
         Err(nsb_core::Error::Log { reason }) => assert!(reason.contains("run.mcap"), "{reason}"),
         other => panic!("expected Error::Log, got {other:?}"),
     }
-    let options = LogOptions { queue_capacity: 0, ..LogOptions::default() };
-    assert!(matches!(
-        Logger::start_with_options(temp_path("zero.mcap"), metadata(&run.controller), options),
-        Err(nsb_core::Error::Log { .. })
-    ));
+    // Options out of their bounds are parameter errors naming the option, refused before the
+    // ring is allocated (issue 12 item 2: `queue_capacity = 1e12` aborted the process).
+    let bad = [
+        ("queue_capacity", LogOptions { queue_capacity: 0, ..LogOptions::default() }),
+        ("queue_capacity", LogOptions { queue_capacity: 1_000_000_000_000, ..LogOptions::default() }),
+        ("queue_capacity", LogOptions { queue_capacity: usize::MAX, ..LogOptions::default() }),
+        ("chunk_size", LogOptions { chunk_size: 0, ..LogOptions::default() }),
+        ("chunk_size", LogOptions { chunk_size: u64::MAX, ..LogOptions::default() }),
+        ("flush_interval", LogOptions { flush_interval: Duration::ZERO, ..LogOptions::default() }),
+        ("poll_interval", LogOptions { poll_interval: Duration::ZERO, ..LogOptions::default() }),
+    ];
+    for (name, options) in bad {
+        let path = temp_path("bounded.mcap");
+        match Logger::start_with_options(&path, metadata(&run.controller), options) {
+            Err(nsb_core::Error::Parameter { name: got, .. }) => assert_eq!(got, name),
+            other => panic!("{name}: expected a parameter error, got {other:?}"),
+        }
+        assert!(!path.exists(), "{name}: no file is created for refused options");
+    }
+    let largest = LogOptions { queue_capacity: nsb_core::log::MAX_QUEUE_CAPACITY, ..LogOptions::default() };
+    assert!(largest.validate().is_ok());
+}
+
+/// Issue 12 item 6: pushes the log could not hold in order are refused (and counted), so that
+/// the file the logger writes is always readable: no step yet, the same report twice (a failed
+/// step leaves the last report), a new run after a reset.
+#[test]
+fn pushes_that_are_not_new_steps_are_refused() {
+    use nsb_core::log::PushRefused;
+    let mut run = Run::new();
+    let path = temp_path("refused.mcap");
+    let (mut producer, writer) = Logger::start(&path, metadata(&run.controller)).unwrap();
+    let (q, dq) = state(0);
+    assert_eq!(producer.try_push(&q, &dq, run.controller.report()), Err(PushRefused::NoStep));
+    let (q, dq, report) = run.step();
+    assert_eq!(producer.try_push(&q, &dq, &report), Ok(()));
+    assert_eq!(producer.try_push(&q, &dq, &report), Err(PushRefused::NotNewer { last: 0, got: 0 }));
+    let (q, dq, report) = run.step();
+    assert!(producer.push(&q, &dq, &report));
+    run.controller.reset(q.as_slice()).unwrap();
+    assert_eq!(producer.try_push(&q, &dq, run.controller.report()), Err(PushRefused::NoStep));
+    run.k = 0;
+    let (q, dq, report) = run.step();
+    assert_eq!(producer.try_push(&q, &dq, &report), Err(PushRefused::NotNewer { last: 1, got: 0 }));
+    let stats = writer.finish().unwrap();
+    assert_eq!((stats.pushed, stats.refused, stats.written), (2, 4, 2));
 }
 
 #[test]

@@ -90,6 +90,9 @@ fn params() -> impl Strategy<Value = Params> {
                 ..Params::default()
             }
         })
+        // The few draws whose admittance model or observer is unstable at this dt (an
+        // eigenvalue of dt Λ̄⁻¹μ̄ or dt K_O ≥ 2, refused by `Params::resolve` since issue 12).
+        .prop_filter("discretely stable parameters", |p| p.resolve().is_ok())
 }
 
 /// Where a run starts: strictly inside the joint limits.

@@ -2,7 +2,9 @@
 //! as Python classes. No control logic here: arguments are converted ([`crate::convert`]), one
 //! core call is made, results are converted back.
 
-use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArrayMethods};
+use std::sync::{Mutex, MutexGuard};
+
+use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadwriteArray1, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
@@ -84,9 +86,23 @@ fn gain_to_py<'py>(py: Python<'py>, gain: &Gain) -> PyResult<Bound<'py, PyAny>> 
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the
 /// joint torque (gravity compensation included) and keeps a :class:`Report` of every quantity.
-#[pyclass(module = "nsb._nsb", name = "Controller")]
+///
+/// :meth:`step` releases the GIL around the core step, so controllers on different threads run
+/// in parallel. One controller may be used from several threads: each call is atomic (the core
+/// controller sits behind a lock that is only taken after every argument has been converted).
+#[pyclass(module = "nsb._nsb", name = "Controller", frozen)]
 pub struct Controller {
-    pub(crate) inner: nsb_core::Controller,
+    /// Locked without the GIL in `step` (held only inside `py.detach`, so a thread waiting for
+    /// it with the GIL never blocks the holder) and briefly, GIL held, everywhere else.
+    inner: Mutex<nsb_core::Controller>,
+}
+
+impl Controller {
+    /// The core controller (a poisoned lock is taken over: the core never panics mid-update,
+    /// and its state is only committed whole).
+    pub(crate) fn core(&self) -> MutexGuard<'_, nsb_core::Controller> {
+        self.inner.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
 }
 
 #[pymethods]
@@ -108,10 +124,12 @@ impl Controller {
         if let Some(params) = params {
             for (key, value) in params.iter() {
                 let name: String = key.extract()?;
+                // The name first: `varient="constant"` is an unknown parameter, not a bad number.
+                Params::check_name(&name)?;
                 core_params.set(&name, param_value(&name, &value)?)?;
             }
         }
-        Ok(Controller { inner: nsb_core::Controller::new(model, core_params, variant)? })
+        Ok(Controller { inner: Mutex::new(nsb_core::Controller::new(model, core_params, variant)?) })
     }
 
     /// One control step from the measured joint positions ``q`` and velocities ``dq`` (7 values
@@ -121,59 +139,66 @@ impl Controller {
     /// ``data.qfrc_applied``) the torque is written into it and ``out`` is returned, without
     /// allocating a new array. Inputs may be any 1-D sequences or arrays, strided or not.
     ///
-    /// Raises :class:`InputError` (wrong length, NaN/inf) or :class:`NumericalError`; then the
-    /// controller state is unchanged.
+    /// Raises :class:`InputError` (wrong length, NaN/inf, a velocity above
+    /// ``velocity_limit_factor`` × the URDF limit, a bad ``out``) or :class:`NumericalError`;
+    /// then the controller state is unchanged.
     #[pyo3(signature = (q, dq, wrench = None, out = None))]
     fn step<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
+        // Every argument is converted, and `out` checked and borrowed for writing, before the
+        // step: a bad `out` (read-only, wrong dtype/shape, strided) leaves the state unchanged.
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
         let wrench = wrench.map(|w| vector::<6>(w, "wrench")).transpose()?;
-        // Check `out` before stepping, so a bad `out` leaves the state unchanged.
-        let out = out.map(|o| out_array(o, "out", DOF)).transpose()?;
-        let report = match wrench {
-            Some(w) => self.inner.step_with_wrench(q.as_slice(), dq.as_slice(), w.as_slice())?,
-            None => self.inner.step(q.as_slice(), dq.as_slice())?,
-        };
-        match out {
-            Some(array) => {
-                write_into(&array, report.torque.as_slice())?;
-                Ok(array.into_any())
+        let mut out = out.map(|o| writable_out(o, "out", DOF)).transpose()?;
+        // The core step without the GIL, on the fixed-size copies above.
+        let torque = py.detach(|| {
+            let mut core = self.core();
+            let report = match &wrench {
+                Some(w) => core.step_with_wrench(q.as_slice(), dq.as_slice(), w.as_slice())?,
+                None => core.step(q.as_slice(), dq.as_slice())?,
+            };
+            Ok::<_, nsb_core::Error>(report.torque)
+        })?;
+        match out.as_mut() {
+            Some((array, view)) => {
+                view.as_slice_mut().map_err(PyErr::from)?.copy_from_slice(torque.as_slice());
+                Ok(array.clone().into_any())
             }
-            None => Ok(PyArray1::from_slice(py, report.torque.as_slice()).into_any()),
+            None => Ok(PyArray1::from_slice(py, torque.as_slice()).into_any()),
         }
     }
 
     /// Starts a new run at the pose ``q``: desired pose = the TCP pose, ``E_t = E_t,init``,
     /// ``w2 = w1`` (β = 1), previous torque = ``g(q)``; the observer starts at the next step.
-    fn reset(&mut self, q: &Bound<'_, PyAny>) -> NsbResult<()> {
+    fn reset(&self, q: &Bound<'_, PyAny>) -> NsbResult<()> {
         let q = vector::<DOF>(q, "q")?;
-        Ok(self.inner.reset(q.as_slice())?)
+        Ok(self.core().reset(q.as_slice())?)
     }
 
     /// The :class:`Report` of the last successful step (a copy).
     #[getter]
     fn report(&self) -> Report {
-        Report { inner: *self.inner.report() }
+        Report { inner: *self.core().report() }
     }
 
     /// The last report flattened in :attr:`Report.COLUMNS` order (booleans as 0/1) into a new
     /// float64 array, or into ``out`` (float64, shape ``(len(Report.COLUMNS),)``), returned.
     #[pyo3(signature = (out = None))]
     fn report_row<'py>(&self, py: Python<'py>, out: Option<&Bound<'py, PyAny>>) -> NsbResult<Bound<'py, PyAny>> {
+        let mut out = out.map(|o| writable_out(o, "out", REPORT_WIDTH)).transpose()?;
         let mut row = [0.0; REPORT_WIDTH];
-        flatten(self.inner.report(), &mut row);
-        match out {
-            Some(o) => {
-                let array = out_array(o, "out", REPORT_WIDTH)?;
-                write_into(&array, &row)?;
-                Ok(array.into_any())
+        flatten(self.core().report(), &mut row);
+        match out.as_mut() {
+            Some((array, view)) => {
+                view.as_slice_mut().map_err(PyErr::from)?.copy_from_slice(&row);
+                Ok(array.clone().into_any())
             }
             None => Ok(PyArray1::from_slice(py, &row).into_any()),
         }
@@ -181,18 +206,21 @@ impl Controller {
 
     /// A copy of the controller's full state, for :meth:`restore`.
     fn state(&self) -> ControllerState {
-        ControllerState { inner: self.inner.state() }
+        ControllerState { inner: self.core().state() }
     }
 
-    /// Replaces the state with one from :meth:`state` (of this or another controller).
-    fn restore(&mut self, state: PyRef<'_, ControllerState>) -> NsbResult<()> {
-        Ok(self.inner.restore(&state.inner)?)
+    /// Replaces the state with one from :meth:`state` (of this or another controller). The
+    /// state is checked against this controller's parameters first (finite, tank at most
+    /// ``tank_max``, ``w2 ≥ 0``, ``R_d`` a rotation); an invalid one raises :class:`InputError`
+    /// naming the field and leaves the controller unchanged.
+    fn restore(&self, state: PyRef<'_, ControllerState>) -> NsbResult<()> {
+        Ok(self.core().restore(&state.inner)?)
     }
 
     /// The parameters in effect, as a dict (gains as float, 1-D diagonal or 2-D matrix).
     #[getter]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let p = self.inner.params();
+        let p = self.core().params().clone();
         let dict = PyDict::new(py);
         dict.set_item("virtual_mass", gain_to_py(py, &p.virtual_mass)?)?;
         dict.set_item("virtual_damping", gain_to_py(py, &p.virtual_damping)?)?;
@@ -208,48 +236,58 @@ impl Controller {
         dict.set_item("dt", p.dt)?;
         dict.set_item("torque_rate_max", p.torque_rate_max)?;
         dict.set_item("manipulability_min", p.manipulability_min)?;
+        dict.set_item("velocity_limit_factor", p.velocity_limit_factor)?;
         Ok(dict)
     }
 
     /// ``"bypass"`` or ``"constant"``.
     #[getter]
     fn variant(&self) -> &'static str {
-        variant_name(self.inner.variant())
+        variant_name(self.core().variant())
     }
 
     /// The control period, s.
     #[getter]
     fn dt(&self) -> f64 {
-        self.inner.params().dt
+        self.core().params().dt
     }
 
     /// The robot this controller is for (a new :class:`Robot` with its own workspace).
     #[getter]
     fn robot(&self) -> Robot {
-        Robot::from_model(self.inner.model().clone())
+        Robot::from_model(self.core().model().clone())
     }
 
     /// Benchmark hook (not API): runs ``iterations`` core steps at ``(q, dq)`` inside Rust and
     /// returns the mean seconds per step, so bench/step_bench.py can compare a Python ``step``
     /// call with the Rust step alone in the same process. Advances the controller's state.
-    fn _bench_rust_step(&mut self, q: &Bound<'_, PyAny>, dq: &Bound<'_, PyAny>, iterations: u32) -> NsbResult<f64> {
+    fn _bench_rust_step(&self, q: &Bound<'_, PyAny>, dq: &Bound<'_, PyAny>, iterations: u32) -> NsbResult<f64> {
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
+        let mut core = self.core();
         let start = std::time::Instant::now();
         for _ in 0..iterations {
-            std::hint::black_box(self.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
+            std::hint::black_box(core.step(q.as_slice(), dq.as_slice())?.torque[0]);
         }
         Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
     }
 
     fn __repr__(&self) -> String {
-        format!("Controller(robot={:?}, variant={:?})", self.inner.model().name, self.variant())
+        let name = self.core().model().name.clone();
+        format!("Controller(robot={name:?}, variant={:?})", self.variant())
     }
 }
 
-/// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`: `TypeError`
-/// for another type or dtype, :class:`InputError` for another shape or a strided view.
-fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+/// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`, borrowed for
+/// writing (so that nothing else writes it until the result is in): `TypeError` for another type
+/// or dtype, :class:`InputError` for another shape, a strided view or a read-only array. Called
+/// before any state changes.
+#[allow(clippy::type_complexity)]
+fn writable_out<'py>(
+    obj: &Bound<'py, PyAny>,
+    argument: &'static str,
+    len: usize,
+) -> NsbResult<(Bound<'py, PyArray1<f64>>, PyReadwriteArray1<'py, f64>)> {
     let array = match obj.cast::<PyArray1<f64>>() {
         Ok(a) => a.clone(),
         Err(_) => {
@@ -274,7 +312,14 @@ fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -
             nsb_core::Error::Input { argument, index: None, kind: nsb_core::InputErrorKind::NotContiguous }.into()
         );
     }
-    Ok(array)
+    let view = array.try_readwrite().map_err(|e| {
+        let kind = match e {
+            numpy::BorrowError::NotWriteable => nsb_core::InputErrorKind::ReadOnly,
+            _ => nsb_core::InputErrorKind::Borrowed,
+        };
+        NsbPyError::from(nsb_core::Error::Input { argument, index: None, kind })
+    })?;
+    Ok((array, view))
 }
 
 fn describe(obj: &Bound<'_, PyAny>) -> String {
@@ -282,17 +327,6 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
         Ok(a) => format!("an array of dtype {} and shape {:?}", a.dtype(), a.shape()),
         Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_default(),
     }
-}
-
-fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
-    let mut view = array.try_readwrite().map_err(|e| {
-        // Read-only, or borrowed elsewhere.
-        NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))
-    })?;
-    for (slot, value) in view.as_array_mut().iter_mut().zip(values) {
-        *slot = *value;
-    }
-    Ok(())
 }
 
 /// A copy of the controller's full state (from :meth:`Controller.state`), to hand to
@@ -449,6 +483,7 @@ report_fields! {
         singular: "Singular pose: ``Z`` frozen, ``τ_μ`` and the null-space torque dropped.",
         tank_empty: "``σ = 0``: no admittance input and no task or null-space force.",
         wrench_measured: "The step used a measured wrench.",
+        beyond_joint_limits: "A measured ``q`` was outside the URDF joint limits (accepted, flagged).",
     }
     vectors {
         torque[7]: "``τ``, the commanded joint torque, N·m, shape (7,).",

@@ -21,7 +21,7 @@ use std::time::Duration;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use nsb_core::log::{LogCompression, LogMetadata, LogOptions, LogProducer, LogStats, LogWriterHandle};
+use nsb_core::log::{LogCompression, LogMetadata, LogOptions, LogProducer, LogStats, LogWriterHandle, PushRefused};
 use nsb_core::DOF;
 
 use crate::controller::{Controller, Report};
@@ -64,6 +64,7 @@ fn stats_dict<'py>(py: Python<'py>, stats: &LogStats) -> PyResult<Bound<'py, PyD
     dict.set_item("written", stats.written)?;
     dict.set_item("flushed", stats.flushed)?;
     dict.set_item("chunks", stats.chunks)?;
+    dict.set_item("refused", stats.refused)?;
     Ok(dict)
 }
 
@@ -89,9 +90,52 @@ fn positive_duration(name: &str, seconds: f64) -> NsbResult<Duration> {
     }
 }
 
+/// A non-negative integer option named `name`: `TypeError` for a non-integer (or a bool),
+/// :class:`ParameterError` for a negative or too large one (the core bounds it further).
+fn count_option(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<u64> {
+    let type_name = || value.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+    if value.is_instance_of::<pyo3::types::PyBool>() || !value.is_instance_of::<pyo3::types::PyInt>() {
+        return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+            "argument `{name}`: expected an int, got {}",
+            type_name()
+        ))));
+    }
+    match value.extract::<u64>() {
+        Ok(n) => Ok(n),
+        Err(_) => Err(nsb_core::Error::parameter(name, format!("must be a non-negative integer below 2⁶⁴, got {value}")).into()),
+    }
+}
+
+/// The `extra` metadata: a mapping of str to str; the `TypeError` names the argument and key.
+fn extra_entries(extra: Option<&Bound<'_, PyAny>>) -> NsbResult<BTreeMap<String, String>> {
+    let Some(extra) = extra.filter(|e| !e.is_none()) else {
+        return Ok(BTreeMap::new());
+    };
+    let type_error = |what: String| NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(what));
+    let name_of = |o: &Bound<'_, PyAny>| o.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+    let mapping = extra
+        .cast::<pyo3::types::PyMapping>()
+        .map_err(|_| type_error(format!("argument `extra`: expected a dict of str to str, got {}", name_of(extra))))?;
+    let mut entries = BTreeMap::new();
+    for item in mapping.items()?.iter() {
+        let (key, value): (Bound<'_, PyAny>, Bound<'_, PyAny>) = item.extract()?;
+        let key_text: String = key.extract().map_err(|_| {
+            type_error(format!("argument `extra`: keys must be str, got {} ({})", name_of(&key), key.repr().map(|r| r.to_string()).unwrap_or_default()))
+        })?;
+        let value_text: String = value.extract().map_err(|_| {
+            type_error(format!(
+                "argument `extra`: the value of {key_text:?} must be str, got {} (convert it with str())",
+                name_of(&value)
+            ))
+        })?;
+        entries.insert(key_text, value_text);
+    }
+    Ok(entries)
+}
+
 #[derive(Clone, Copy)]
-enum Stop {
-    Finish,
+enum Stop<'a> {
+    Finish(&'a str),
     Abort,
 }
 
@@ -100,38 +144,37 @@ impl Logger {
     #[new]
     #[pyo3(signature = (
         path, controller, extra = None, *, queue_capacity = None, chunk_size = None,
-        flush_interval = None, compression = "zstd", start_time_ns = 0
+        flush_interval = None, compression = "zstd", start_time_ns = None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         path: PathBuf,
         controller: PyRef<'_, Controller>,
-        extra: Option<BTreeMap<String, String>>,
-        queue_capacity: Option<usize>,
-        chunk_size: Option<u64>,
+        extra: Option<&Bound<'_, PyAny>>,
+        queue_capacity: Option<&Bound<'_, PyAny>>,
+        chunk_size: Option<&Bound<'_, PyAny>>,
         flush_interval: Option<f64>,
         compression: &str,
-        start_time_ns: u64,
+        start_time_ns: Option<&Bound<'_, PyAny>>,
     ) -> NsbResult<Self> {
-        let mut options =
-            LogOptions { compression: parse_compression(compression)?, start_time_ns, ..LogOptions::default() };
+        let mut options = LogOptions { compression: parse_compression(compression)?, ..LogOptions::default() };
+        if let Some(n) = start_time_ns {
+            options.start_time_ns = count_option("start_time_ns", n)?;
+        }
         if let Some(n) = queue_capacity {
-            if n == 0 {
-                return Err(nsb_core::Error::parameter("queue_capacity", "must be > 0").into());
-            }
-            options.queue_capacity = n;
+            // Saturating: anything above usize::MAX is above the core's bound anyway.
+            options.queue_capacity = usize::try_from(count_option("queue_capacity", n)?).unwrap_or(usize::MAX);
         }
         if let Some(n) = chunk_size {
-            if n == 0 {
-                return Err(nsb_core::Error::parameter("chunk_size", "must be > 0").into());
-            }
-            options.chunk_size = n;
+            options.chunk_size = count_option("chunk_size", n)?;
         }
         if let Some(s) = flush_interval {
             options.flush_interval = positive_duration("flush_interval", s)?;
         }
-        let mut metadata = LogMetadata::from_controller(&controller.inner);
-        metadata.extra = extra.unwrap_or_default();
+        // Bounds (queue, chunk, intervals) are the core's: checked before anything is allocated.
+        options.validate()?;
+        let mut metadata = LogMetadata::from_controller(&controller.core());
+        metadata.extra = extra_entries(extra)?;
         let (producer, writer) = nsb_core::log::Logger::start_with_options(&path, metadata, options)?;
         Ok(Logger { producer: Mutex::new(Some(producer)), writer: Some(writer), final_stats: None, path })
     }
@@ -152,8 +195,10 @@ impl Logger {
         dq: &Bound<'_, PyAny>,
         block: bool,
     ) -> NsbResult<bool> {
+        let q = vector::<DOF>(q, "q")?;
+        let dq = vector::<DOF>(dq, "dq")?;
         let report = if let Ok(controller) = source.cast::<Controller>() {
-            *controller.try_borrow().map_err(PyErr::from)?.inner.report()
+            *controller.get().core().report()
         } else if let Ok(report) = source.cast::<Report>() {
             report.get().inner
         } else {
@@ -162,8 +207,6 @@ impl Logger {
                 "argument `source`: expected an nsb.Controller or nsb.Report, got {got}"
             ))));
         };
-        let q = vector::<DOF>(q, "q")?;
-        let dq = vector::<DOF>(dq, "dq")?;
         let path = &self.path;
         let producer = self
             .producer
@@ -178,15 +221,35 @@ impl Logger {
                 py.check_signals()?;
             }
         }
-        Ok(producer.push(&q, &dq, &report))
+        match producer.try_push(&q, &dq, &report) {
+            Ok(()) => Ok(true),
+            Err(PushRefused::QueueFull) => Ok(false),
+            Err(PushRefused::NoStep) => Err(nsb_core::Error::Log {
+                reason: format!(
+                    "{}: push refused: the controller has not stepped since it was created, reset or restored",
+                    path.display()
+                ),
+            }
+            .into()),
+            Err(PushRefused::NotNewer { last, got }) => Err(nsb_core::Error::Log {
+                reason: format!(
+                    "{}: push refused: step {got} is not after step {last}, the last one logged (the same \
+                     report again after a failed step, or a new run after reset(): log each run with its \
+                     own Logger)",
+                    path.display()
+                ),
+            }
+            .into()),
+        }
     }
 
     /// Drains the queue, writes the last chunk, the summary and the footer, syncs the file and
     /// stops the writer thread (GIL released while it waits). Returns the counters as a dict:
     /// ``pushed``, ``dropped``, ``written``, ``flushed`` (steps in the file), ``chunks``.
     /// Calling it again returns the same counters. Raises :class:`LogError` if writing failed.
-    fn finish<'py>(&mut self, py: Python<'py>) -> NsbResult<Bound<'py, PyDict>> {
-        let stats = self.stop(py, Stop::Finish)?;
+    #[pyo3(signature = (*, status = None))]
+    fn finish<'py>(&mut self, py: Python<'py>, status: Option<&str>) -> NsbResult<Bound<'py, PyDict>> {
+        let stats = self.stop(py, Stop::Finish(status.unwrap_or(nsb_core::log::STATUS_COMPLETE)))?;
         Ok(stats_dict(py, &stats)?)
     }
 
@@ -225,16 +288,22 @@ impl Logger {
         slf
     }
 
-    /// Finishes the log (also when the block raised); never suppresses the exception.
-    #[pyo3(signature = (_exc_type = None, _exc_value = None, _traceback = None))]
+    /// Finishes the log (also when the block raised: the run's end status is then
+    /// ``interrupted: <exception type>``, which :func:`nsb.read_log` reports); never suppresses
+    /// the exception.
+    #[pyo3(signature = (exc_type = None, _exc_value = None, _traceback = None))]
     fn __exit__(
         &mut self,
         py: Python<'_>,
-        _exc_type: Option<&Bound<'_, PyAny>>,
+        exc_type: Option<&Bound<'_, PyAny>>,
         _exc_value: Option<&Bound<'_, PyAny>>,
         _traceback: Option<&Bound<'_, PyAny>>,
     ) -> NsbResult<bool> {
-        self.stop(py, Stop::Finish)?;
+        let status = match exc_type.filter(|t| !t.is_none()) {
+            Some(t) => format!("interrupted: {}", t.getattr("__name__").map(|n| n.to_string()).unwrap_or_default()),
+            None => nsb_core::log::STATUS_COMPLETE.to_string(),
+        };
+        self.stop(py, Stop::Finish(&status))?;
         Ok(false)
     }
 
@@ -245,13 +314,13 @@ impl Logger {
 }
 
 impl Logger {
-    fn stop(&mut self, py: Python<'_>, how: Stop) -> NsbResult<LogStats> {
+    fn stop(&mut self, py: Python<'_>, how: Stop<'_>) -> NsbResult<LogStats> {
         let Some(writer) = self.writer.take() else {
             return Ok(self.final_stats.unwrap_or_default());
         };
         let producer = self.producer.get_mut().unwrap_or_else(|poisoned| poisoned.into_inner()).take();
         let result = py.detach(move || match how {
-            Stop::Finish => writer.finish(),
+            Stop::Finish(status) => writer.finish_with_status(status),
             Stop::Abort => writer.abort_without_finish(),
         });
         let stats = match (&result, producer) {

@@ -63,6 +63,19 @@ fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
     vector::<DOF>(obj, name)
 }
 
+/// `values` if every element is finite, else a :class:`NumericalError` naming `quantity`: no
+/// dynamics call returns NaN or inf (finite but extreme inputs, e.g. `ddq = 1e308`, overflow).
+fn finite<'a, T: ?Sized>(quantity: &'static str, values: &'a T) -> NsbResult<&'a T>
+where
+    &'a T: IntoIterator<Item = &'a f64>,
+{
+    if values.into_iter().all(|v| v.is_finite()) {
+        Ok(values)
+    } else {
+        Err(nsb_core::Error::Numerical { quantity }.into())
+    }
+}
+
 #[pymethods]
 impl Robot {
     /// The Franka Emika Panda bundled with the package.
@@ -147,7 +160,7 @@ impl Robot {
     /// Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite.
     fn mass_matrix<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;
-        Ok(to_array2(py, dynamics::crba(&self.model, &mut self.data, &q)))
+        Ok(to_array2(py, finite("mass_matrix", dynamics::crba(&self.model, &mut self.data, &q))?))
     }
 
     /// Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel), shape (7, 7):
@@ -160,19 +173,19 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        Ok(to_array2(py, dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq)))
+        Ok(to_array2(py, finite("coriolis", dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq))?))
     }
 
     /// Gravity torque ``g(q)``, N·m, shape (7,).
     fn gravity<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray1<f64>>> {
         let q = q_arg(q, "q")?;
-        Ok(to_array1(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q)))
+        Ok(to_array1(py, finite("gravity", dynamics::generalized_gravity(&self.model, &mut self.data, &q))?))
     }
 
     /// TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes.
     fn jacobian<'py>(&mut self, py: Python<'py>, q: &Bound<'py, PyAny>) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;
-        Ok(to_array2(py, dynamics::tcp_jacobian(&self.model, &mut self.data, &q)))
+        Ok(to_array2(py, finite("jacobian", dynamics::tcp_jacobian(&self.model, &mut self.data, &q))?))
     }
 
     /// Time derivative of the TCP Jacobian along ``dq``, ``dJ(q, dq)``, shape (6, 7).
@@ -184,7 +197,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyArray2<f64>>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        Ok(to_array2(py, dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq)))
+        Ok(to_array2(py, finite("jacobian_dot", dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq))?))
     }
 
     /// TCP pose at ``q``: ``(position, rotation)``, shapes (3,) and (3, 3), in the world frame.
@@ -196,6 +209,8 @@ impl Robot {
     ) -> NsbResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
         let q = q_arg(q, "q")?;
         dynamics::forward_kinematics(&self.model, &mut self.data, &q);
+        finite("tcp_position", &self.data.tcp_position)?;
+        finite("tcp_rotation", &self.data.tcp_rotation)?;
         Ok((to_array1(py, &self.data.tcp_position), to_array2(py, &self.data.tcp_rotation)))
     }
 
@@ -210,7 +225,7 @@ impl Robot {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let ddq = q_arg(ddq, "ddq")?;
-        Ok(to_array1(py, dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq)))
+        Ok(to_array1(py, finite("rnea", dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq))?))
     }
 
     /// ``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass); shapes
@@ -232,6 +247,11 @@ impl Robot {
         let dq = q_arg(dq, "dq")?;
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
         let d = &self.data;
+        finite("mass_matrix", &d.mass_matrix)?;
+        finite("coriolis", &d.coriolis)?;
+        finite("gravity", &d.gravity)?;
+        finite("jacobian", &d.jacobian)?;
+        finite("jacobian_dot", &d.jacobian_dot)?;
         Ok((
             to_array2(py, &d.mass_matrix),
             to_array2(py, &d.coriolis),

@@ -17,9 +17,10 @@ Needs the ``sim`` extra (``mujoco``).
 from nsb.sim.loop import Recording, simulate
 from nsb.sim.path import HEXAGON_A, HEXAGON_B, HandPath, HexagonPath, PolylinePath, min_jerk
 from nsb.sim.person import Person
-from nsb.sim.plant import TCP_SITE, Plant, compile_urdf
+from nsb.sim.plant import TCP_SITE, DivergenceError, Plant, compile_urdf
 
 __all__ = [
+    "DivergenceError",
     "HEXAGON_A",
     "HEXAGON_B",
     "TCP_SITE",

@@ -23,8 +23,9 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+import nsb
 from nsb.sim.person import Person
-from nsb.sim.plant import Plant
+from nsb.sim.plant import DivergenceError, Plant
 
 Array = npt.NDArray[np.float64]
 
@@ -185,7 +186,12 @@ def simulate(
             if contact:
                 tau_h_rec[k] = tau_h
                 wrench_rec[k] = person.wrench
-        step(q, dq, out=tau_c)
+        try:
+            step(q, dq, out=tau_c)
+        except nsb.InputError as e:
+            # The plant's state left what a controller accepts (e.g. |dq| beyond its velocity
+            # policy): in a simulation that is the plant diverging, not a sensor glitch.
+            raise DivergenceError(f"the simulation diverged at t = {k * dt:.4f} s (step {k}): {e}") from e
         if report_row is not None:
             report_row(out=report[k])
         if log_push is not None:

@@ -13,6 +13,8 @@ contact the wrench is zero. The controller never sees ``τ_h``.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 import numpy.typing as npt
@@ -39,6 +41,17 @@ class Person:
         rotational_damping: float = 0.5,
     ) -> None:
         self.path = path
+        gains = {
+            "stiffness": stiffness,
+            "damping": damping,
+            "rotational_stiffness": rotational_stiffness,
+            "rotational_damping": rotational_damping,
+        }
+        for name, value in gains.items():
+            v = float(value)
+            # A NaN hand makes MuJoCo reset the plant silently; a negative one pumps energy in.
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"{name}: must be finite and ≥ 0, got {value!r}")
         self.stiffness = float(stiffness)
         self.damping = float(damping)
         self.rotational_stiffness = float(rotational_stiffness)

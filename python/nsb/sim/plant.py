@@ -27,6 +27,19 @@ TCP_SITE = "nsb_tcp"
 """Name of the site :func:`compile_urdf` adds at the TCP frame."""
 
 
+class DivergenceError(nsb.NsbError, ArithmeticError):
+    """The co-simulation diverged: MuJoCo flagged a bad state (it then resets the plant
+    silently, which would make the run's figures meaningless), or the plant's motion left what
+    the controller accepts (its velocity policy). The message says when and why."""
+
+
+_DIVERGENCE_WARNINGS = (
+    ("BADQACC", "the acceleration became non-finite or huge; MuJoCo reset the plant"),
+    ("BADQVEL", "the velocity became non-finite or huge"),
+    ("BADQPOS", "the position became non-finite or huge"),
+)
+
+
 def compile_urdf(
     urdf: str | os.PathLike[str] | None = None,
     tcp: str | None = None,
@@ -138,6 +151,10 @@ class Plant:
         self._tau = np.zeros(model.nv)
         self.limit_steps = 0
         """Steps on which a joint-limit constraint was active (``nefc > 0``)."""
+        # MuJoCo's counters of the divergence warnings (a view: read every step, cheaply).
+        self._warning_ids = [int(getattr(mujoco.mjtWarning, f"mjWARN_{n}")) for n, _ in _DIVERGENCE_WARNINGS]
+        low, high = min(self._warning_ids), max(self._warning_ids)
+        self._warnings = self.data.warning.number[low : high + 1]
 
     @property
     def time(self) -> float:
@@ -167,10 +184,22 @@ class Plant:
         mujoco.mj_step(self.model, d)
         if d.nefc:
             self.limit_steps += 1
+        w = self._warnings
+        if w[0] or w[1] or w[2]:  # cheaper than w.any() on 3 elements
+            self._diverged()
         # mj_step leaves the derived quantities at the step's start; recompute what we need.
         mujoco.mj_kinematics(self.model, d)
         mujoco.mj_comPos(self.model, d)
         self._refresh()
+
+    def _diverged(self) -> None:
+        numbers = self.data.warning.number
+        for (name, what), i in zip(_DIVERGENCE_WARNINGS, self._warning_ids):
+            if numbers[i]:
+                raise DivergenceError(
+                    f"the simulation diverged at t = {self.data.time:.4f} s: {what} "
+                    f"(MuJoCo warning {name}); the run's results would be meaningless"
+                )
 
     def _refresh(self) -> None:
         d = self.data

@@ -82,6 +82,22 @@ pub const METADATA_NAME: &str = "nsb";
 /// The crate version written into the metadata (`nsb_version`).
 pub const NSB_VERSION: &str = env!("CARGO_PKG_VERSION");
 
+/// Name of the metadata record written last, by [`LogWriterHandle::finish_with_status`]: how
+/// the run ended (`status`: [`STATUS_COMPLETE`] or, e.g., `interrupted: KeyboardInterrupt`) and
+/// the counters (`steps`, `dropped`, `refused`). A reader that finds a status other than
+/// [`STATUS_COMPLETE`] knows the run was cut short, although the file is finished.
+pub const END_METADATA_NAME: &str = "nsb_end";
+
+/// The `status` of a run that ended normally ([`LogWriterHandle::finish`]).
+pub const STATUS_COMPLETE: &str = "complete";
+
+/// Largest [`LogOptions::queue_capacity`]: 2²⁰ steps (~17 min at 1 kHz, ~740 MB of ring).
+/// Bounded so that a typo (`1e12`) is an error, not an allocation that aborts the process.
+pub const MAX_QUEUE_CAPACITY: usize = 1 << 20;
+
+/// Largest [`LogOptions::chunk_size`], bytes (a chunk is buffered in memory until closed).
+pub const MAX_CHUNK_SIZE: u64 = 256 << 20;
+
 /// What the run was: written once, as the MCAP metadata record [`METADATA_NAME`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogMetadata {
@@ -173,6 +189,31 @@ pub struct LogOptions {
     pub start_time_ns: u64,
 }
 
+impl LogOptions {
+    /// Checks every option against its bounds; the error names the option.
+    pub fn validate(&self) -> Result<(), Error> {
+        if !(1..=MAX_QUEUE_CAPACITY).contains(&self.queue_capacity) {
+            return Err(Error::parameter(
+                "queue_capacity",
+                format!("must be within 1..={MAX_QUEUE_CAPACITY} steps, got {}", self.queue_capacity),
+            ));
+        }
+        if !(1..=MAX_CHUNK_SIZE).contains(&self.chunk_size) {
+            return Err(Error::parameter(
+                "chunk_size",
+                format!("must be within 1..={MAX_CHUNK_SIZE} bytes, got {}", self.chunk_size),
+            ));
+        }
+        // The intervals bound no allocation (the chunk size does); zero would spin the writer.
+        for (name, value) in [("flush_interval", self.flush_interval), ("poll_interval", self.poll_interval)] {
+            if value.is_zero() {
+                return Err(Error::parameter(name, "must be > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for LogOptions {
     fn default() -> Self {
         LogOptions {
@@ -211,6 +252,27 @@ pub struct LogStats {
     pub flushed: u64,
     /// Completed chunks.
     pub chunks: u64,
+    /// Pushes refused because their report was not a new step ([`PushRefused`]).
+    pub refused: u64,
+}
+
+/// Why [`LogProducer::try_push`] did not queue a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PushRefused {
+    /// The ring was full (a counted drop).
+    QueueFull,
+    /// The report is empty ([`Report::default`]): the controller has not stepped since it was
+    /// created, reset or restored.
+    NoStep,
+    /// The report's step is not after the last one pushed: the same report again (a failed step
+    /// leaves the last report in place), or a new run after a reset. A log holds one run with
+    /// strictly increasing steps; log each run with its own logger.
+    NotNewer {
+        /// The step index last pushed.
+        last: u64,
+        /// The step index of the refused report.
+        got: u64,
+    },
 }
 
 // `Shared::stop`: 0 while running, then one of these.
@@ -225,8 +287,12 @@ struct Shared {
     written: AtomicU64,
     flushed: AtomicU64,
     chunks: AtomicU64,
+    refused: AtomicU64,
     stop: AtomicU8,
     failed: AtomicBool,
+    /// The status [`LogWriterHandle::finish_with_status`] writes (set before the stop request;
+    /// read once by the writer thread, off the control path).
+    end_status: std::sync::Mutex<String>,
 }
 
 impl Shared {
@@ -237,6 +303,7 @@ impl Shared {
             written: self.written.load(Ordering::Relaxed),
             flushed: self.flushed.load(Ordering::Relaxed),
             chunks: self.chunks.load(Ordering::Relaxed),
+            refused: self.refused.load(Ordering::Relaxed),
         }
     }
 }
@@ -252,34 +319,34 @@ impl Logger {
         Logger::start_with_options(path, metadata, LogOptions::default())
     }
 
-    /// [`Logger::start`] with `options`. Errors (file creation, a zero queue capacity or chunk
-    /// size) are [`Error::Log`].
+    /// [`Logger::start`] with `options`. An option out of its bounds ([`LogOptions::validate`])
+    /// is an [`Error::Parameter`] naming it; an I/O or MCAP error is an [`Error::Log`] naming the
+    /// file (and saying so when the disk is full or the file too large).
     pub fn start_with_options(
         path: impl AsRef<Path>,
         metadata: LogMetadata,
         options: LogOptions,
     ) -> Result<(LogProducer, LogWriterHandle), Error> {
         let path = path.as_ref().to_path_buf();
-        if options.queue_capacity == 0 {
-            return Err(Error::Log { reason: "queue_capacity must be > 0".into() });
-        }
-        if options.chunk_size == 0 {
-            return Err(Error::Log { reason: "chunk_size must be > 0".into() });
-        }
+        options.validate()?;
         let entries = metadata.to_map(&options)?;
-        let io = |e: &dyn std::fmt::Display| Error::Log { reason: format!("{}: {e}", path.display()) };
-        let file = File::create(&path).map_err(|e| io(&e))?;
-        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options).map_err(|e| io(&e))?;
+        let io = |e: McapErrorRef<'_>| log_error(&path, e, None);
+        let file = File::create(&path).map_err(|e| io(McapErrorRef::Io(&e)))?;
+        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options)
+            .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
         writer
             .write_metadata(&mcap::records::Metadata { name: METADATA_NAME.into(), metadata: entries })
-            .map_err(|e| io(&e))?;
+            .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
         let mut channels = [0u16; 3];
         for (channel, topic) in channels.iter_mut().zip(topic_schemas()) {
-            let schema = writer.add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes()).map_err(|e| io(&e))?;
-            *channel =
-                writer.add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new()).map_err(|e| io(&e))?;
+            let schema = writer
+                .add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes())
+                .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
+            *channel = writer
+                .add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new())
+                .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
         }
-        writer.flush().map_err(|e| io(&e))?;
+        writer.flush().map_err(|e| io(McapErrorRef::Mcap(&e)))?;
 
         let (mut producer, mut consumer) = rtrb::RingBuffer::<LogRecord>::new(options.queue_capacity);
         // Touch every slot once so that the control thread's first pushes do not page-fault.
@@ -298,14 +365,49 @@ impl Logger {
                 if result.is_err() {
                     thread_shared.failed.store(true, Ordering::Relaxed);
                 }
-                result.map_err(|e| Error::Log { reason: format!("{}: {e}", thread_path.display()) })
+                let flushed = thread_shared.flushed.load(Ordering::Acquire);
+                result.map_err(|e| log_error(&thread_path, McapErrorRef::Mcap(&e), Some(flushed)))
             })
-            .map_err(|e| io(&e))?;
+            .map_err(|e| io(McapErrorRef::Io(&e)))?;
         Ok((
-            LogProducer { producer, shared: Arc::clone(&shared) },
+            LogProducer { producer, shared: Arc::clone(&shared), last_step: None },
             LogWriterHandle { thread: Some(thread), shared, path },
         ))
     }
+}
+
+/// An I/O error, bare or inside an MCAP error (for [`log_error`]).
+enum McapErrorRef<'a> {
+    Io(&'a std::io::Error),
+    Mcap(&'a mcap::McapError),
+}
+
+/// The [`Error::Log`] for an error writing `path`; a full disk (ENOSPC) and a file over the
+/// size limit (EFBIG: the file system's, or `RLIMIT_FSIZE`) are said in words, with what the
+/// file still holds (`flushed` steps, when known).
+fn log_error(path: &Path, error: McapErrorRef<'_>, flushed: Option<u64>) -> Error {
+    let io = match error {
+        McapErrorRef::Io(e) => Some(e),
+        McapErrorRef::Mcap(mcap::McapError::Io(e)) => Some(e),
+        McapErrorRef::Mcap(_) => None,
+    };
+    let text = match error {
+        McapErrorRef::Io(e) => e.to_string(),
+        McapErrorRef::Mcap(e) => e.to_string(),
+    };
+    let cause = match io.map(|e| e.kind()) {
+        Some(std::io::ErrorKind::StorageFull) => Some("the disk is full (ENOSPC)"),
+        Some(std::io::ErrorKind::FileTooLarge) => {
+            Some("the file is too large (EFBIG: over the file system's or RLIMIT_FSIZE's size limit)")
+        }
+        _ => None,
+    };
+    let holds = flushed.map(|n| format!("; the file holds the {n} steps of its completed chunks")).unwrap_or_default();
+    let reason = match cause {
+        Some(cause) => format!("{}: {cause}: {text}{holds}", path.display()),
+        None => format!("{}: {text}{holds}", path.display()),
+    };
+    Error::Log { reason }
 }
 
 fn open_writer(file: BufWriter<File>, options: &LogOptions) -> Result<mcap::Writer<BufWriter<File>>, mcap::McapError> {
@@ -374,6 +476,16 @@ fn write_loop(
         }
         if stop == FINISH && !popped {
             // The ring was empty after the stop request: everything pushed before it is in.
+            let status = shared.end_status.lock().map(|s| s.clone()).unwrap_or_else(|p| p.into_inner().clone());
+            let status = if status.is_empty() { STATUS_COMPLETE.to_string() } else { status };
+            let stats = shared.stats();
+            let end = BTreeMap::from([
+                ("status".to_string(), status),
+                ("steps".to_string(), written.to_string()),
+                ("dropped".to_string(), stats.dropped.to_string()),
+                ("refused".to_string(), stats.refused.to_string()),
+            ]);
+            writer.write_metadata(&mcap::records::Metadata { name: END_METADATA_NAME.into(), metadata: end })?;
             writer.finish()?;
             shared.flushed.store(written, Ordering::Release);
             let mut file = writer.into_inner();
@@ -444,22 +556,49 @@ pub fn seconds_to_ns(seconds: f64) -> u64 {
 pub struct LogProducer {
     producer: rtrb::Producer<LogRecord>,
     shared: Arc<Shared>,
+    /// The step index of the last step queued (or dropped for a full ring).
+    last_step: Option<u64>,
 }
 
 impl LogProducer {
     /// Queues one step. Real-time safe: no allocation, no lock, no system call, never blocks
-    /// (a copy of ~1 KB and a few atomic operations). Returns `false` — and counts a drop —
-    /// when the ring is full (the writer is behind, stalled or has failed).
+    /// (a copy of ~1 KB and a few atomic operations). Returns `false` when the step was not
+    /// queued ([`LogProducer::try_push`] says why): the ring was full (the writer is behind,
+    /// stalled or has failed; a counted drop), or the report is not a new step (counted as
+    /// refused).
     #[inline]
     pub fn push(&mut self, q: &VecN, dq: &VecN, report: &Report) -> bool {
+        self.try_push(q, dq, report).is_ok()
+    }
+
+    /// [`LogProducer::push`], with the reason of a refusal. The log stays readable whatever is
+    /// pushed: a report that is not after the last one pushed (the same report after a failed
+    /// step, a new run after a reset or a restore) or an empty report (no step yet) is refused
+    /// rather than written, since a reader rejects steps out of order.
+    #[inline]
+    pub fn try_push(&mut self, q: &VecN, dq: &VecN, report: &Report) -> Result<(), PushRefused> {
+        let refused = if *report == Report::default() {
+            Some(PushRefused::NoStep)
+        } else {
+            match self.last_step {
+                Some(last) if report.step_index <= last => Some(PushRefused::NotNewer { last, got: report.step_index }),
+                _ => None,
+            }
+        };
+        if let Some(reason) = refused {
+            self.shared.refused.fetch_add(1, Ordering::Relaxed);
+            return Err(reason);
+        }
+        // A dropped step still counts as taken: the next one must come after it.
+        self.last_step = Some(report.step_index);
         match self.producer.push(LogRecord { q: *q, dq: *dq, report: *report }) {
             Ok(()) => {
                 self.shared.pushed.fetch_add(1, Ordering::Relaxed);
-                true
+                Ok(())
             }
             Err(_) => {
                 self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                false
+                Err(PushRefused::QueueFull)
             }
         }
     }
@@ -514,7 +653,18 @@ impl LogWriterHandle {
     /// Drains the ring, closes the last chunk, writes the summary and footer, syncs the file
     /// and joins the writer thread. Call it after the last push (steps pushed concurrently with
     /// `finish` may or may not be written). Not real-time: it waits for the disk.
-    pub fn finish(mut self) -> Result<LogStats, Error> {
+    pub fn finish(self) -> Result<LogStats, Error> {
+        self.finish_with_status(STATUS_COMPLETE)
+    }
+
+    /// [`LogWriterHandle::finish`], recording `status` as how the run ended (the metadata
+    /// record [`END_METADATA_NAME`]): e.g. `interrupted: SIGTERM` for a run cut short that
+    /// still gets a finished file, so that a reader can tell it from a complete run.
+    pub fn finish_with_status(mut self, status: &str) -> Result<LogStats, Error> {
+        match self.shared.end_status.lock() {
+            Ok(mut s) => *s = status.to_string(),
+            Err(poisoned) => *poisoned.into_inner() = status.to_string(),
+        }
         self.stop(FINISH)
     }
 
