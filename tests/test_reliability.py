@@ -239,7 +239,8 @@ def test_accepted_parameters_never_make_a_benign_step_overflow(name: str, value:
     try:
         c = nsb.Controller(**params)
     except nsb.ParameterError as e:
-        assert f"`{name}`" in str(e) or "`tank_initial`" in str(e)
+        # Named, or (for a bound on a combination: dt·Λ̄⁻¹μ̄, dt·K_O) named in the message.
+        assert name in str(e), str(e)
         return
     for k in range(50):
         c.step(Q0 + 0.0005 * k, np.full(7, 0.5), wrench=[5.0, -3.0, 2.0, 0.1, 0.0, 0.2])

@@ -345,7 +345,8 @@ impl Params {
             return Err(Error::parameter(
                 "virtual_damping",
                 format!(
-                    "dt·Λ̄⁻¹μ̄ has an eigenvalue {:.3} ≥ 2: the admittance model's update diverges at dt = {} s",
+                    "dt·Λ̄⁻¹μ̄ (dt, virtual_mass Λ̄ and virtual_damping μ̄ together) has an eigenvalue {:.3e} ≥ 2: \
+                     the admittance model's update diverges at dt = {} s",
                     damping_rate * self.dt,
                     self.dt
                 ),
@@ -356,7 +357,8 @@ impl Params {
             return Err(Error::parameter(
                 "observer_gain",
                 format!(
-                    "dt·K_O has an eigenvalue {:.3} ≥ 2: the momentum observer diverges at dt = {} s",
+                    "dt·K_O (dt and observer_gain K_O together) has an eigenvalue {:.3e} ≥ 2: the momentum \
+                     observer diverges at dt = {} s",
                     observer_rate * self.dt,
                     self.dt
                 ),

@@ -54,6 +54,12 @@ impl Run {
     }
 }
 
+/// `report` as the `k`-th step after it: the logger refuses a report that is not a new step
+/// (issue 12 item 6), so tests that flood the ring push copies with increasing step indices.
+fn nth(report: &Report, k: u64) -> Report {
+    Report { step_index: report.step_index + k, ..*report }
+}
+
 fn metadata(controller: &Controller) -> LogMetadata {
     let mut metadata = LogMetadata::from_controller(controller);
     metadata.extra.insert("backend".into(), "test".into());
@@ -199,10 +205,14 @@ fn a_run_reads_back_exactly() {
         assert_eq!(required.len(), fields.len());
     }
 
-    // The metadata record.
-    assert_eq!(summary.metadata_indexes.len(), 1);
+    // The metadata records: the run's, and the end record (issue 12 item 12).
+    assert_eq!(summary.metadata_indexes.len(), 2);
     let metadata = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
     assert_eq!(metadata.name, METADATA_NAME);
+    let end = mcap::read::metadata(&bytes, &summary.metadata_indexes[1]).unwrap();
+    assert_eq!(end.name, nsb_core::log::END_METADATA_NAME);
+    assert_eq!(end.metadata["status"], nsb_core::log::STATUS_COMPLETE);
+    assert_eq!(end.metadata["steps"], N.to_string());
     let entries = &metadata.metadata;
     assert_eq!(entries["robot"], run.controller.model().name);
     assert_eq!(entries["tcp"], nsb_core::urdf::PANDA_TCP);
@@ -265,8 +275,8 @@ fn abort_without_finish_leaves_completed_chunks_readable() {
     assert_crashed_file(&path, &pushed, stats);
     // The producer outlives the writer harmlessly: its pushes fill the ring, then drop.
     let (q, dq, report) = run.step();
-    for _ in 0..5000 {
-        producer.push(&q, &dq, &report);
+    for k in 0..5000 {
+        producer.push(&q, &dq, &nth(&report, k));
     }
     assert!(producer.dropped() > 0);
     let _ = std::fs::remove_file(&path);
@@ -350,7 +360,8 @@ fn a_full_queue_counts_drops_and_never_blocks() {
     let (q, dq, report) = run.step();
     let mut worst = Duration::ZERO;
     let mut accepted = 0;
-    for _ in 0..10_000 {
+    for k in 0..10_000 {
+        let report = nth(&report, k);
         let start = Instant::now();
         accepted += producer.push(&q, &dq, &report) as u64;
         worst = worst.max(start.elapsed());
@@ -382,8 +393,8 @@ fn a_slow_writer_drops_instead_of_blocking() {
     let (q, dq, report) = run.step();
     let start = Instant::now();
     let mut accepted = 0u64;
-    for _ in 0..20_000 {
-        accepted += producer.push(&q, &dq, &report) as u64;
+    for k in 0..20_000 {
+        accepted += producer.push(&q, &dq, &nth(&report, k)) as u64;
     }
     let elapsed = start.elapsed();
     let stats = writer.finish().unwrap();
