@@ -23,8 +23,8 @@ Profiles (``NSB_HYPOTHESIS_PROFILE``, default ``default``): see :data:`EXAMPLES`
 uses ``derandomize=False`` and one persistent example database, ``tests/.hypothesis/examples``
 (gitignored by ``.hypothesis/``; the same place whatever the working directory): hypothesis keeps
 every shrunk counterexample there and replays it first on the next run, so a failure found by
-the long profile is retried by the default one. Found bugs also get a plain test in
-``tests/regressions/``.
+the long profile is retried by the default one. A bug found also gets a plain test, named
+``test_regression_<what>``, in the test file of the property that found it.
 """
 
 from __future__ import annotations
@@ -359,8 +359,9 @@ def hands() -> st.SearchStrategy[Hand]:
 class AppliedWrench:
     """A random wrench applied at the TCP (``τ_h = Jᵀ w``), shaped by a :class:`Push`; for the
     ``pump`` kind its signs follow the TCP twist ``J dq`` (adversarial: it always does positive
-    work); the moments are further scaled by ``moment_scale``. Duck-types :class:`nsb.sim.Person` for :func:`nsb.sim.simulate`: ``start``, ``act``,
-    ``wrench``, ``hand_position``; in contact from ``t_on`` to ``t_off``."""
+    work); the moments are further scaled by ``moment_scale``. Duck-types :class:`nsb.sim.Person`
+    for :func:`nsb.sim.simulate`: ``start``, ``act``, ``wrench``, ``hand_position``; in contact
+    from ``t_on`` to ``t_off``."""
 
     def __init__(self, push: Push, dt: float, t_on: float = 0.0, t_off: float = math.inf,
                  moment_scale: float = 1.0) -> None:  # fmt: skip

@@ -23,6 +23,9 @@ __all__ = [
     "Report",
     "Robot",
     "UrdfError",
+    "VARIANTS",
+    "VARIANT_LABELS",
+    "BOOKS",
     "__version__",
 ]
 
@@ -34,6 +37,17 @@ PANDA_TCP: Final[str]
 
 PANDA_URDF: Final[pathlib.Path]
 """Path of the Panda URDF installed with the package (inside ``nsb/assets``)."""
+
+VARIANTS: Final[tuple[str, ...]]
+"""The controller variants' names, from the core (``nsb_core::Variant::ALL``, baseline first):
+``("constant", "bypass")``; :class:`Controller`'s ``variant`` is one of them."""
+
+VARIANT_LABELS: Final[dict[str, str]]
+"""A human-readable label for each of :data:`VARIANTS` (legends, tables), from the core."""
+
+BOOKS: Final[tuple[str, ...]]
+"""The book-keeping modes, the values of the parameter ``books``, from the core
+(``nsb_core::books::BookKeeping::NAMES``): ``("paper", "sampled")``."""
 
 _Vector = npt.ArrayLike
 """A 1-D sequence or array of 7 real numbers (a joint vector)."""
@@ -81,12 +95,29 @@ class Robot:
         """The Franka Emika Panda bundled with the package."""
 
     @staticmethod
-    def from_urdf(path: str | os.PathLike[str], tcp: str) -> Robot:
-        """Loads a robot from a URDF file; ``tcp`` names the TCP link. Raises :class:`UrdfError`."""
+    def from_urdf(
+        path: str | os.PathLike[str],
+        tcp: str,
+        *,
+        base: str | None = None,
+        locked: dict[str, float] | None = None,
+        gravity: _Vector | None = None,
+    ) -> Robot:
+        """Loads a robot from a URDF file; ``tcp`` names the TCP link, ``base`` the base link
+        (default: the root), ``locked`` locks joints ``{name: value}`` (those off the chain at 0
+        unless named), ``gravity`` is in the base frame. Raises :class:`UrdfError`."""
 
     @staticmethod
-    def from_urdf_string(urdf: str, tcp: str) -> Robot:
-        """Loads a robot from URDF text; ``tcp`` names the TCP link. Raises :class:`UrdfError`."""
+    def from_urdf_string(
+        urdf: str,
+        tcp: str,
+        *,
+        base: str | None = None,
+        locked: dict[str, float] | None = None,
+        gravity: _Vector | None = None,
+    ) -> Robot:
+        """Loads a robot from URDF text; the other arguments are those of :meth:`from_urdf`.
+        Raises :class:`UrdfError`."""
 
     @property
     def name(self) -> str:
@@ -103,6 +134,14 @@ class Robot:
     @property
     def tcp(self) -> str:
         """The TCP frame's (link's) name."""
+
+    @property
+    def base(self) -> str:
+        """The link whose frame is the base (world) frame of the model."""
+
+    @property
+    def locked_joints(self) -> dict[str, float]:
+        """The movable joints locked at load time, ``{name: value}`` (rad or m), in URDF order."""
 
     @property
     def lower_limits(self) -> _F64Array:
@@ -128,31 +167,42 @@ class Robot:
     def gravity_vector(self) -> _F64Array:
         """Gravity acceleration in the world frame, m/s², shape (3,)."""
 
-    def mass_matrix(self, q: _Vector) -> _F64Array:
-        """Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite."""
+    def mass_matrix(self, q: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Joint-space inertia ``M(q)``, shape (7, 7), symmetric positive definite; with ``out``
+        (writable, C-contiguous float64 of that shape) written into it and ``out`` returned."""
 
-    def coriolis(self, q: _Vector, dq: _Vector) -> _F64Array:
-        """Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel): ``dM/dt = C + Cᵀ``."""
+    def coriolis(self, q: _Vector, dq: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel): ``dM/dt = C + Cᵀ``; ``out`` as for mass_matrix."""
 
-    def gravity(self, q: _Vector) -> _F64Array:
-        """Gravity torque ``g(q)``, N·m, shape (7,)."""
+    def gravity(self, q: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Gravity torque ``g(q)``, N·m, shape (7,); ``out`` as for mass_matrix."""
 
-    def jacobian(self, q: _Vector) -> _F64Array:
-        """TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes."""
+    def potential_energy(self, q: _Vector) -> float:
+        """Gravitational potential energy ``U(q)``, J; ``∂U/∂q = g(q)``."""
 
-    def jacobian_dot(self, q: _Vector, dq: _Vector) -> _F64Array:
-        """Time derivative of the TCP Jacobian along ``dq``, shape (6, 7)."""
+    def jacobian(self, q: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """TCP Jacobian ``J(q)``, shape (6, 7): ``[v; ω] = J dq`` in world axes; ``out`` as for mass_matrix."""
 
-    def tcp_pose(self, q: _Vector) -> tuple[_F64Array, _F64Array]:
-        """TCP ``(position, rotation)`` at ``q``, shapes (3,) and (3, 3), world frame."""
+    def jacobian_dot(self, q: _Vector, dq: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Time derivative of the TCP Jacobian along ``dq``, shape (6, 7); ``out`` as for mass_matrix."""
 
-    def rnea(self, q: _Vector, dq: _Vector, ddq: _Vector) -> _F64Array:
-        """Inverse dynamics ``τ = M ddq + C dq + g`` (recursive Newton–Euler), shape (7,)."""
+    def tcp_pose(
+        self, q: _Vector, out: tuple[_F64Array, _F64Array] | None = None
+    ) -> tuple[_F64Array, _F64Array]:
+        """TCP ``(position, rotation)`` at ``q``, shapes (3,) and (3, 3), world frame; with
+        ``out=(position, rotation)`` written into those arrays and ``out`` returned."""
+
+    def rnea(self, q: _Vector, dq: _Vector, ddq: _Vector, out: _F64Array | None = None) -> _F64Array:
+        """Inverse dynamics ``τ = M ddq + C dq + g`` (recursive Newton–Euler), shape (7,); ``out`` as for mass_matrix."""
 
     def all_terms(
-        self, q: _Vector, dq: _Vector
+        self,
+        q: _Vector,
+        dq: _Vector,
+        out: tuple[_F64Array, _F64Array, _F64Array, _F64Array, _F64Array] | None = None,
     ) -> tuple[_F64Array, _F64Array, _F64Array, _F64Array, _F64Array]:
-        """``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass)."""
+        """``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass); with ``out``, a
+        tuple of five arrays of those shapes, written into them and ``out`` returned (no allocation)."""
 
 _ParamValue = float | npt.ArrayLike
 """A parameter value: a real number, or a 1-D/2-D sequence (diagonal, vector, matrix)."""
@@ -317,14 +367,14 @@ class Controller:
     """The bypass controller of Yun et al., or its constant-gain baseline, for one robot.
 
     ``Controller(robot=None, variant="bypass", **params)``: ``robot`` defaults to the bundled
-    Panda; ``variant`` is ``"bypass"`` (adaptive β, the paper's controller) or ``"constant"``
-    (β = 1, the paper's baseline). Keyword parameters override the paper's defaults (Table I):
-    ``virtual_mass``, ``virtual_damping``, ``observer_gain``, ``task_velocity_gain``,
-    ``task_position_gain``, ``nullspace_stiffness``, ``nullspace_damping`` (each a scalar, a
-    diagonal, or a symmetric positive-definite matrix), ``tank_initial``, ``tank_max``,
-    ``q_desired`` (7 values), ``beta_max``, ``dt``, ``torque_rate_max``, ``manipulability_min``,
-    ``velocity_limit_factor`` (a step with ``|dq_i|`` above this × the URDF velocity limit is an
-    :class:`InputError`; default 2). Invalid or absurd values (outside the sanity bounds of
+    Panda; ``variant`` is one of :data:`VARIANTS`: ``"bypass"`` (adaptive β, the paper's
+    controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
+    the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
+    default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
+    diagonal, or a symmetric positive-definite matrix), or a name (``books``: ``"paper"``, the
+    default, or ``"sampled"``, exact discrete-time energy books). ``velocity_limit_factor``
+    (default 2): a step with ``|dq_i|`` above this × the URDF velocity limit is an
+    :class:`InputError`. Invalid or absurd values (outside the sanity bounds of
     ``docs/spec/controller.md`` §6) raise :class:`ParameterError` naming the parameter.
 
     :meth:`step` releases the GIL around the core step; each call is atomic, so one controller
@@ -340,8 +390,10 @@ class Controller:
         dq: _Vector,
         wrench: _Vector | None = None,
         out: _F64Array | None = None,
+        dt: float | None = None,
     ) -> _F64Array:
         """One control step; returns the joint torque, shape (7,), or writes it into ``out``.
+        ``dt`` is the measured period since the previous step (``None``: the parameter ``dt``).
 
         ``wrench`` (6 values, ``[f; m]`` at the TCP, world axes) replaces the momentum
         observer's estimate. Raises :class:`InputError` or :class:`NumericalError`; then the
@@ -363,7 +415,7 @@ class Controller:
         """The parameters in effect (gains as float, 1-D diagonal or 2-D matrix)."""
     @property
     def variant(self) -> str:
-        """``"bypass"`` or ``"constant"``."""
+        """The variant's name, one of :data:`VARIANTS`."""
     @property
     def dt(self) -> float:
         """The control period, s."""

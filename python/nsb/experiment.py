@@ -27,7 +27,7 @@ import math
 import shutil
 import tempfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,109 +35,48 @@ import numpy as np
 import numpy.typing as npt
 
 import nsb
+
+# The settings live in nsb.experiment_config (no MuJoCo import); they are part of this module's API.
+from nsb.experiment_config import Q0 as Q0
+from nsb.experiment_config import BOOKS as BOOKS
+from nsb.experiment_config import VARIANTS as VARIANTS
+from nsb.experiment_config import Config as Config
 from nsb.sim import HexagonPath, Person, Plant, Recording, simulate
 
 Array = npt.NDArray[np.float64]
 
-Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)
-"""Start configuration, rad (at rest)."""
+# The paper's values on the real robot (§III-B), as the spec's table prints them: the one table
+# that PAPER, PAPER_TEXT and the table's ratios are read from. Each row: the figure, whose values
+# they are ("runs": constant → bypass; "bypass": the bypass run alone; "between": between the
+# runs), the values.
+_PAPER_TABLE: tuple[tuple[str, str, dict[str, str]], ...] = (
+    ("tank_end", "runs", {"constant": "11.18", "bypass": "11.02"}),
+    ("non_passive_energy", "runs", {"constant": "1.61", "bypass": "0.12"}),
+    ("beta", "bypass", {"min": "0.678", "max": "1.469", "end": "1.043"}),
+    ("stored_energy_swing", "runs", {"constant": "1.757", "bypass": "0.059"}),
+    ("human_work_end", "runs", {"constant": "1.10", "bypass": "1.07"}),
+    ("human_work_between", "between", {"rmse": "0.03", "max_abs": "0.08"}),
+    ("joint_error_between", "between", {"rmse": "0.026", "max_abs": "0.057"}),
+    ("regulated_error", "bypass", {"min": "1.017", "max": "1.050", "mean": "1.034"}),
+)
 
-VARIANTS = ("constant", "bypass")
-"""The two controllers, in the order they run."""
 
-PAPER = {
-    "tank_end": {"constant": 11.18, "bypass": 11.02},
-    "non_passive_energy": {"constant": 1.61, "bypass": 0.12},
-    "beta": {"min": 0.678, "max": 1.469, "end": 1.043},
-    "stored_energy_swing": {"constant": 1.757, "bypass": 0.059},
-    "human_work_end": {"constant": 1.10, "bypass": 1.07},
-    "human_work_between": {"rmse": 0.03, "max_abs": 0.08},
-    "joint_error_between": {"rmse": 0.026, "max_abs": 0.057},
-    "regulated_error": {"min": 1.017, "max": 1.050, "mean": 1.034},
+def _paper_text(whose: str, values: dict[str, str]) -> str:
+    if whose == "runs":
+        return " → ".join(values.values())
+    return ("(bypass) " if whose == "bypass" else "") + ", ".join(values.values())
+
+
+PAPER: dict[str, dict[str, float]] = {
+    key: {name: float(text) for name, text in values.items()} for key, _, values in _PAPER_TABLE
 }
 """The paper's values on the real robot (§III-B), as in the spec's table."""
 
-PAPER_TEXT = {
-    "tank_end": "11.18 → 11.02",
-    "non_passive_energy": "1.61 → 0.12",
-    "beta": "(bypass) 0.678, 1.469, 1.043",
-    "stored_energy_swing": "1.757 → 0.059",
-    "human_work_end": "1.10 → 1.07",
-    "human_work_between": "0.03, 0.08",
-    "joint_error_between": "0.026, 0.057",
-    "regulated_error": "(bypass) 1.017, 1.050, 1.034",
-}
+PAPER_TEXT: dict[str, str] = {key: _paper_text(whose, values) for key, whose, values in _PAPER_TABLE}
 """The paper's values as the spec's table prints them (const → bypass)."""
 
 Progress = Callable[[str, int, int], None]
 """``progress(variant, steps_done, steps_total)`` during each run."""
-
-
-@dataclass
-class Config:
-    """The experiment's settings; the defaults are those of ``experiment.md``."""
-
-    duration: float = 30.0
-    """Length of each run, s."""
-    hand_stiffness: float = 300.0
-    """Translational stiffness of the person's hand, N/m."""
-    hand_damping: float = 30.0
-    """Translational damping of the person's hand, N·s/m."""
-    hand_rotational_stiffness: float = 5.0
-    """Orientation-hold stiffness, N·m/rad."""
-    hand_rotational_damping: float = 0.5
-    """Orientation-hold damping, N·m·s/rad."""
-    side_length: float = 0.10
-    """Hexagon side, m."""
-    side_time: float = 2.0
-    """Time per side, s."""
-    contact_start: float = 2.0
-    """Time the hand takes hold and starts the path, s."""
-    q0: tuple[float, ...] = Q0
-    """Start configuration, rad."""
-    params: dict[str, Any] = field(default_factory=dict)
-    """Controller parameters (``nsb.Controller`` keyword arguments) for both runs."""
-    variants: tuple[str, ...] = VARIANTS
-    """Which controllers to run."""
-
-    def validate(self) -> None:
-        """Raises ``ValueError`` naming the first setting that cannot make an experiment: a
-        non-finite or non-positive length or time, a negative or non-finite hand gain, a run
-        that ends before the contact starts (its figures are taken over the contact), an unknown
-        variant."""
-        def finite(name: str, minimum: float, strict: bool) -> float:
-            value = getattr(self, name)
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name}: expected a number, got {value!r}") from None
-            if not math.isfinite(v) or v < minimum or (strict and v == minimum):
-                bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
-                raise ValueError(f"{name}: must be finite and {bound}, got {value!r}")
-            return v
-
-        duration = finite("duration", 0.0, True)
-        for name in ("side_length", "side_time"):
-            finite(name, 0.0, True)
-        for name in ("hand_stiffness", "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping"):
-            finite(name, 0.0, False)
-        start = finite("contact_start", 0.0, False)
-        if duration <= start:
-            raise ValueError(
-                f"duration: {duration:g} s ends before the contact starts ({start:g} s); the "
-                "experiment's figures are taken over the contact interval"
-            )
-        if len(self.q0) != 7 or not all(math.isfinite(float(v)) for v in self.q0):
-            raise ValueError(f"q0: expected 7 finite joint positions, got {self.q0!r}")
-        for v in self.variants:
-            if v not in VARIANTS:
-                raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
-
-    @property
-    def contact_interval(self) -> tuple[float, float]:
-        """``[start, end]`` of the contact, clipped to the run."""
-        end = self.contact_start + 12 * self.side_time
-        return self.contact_start, min(end, self.duration)
 
 
 @dataclass
@@ -147,6 +86,9 @@ class Result:
     config: Config
     recordings: dict[str, Recording]
     summary: dict[str, Any] = field(default_factory=dict)
+    other_books: dict[str, dict[str, Recording]] = field(default_factory=dict)
+    """With ``Config.compare_books``: the runs with the other book-keeping mode, by mode and
+    variant (not logged or written; their figures are in ``summary["books"]``)."""
     logs: dict[str, Path] = field(default_factory=dict)
     """The MCAP log of each run (``<variant>.mcap``), if the runs were logged."""
     _tmp: Any = field(default=None, repr=False, compare=False)
@@ -166,9 +108,10 @@ def run_variant(
     and the recording's ``meta["mcap"]`` names the file, ``meta["log"]`` has the counters.
     """
     config = config or Config()
-    robot = nsb.Robot()
+    robot = config.robot()
     controller = nsb.Controller(robot, variant=variant, **config.params)
-    plant = Plant(timestep=float(controller.dt))
+    books = str(controller.params["books"])
+    plant = config.plant(float(controller.dt))
     q0 = np.array(config.q0, dtype=float)
     p0, _ = robot.tcp_pose(q0)
     path = HexagonPath(
@@ -184,8 +127,9 @@ def run_variant(
         rotational_stiffness=config.hand_rotational_stiffness,
         rotational_damping=config.hand_rotational_damping,
     )
-    report = None if progress is None else (lambda done, total: progress(variant, done, total))
-    meta: dict[str, Any] = {"variant": variant, "params": _jsonable(controller.params)}
+    label = variant if books == config.books else f"{variant}/{books}"
+    report = None if progress is None else (lambda done, total: progress(label, done, total))
+    meta: dict[str, Any] = {"variant": variant, "books": books, "params": _jsonable(controller.params)}
     if log_path is None:
         return simulate(
             controller, plant, person, duration=config.duration, q0=q0, progress=report, meta=meta
@@ -236,8 +180,18 @@ def run(
         for v in config.variants
     }
     logs = {v: Path(r.meta["mcap"]) for v, r in recordings.items() if "mcap" in r.meta}
-    result = Result(config, recordings, logs=logs, _tmp=tmp)
+    other: dict[str, dict[str, Recording]] = {}
+    if config.compare_books:
+        for mode in BOOKS:
+            if mode != config.books:
+                alt = replace(config, params={**config.params, "books": mode})
+                other[mode] = {v: run_variant(v, alt, progress) for v in config.variants}
+    result = Result(config, recordings, logs=logs, _tmp=tmp, other_books=other)
     result.summary = summarize(recordings, config.contact_interval)
+    if other:
+        result.summary["books"] = compare_books(
+            {config.books: recordings, **other}, config.contact_interval
+        )
     return result
 
 
@@ -309,6 +263,98 @@ def summarize_run(rec: Recording, interval: tuple[float, float]) -> dict[str, An
     return out
 
 
+def energy_excess(rec: Recording) -> Array:
+    """``S(k) − S(0) − W_h(k)`` per step, J: the robot's kinetic energy plus the controller's
+    ``H_c`` against the human's work, which must never grow for a passive controller.
+
+    ``W_h`` is the work the person's held wrench did, ``Σ_j τ_h,jᵀ(q_{j+1} − q_j)`` (exact for
+    a force held over the step, as the plant holds it), ``T = ½dqᵀM(q)dq`` at the plant's state.
+    The pairing follows what each book mode has booked by report ``k``: the sampled books, the
+    energy delivered up to ``t_k`` (so ``H_c[k]`` goes with the state at ``t_k``); the paper's,
+    the power of step ``k`` times ``dt``, up to ``t_{k+1}`` (with the state at ``t_{k+1}``).
+    """
+    robot = nsb.Robot()
+    q_all = np.vstack([rec.q, rec.q_end])
+    dq_all = np.vstack([rec.dq, rec.dq_end])
+    kinetic = np.array([0.5 * v @ robot.mass_matrix(q) @ v for q, v in zip(q_all, dq_all)])
+    held = np.einsum("ki,ki->k", rec.tau_h, np.diff(q_all, axis=0))
+    work = np.concatenate([[0.0], np.cumsum(held)])  # W_h(t_k), k = 0..n
+    h = rec["controller_energy"]
+    if rec.meta.get("books", "paper") == "sampled":
+        storage = kinetic[:-1] + h
+        excess = storage - storage[0] - (work[:-1] - work[0])
+    else:
+        storage = kinetic[1:] + h
+        excess = storage - storage[0] - (work[1:] - work[1])
+    out: Array = excess
+    return out
+
+
+FIGURES = (
+    ("non_passive_energy", "non-passive energy (tank drawdown) [J]"),
+    ("stored_energy_swing", "stored-energy swing [J]"),
+    ("beta_min", "β min"),
+    ("beta_max", "β max"),
+    ("beta_end", "β end"),
+    ("human_work_end", "human work at the end [J]"),
+    ("tank_end", "tank at the end [J]"),
+    ("energy_excess_max", "max_k [S(k) − S(0) − W_h(k)] [J]"),
+)
+"""The figures compared between the book-keeping modes (:func:`compare_books`)."""
+
+
+def compare_books(
+    runs: Mapping[str, Mapping[str, Recording]], interval: tuple[float, float]
+) -> dict[str, Any]:
+    """The figures of :data:`FIGURES` per book mode and variant, and their relative change from
+    the paper's books to the sampled ones (the rule for the default mode: below 1 %)."""
+    out: dict[str, Any] = {}
+    for mode, recs in runs.items():
+        out[mode] = {}
+        for variant, rec in recs.items():
+            figures = summarize_run(rec, interval)
+            row = {key: figures[key] for key, _ in FIGURES if key in figures}
+            row["energy_excess_max"] = float(np.max(energy_excess(rec)))
+            out[mode][variant] = row
+    if "paper" in out and "sampled" in out:
+        change: dict[str, Any] = {}
+        for variant in out["paper"]:
+            p, s_ = out["paper"][variant], out["sampled"].get(variant)
+            if s_ is None:
+                continue
+            change[variant] = {
+                key: abs(s_[key] - p[key]) / max(abs(p[key]), 1e-12)
+                for key, _ in FIGURES if key != "energy_excess_max"
+            }  # fmt: skip
+        out["relative_change"] = change
+        out["max_relative_change"] = max(
+            (v for c in change.values() for v in c.values()), default=0.0
+        )
+    return out
+
+
+def format_books(books: Mapping[str, Any]) -> str:
+    """The book-keeping comparison (``summary["books"]``) as aligned text."""
+    modes = [m for m in BOOKS if m in books]
+    variants = [v for v in VARIANTS if any(v in books[m] for m in modes)]
+    header = ["figure (contact interval unless 'end')"] + [f"{v} / {m}" for v in variants for m in modes]
+    rows = [header]
+    for key, name in FIGURES:
+        cells = [name]
+        for v in variants:
+            for m in modes:
+                x = books[m].get(v, {}).get(key)
+                cells.append("–" if x is None else (f"{x:.3e}" if key == "energy_excess_max" else f"{x:.4f}"))
+        rows.append(cells)
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = ["  ".join(r[i].ljust(widths[i]) for i in range(len(header))).rstrip() for r in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    if "max_relative_change" in books:
+        lines.append(f"largest relative change of a figure, paper → sampled: "
+                     f"{100 * books['max_relative_change']:.2f} %")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 def _diff(a: Array, b: Array) -> tuple[float, float]:
     d = a - b
     return float(np.sqrt(np.mean(d * d))), float(np.max(np.abs(d)))
@@ -364,6 +410,9 @@ def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
     def small(x: float) -> str:
         return f"{x:.4f}" if abs(x) >= 1e-3 or x == 0 else f"{x:.1e}"
 
+    def ratio(key: str) -> float:
+        return PAPER[key]["constant"] / PAPER[key]["bypass"]
+
     pt = PAPER_TEXT
     rows = [
         ("tank at the end [J]", g(c, "tank_end"), g(b, "tank_end"), pt["tank_end"]),
@@ -398,9 +447,10 @@ def table_rows(summary: Mapping[str, Any]) -> list[tuple[str, str, str, str]]:
         rows += [
             ("ratio const/bypass: non-passive energy, swing",
              f"{bt['non_passive_ratio']:.1f}×, {bt['stored_energy_swing_ratio']:.1f}×", "",
-             f"{1.61 / 0.12:.1f}×, {1.757 / 0.059:.1f}×"),
+             f"{ratio('non_passive_energy'):.1f}×, {ratio('stored_energy_swing'):.1f}×"),
             ("human work at the end, relative difference",
-             f"{100 * bt['human_work_rel_diff']:.2f} %", "", f"{100 * 0.03 / 1.10:.1f} %"),
+             f"{100 * bt['human_work_rel_diff']:.2f} %", "",
+             f"{100 * PAPER['human_work_between']['rmse'] / PAPER['human_work_end']['constant']:.1f} %"),
         ]  # fmt: skip
     return rows
 
@@ -519,10 +569,13 @@ def write(
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {}
     summary = result.summary or summarize(result.recordings, result.config.contact_interval)
+    books = summary.get("books")
+    extra = "" if not books else "\nEnergy books, paper vs sampled (spec §5b):\n" + format_books(books)
     doc = {"config": _jsonable(asdict(result.config)), **_jsonable(summary)}
     texts = {
-        "summary.txt": format_table(summary),
-        "summary.md": format_table(summary, markdown=True),
+        "summary.txt": format_table(summary) + extra,
+        "summary.md": format_table(summary, markdown=True)
+        + ("" if not books else "\n```\n" + extra.lstrip("\n") + "```\n"),
         "summary.json": json.dumps(doc, indent=2, allow_nan=True) + "\n",
     }
     for name, text in texts.items():
@@ -547,3 +600,39 @@ def write(
         for p in _plots.write_all(result.recordings, result.config.contact_interval, out):
             paths[p.name] = p
     return paths
+
+
+# ---- video ---------------------------------------------------------------------------------
+
+
+def render(
+    result: Result | Mapping[str, Recording],
+    path: str | Path,
+    *,
+    fps: int = 30,
+    size: tuple[int, int] = (960, 540),
+    progress: Callable[[int, int], None] | None = None,
+) -> Path:
+    """Writes the video of the runs (MP4, H.264): the runs side by side (constant | bypass) at
+    ``fps`` frames per second and ``size`` = (width, height) pixels, with the hand target and
+    the TCP path in the scene and the tank level and β below, up to the current time.
+
+    Reads the recordings only (it renders its own copy of the model), so the runs and their
+    figures are unchanged. ``progress(frames_done, frames_total)`` is called after each frame.
+    Needs the ``video`` extra (``imageio-ffmpeg``) and an OpenGL context (headless:
+    ``MUJOCO_GL=egl``); see :mod:`nsb.video`.
+    """
+    from nsb import video
+
+    if isinstance(result, Result):
+        recordings: Mapping[str, Recording] = result.recordings
+        contact: tuple[float, float] | None = result.config.contact_interval
+    else:
+        recordings = result
+        first = next(iter(recordings.values()))
+        touching = first.t[first.contact]
+        contact = (float(touching[0]), float(touching[-1])) if touching.size else None
+    duration = max(len(r) * r.dt for r in recordings.values())
+    times = video.frame_times(duration, fps)
+    images = video.frames(recordings, times, size=size, contact=contact)
+    return video.write_mp4(path, images, size=size, fps=fps, total=len(times), progress=progress)

@@ -2,18 +2,90 @@
 //! the adaptive gain β and the coefficients α, σ, ψ, with their edge rules.
 //!
 //! These are pure functions of a few scalars, so that they can be fuzzed and property-tested
-//! alone; [`crate::controller`] calls them in the order of spec §4.
+//! alone; [`crate::controller`] calls them in the order of spec §4. Two ways to keep them
+//! ([`BookKeeping`]): the paper's ([`Books::update`]) and the exact sampled-data books
+//! ([`Books::update_sampled`], with the [`Ledger`] they carry between steps).
 
-/// Which controller the books are kept for.
+use crate::model::VecN;
+
+pub use crate::variant::Variant;
+
+use crate::admittance::TaskErrors;
+use crate::model::Vec6;
+use crate::params::Gains;
+use crate::torque::{Forces, Torques};
+
+/// How the energy books are kept (the parameter `books`, spec §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 #[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
-pub enum Variant {
-    /// The paper's controller: β adapts so the null space absorbs the flow-determined power.
+pub enum BookKeeping {
+    /// The paper's books (eq. 11–24): each power times the period (rectangle rule). Passive in
+    /// continuous time; in the sampled loop they leak what the held torque does beyond the
+    /// rectangle rule (spec §5b).
     #[default]
-    Bypass,
-    /// The paper's baseline: β = 1, the tank pays for everything (eq. 24).
-    ConstantGain,
+    Paper,
+    /// Exact discrete-time books: `H_c` changes by exactly `−e_{k−1}`, the energy the held torque
+    /// delivered over the last period, `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`,
+    /// less what a full tank refuses; the tank is the closing entry `E_t = H_c − T_adm − V_pi − V_n`.
+    Sampled,
+}
+
+impl BookKeeping {
+    /// The parameter's value names, as in TOML and Python.
+    pub const NAMES: [&'static str; 2] = ["paper", "sampled"];
+
+    /// The value named `name` ([`BookKeeping::NAMES`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(BookKeeping::Paper),
+            "sampled" => Some(BookKeeping::Sampled),
+            _ => None,
+        }
+    }
+
+    /// This value's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            BookKeeping::Paper => "paper",
+            BookKeeping::Sampled => "sampled",
+        }
+    }
+}
+
+/// What the sampled books carry from one step to the next: the last step's `q`, `U(q)` and
+/// `H_c` (spec §5b).
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Ledger {
+    /// `q_{k−1}`, rad.
+    pub previous_q: VecN,
+    /// `U(q_{k−1})`, the gravitational potential there, J.
+    pub previous_potential: f64,
+    /// `H_c(k−1)`, the controller's energy after the last step (before any step: `E_t,init + w1`), J.
+    pub controller_energy: f64,
+}
+
+impl Ledger {
+    /// The ledger of a run that starts at `q` with potential `potential` and energy `controller_energy`.
+    pub fn start(q: &VecN, potential: f64, controller_energy: f64) -> Self {
+        Ledger { previous_q: *q, previous_potential: potential, controller_energy }
+    }
+
+    /// `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`: the energy the torque
+    /// `previous_torque`, held from the last step to this one, delivered to the robot. Exact for
+    /// any robot and any motion, since a held generalised force does work `τᵀΔq`.
+    #[inline]
+    pub fn delivered(&self, previous_torque: &VecN, q: &VecN, potential: f64) -> f64 {
+        previous_torque.dot(&(q - self.previous_q)) - (potential - self.previous_potential)
+    }
+
+    /// Whether every field is finite (a restored state must be).
+    pub fn is_finite(&self) -> bool {
+        self.previous_q.iter().all(|v| v.is_finite())
+            && self.previous_potential.is_finite()
+            && self.controller_energy.is_finite()
+    }
 }
 
 /// `σ`, eq. 16: the tank valve, 1 while `E_t > 0`.
@@ -65,12 +137,10 @@ pub struct BetaUpdate {
 }
 
 /// `β = √(w2/w1)` (eq. 19) with the spec's edge rules: capped at `β_max` (then `w2 = β_max² w1`),
-/// and the previous β kept when `w1 = 0`. The constant-gain controller always has `β = 1`.
+/// and the previous β kept when `w1 = 0`. The bypass controller's rule; [`Variant::beta_rule`]
+/// says which variant uses it.
 #[inline]
-pub fn adaptive_gain(variant: Variant, w1: f64, budget: f64, previous_beta: f64, beta_max: f64) -> BetaUpdate {
-    if variant == Variant::ConstantGain {
-        return BetaUpdate { beta: 1.0, budget, capped: false, w1_zero: false };
-    }
+pub fn adaptive_gain(w1: f64, budget: f64, previous_beta: f64, beta_max: f64) -> BetaUpdate {
     // `w1 <= 0` or NaN: nothing to divide by.
     if w1.is_nan() || w1 <= 0.0 {
         // The kept β is clamped to [0, β_max]: the initial β = 1 (spec §3) exceeds a β_max < 1
@@ -143,9 +213,8 @@ impl Books {
     /// One update of the books (spec §5), from this step's powers; `alpha` and the σ behind
     /// `powers` use `E_t` before this update.
     ///
-    /// Bypass (eq. 13, 15, 20b): `ΔE_t = dt(−(P_a + P_n + P_e) + αD)`, `Δw2 = dt(−B + (1 − α)D)`.
-    /// Constant gain (eq. 24): `ΔE_t = dt(−(P_a + P_n + P_e) + D_adm − dx̃ᵀK_ai x̃ + β dqᵀK_np q̃)`.
-    /// Both: `ΔE_t −= dt dqᵀ(τ_clipped − τ)`.
+    /// The deltas are the variant's ([`Variant::book_deltas`], eq. 13, 20b, 24); then, for both,
+    /// `ΔE_t −= dt dqᵀ(τ_clipped − τ)`.
     ///
     /// Edge rules: if `w2 + Δw2 < 0`, that deficit is taken from `E_t` and `w2 = 0`; a full
     /// tank refuses charge but never a draw — a choice where the spec is terse: a charge is
@@ -156,16 +225,7 @@ impl Books {
     /// order would, dropped energy from a tank that was not full (even from a negative one).
     pub fn update(&mut self, variant: Variant, powers: &Powers, alpha: f64, tank_max: f64, dt: f64) -> BookRules {
         let mut rules = BookRules::default();
-        let exchange = powers.task + powers.nullspace + powers.external;
-        let (mut tank_delta, budget_delta) = match variant {
-            Variant::Bypass => (
-                dt * (-exchange + alpha * powers.dissipation()),
-                dt * (-powers.bypass + (1.0 - alpha) * powers.dissipation()),
-            ),
-            Variant::ConstantGain => {
-                (dt * (-exchange + powers.admittance_dissipation - powers.pi_spring + powers.nullspace_spring), 0.0)
-            }
-        };
+        let (mut tank_delta, budget_delta) = variant.book_deltas(powers, alpha, dt);
         tank_delta -= dt * powers.clipping;
 
         // Budget empty: a negative `w2 + Δw2` is taken from the tank and `w2 = 0`.
@@ -197,5 +257,201 @@ impl Books {
             self.tank_energy = tank_max.max(before);
         }
         rules
+    }
+
+    /// One update of the books kept as `mode`: [`Books::update`] (the paper's) or
+    /// [`Books::update_sampled`] (with `tank_and_budget`, what is left for `E_t + w2`).
+    #[allow(clippy::too_many_arguments)] // the union of the two updates' inputs
+    #[inline]
+    pub fn keep(
+        &mut self,
+        mode: BookKeeping,
+        variant: Variant,
+        powers: &Powers,
+        alpha: f64,
+        tank_max: f64,
+        dt: f64,
+        tank_and_budget: f64,
+    ) -> BookRules {
+        match mode {
+            BookKeeping::Paper => self.update(variant, powers, alpha, tank_max, dt),
+            BookKeeping::Sampled => {
+                self.update_sampled(variant, variant.book_deltas(powers, alpha, dt).1, tank_max, tank_and_budget)
+            }
+        }
+    }
+
+    /// One update of the sampled books (spec §5b), after this step's storages are known:
+    /// `tank_and_budget = H_c(k−1) − e_{k−1} − T_adm − V_pi` (and `− V_n`, `V_n = ½q̃ᵀK_np q̃`, for
+    /// the constant-gain controller) is what the controller holds, once the energy delivered over
+    /// the last period is booked, in its tank and budget together.
+    ///
+    /// `w2` follows the paper's rule (bypass: `Δw2 = dt(−B + (1 − α)D)`, at least 0: an empty
+    /// budget's deficit is taken by the tank below); the tank is the closing entry,
+    /// `E_t = tank_and_budget − w2`, so `H_c` changes by exactly `−e_{k−1}`, and the β cap's
+    /// excess (already taken off `w2`) returns to the tank rather than being lost. A full tank
+    /// refuses the part of a charge that would leave `E_t` above `max(E_t,max, E_t(k−1))` (the
+    /// only energy these books remove); a draw is never refused.
+    /// `budget_delta` is the variant's `Δw2` ([`Variant::book_deltas`]).
+    pub fn update_sampled(
+        &mut self,
+        variant: Variant,
+        budget_delta: f64,
+        tank_max: f64,
+        tank_and_budget: f64,
+    ) -> BookRules {
+        let mut rules = BookRules::default();
+        // `w2` by the variant's rule; it is in `H_c` where it is V_n.
+        let budget = self.budget + budget_delta;
+        if budget < 0.0 {
+            rules.budget_empty = true;
+            self.budget = 0.0;
+        } else {
+            self.budget = budget;
+        }
+        let tank = tank_and_budget - variant.nullspace_potential(self.budget, || 0.0);
+        let limit = tank_max.max(self.tank_energy);
+        if tank > limit {
+            rules.tank_full = true;
+            self.tank_energy = limit;
+        } else {
+            self.tank_energy = tank;
+        }
+        rules
+    }
+}
+
+/// `q̄ = q_d − q` and `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a) at `q`.
+#[inline]
+pub fn joint_error_energy(gains: &Gains, q: &VecN) -> (VecN, f64) {
+    let joint_error = gains.q_desired - q;
+    (joint_error, 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error)))
+}
+
+/// The null-space gain of one step (spec §4.6, eq. 19–21).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NullspaceGain {
+    /// `q̄ = q_d − q`.
+    pub joint_error: VecN,
+    /// `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a).
+    pub error_energy: f64,
+    /// The β rule's outcome: β, the (possibly capped) budget `w2`, its flags.
+    pub update: BetaUpdate,
+    /// `ψ` (eq. 21).
+    pub psi: f64,
+    /// `q̃ = β q̄`.
+    pub modulated_error: VecN,
+    /// `dq̃ = −β dq`.
+    pub modulated_error_rate: VecN,
+}
+
+impl NullspaceGain {
+    /// β by the variant's rule ([`Variant::beta_rule`]) from the budget `w2` and the last β.
+    #[inline]
+    pub fn compute(
+        variant: Variant,
+        gains: &Gains,
+        q: &VecN,
+        dq: &VecN,
+        budget: f64,
+        previous_beta: f64,
+        beta_max: f64,
+    ) -> NullspaceGain {
+        let (joint_error, error_energy) = joint_error_energy(gains, q);
+        let update = variant.beta_rule(error_energy, budget, previous_beta, beta_max);
+        let beta = update.beta;
+        NullspaceGain {
+            joint_error,
+            error_energy,
+            update,
+            psi: flow_valve(beta),
+            modulated_error: joint_error * beta,
+            modulated_error_rate: dq * -beta,
+        }
+    }
+}
+
+impl Powers {
+    /// This step's powers (spec §5) from the quantities of steps 2–9, each product formed once
+    /// (`σF_a` and `σF_e` are the valved forces the step applied).
+    #[allow(clippy::too_many_arguments)] // the spec's table names this many inputs
+    #[inline]
+    pub fn compute(
+        gains: &Gains,
+        dq: &VecN,
+        desired_twist: &Vec6,
+        errors: &TaskErrors,
+        forces: &Forces,
+        gain: &NullspaceGain,
+        torques: &Torques,
+        torque: &VecN,
+    ) -> Powers {
+        let task_force = &forces.task;
+        // B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
+        let pi_spring = errors.twist_error.dot(&task_force.stiffness);
+        let pi_dissipation = gain.psi * errors.twist_error.dot(&task_force.damping);
+        Powers {
+            task: errors.tcp_twist.dot(&forces.valved_task),
+            nullspace: dq.dot(&torques.nullspace),
+            external: desired_twist.dot(&forces.valved_wrench),
+            bypass: pi_spring + pi_dissipation,
+            admittance_dissipation: desired_twist.dot(&(gains.virtual_damping * desired_twist)),
+            pi_dissipation,
+            pi_spring,
+            nullspace_spring: gain.update.beta * dq.dot(&forces.nullspace.stiffness),
+            clipping: dq.dot(&(torque - torques.unclipped)),
+        }
+    }
+}
+
+/// The storages of `H_c` after one step (spec §5), J.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Storages {
+    /// `T_adm = ½ v_dᵀΛ̄v_d`.
+    pub admittance_energy: f64,
+    /// `V_pi = ½ x̃ᵀK_ai x̃`.
+    pub task_potential: f64,
+    /// `V_n`, the variant's ([`Variant::nullspace_potential`]).
+    pub nullspace_potential: f64,
+    /// `H_c = T_adm + V_pi + V_n + E_t`.
+    pub controller_energy: f64,
+}
+
+impl Storages {
+    /// The storages outside the books, before this step's update of the books: `T_adm`, `V_pi`
+    /// and the part of `V_n` that is not a book (the baseline's spring; the bypass
+    /// controller's `V_n = w2` is one). [`Storages::close`] completes them.
+    #[inline]
+    pub fn held(
+        variant: Variant,
+        admittance_energy: f64,
+        errors: &TaskErrors,
+        forces: &Forces,
+        gain: &NullspaceGain,
+    ) -> Storages {
+        let task_potential = 0.5 * errors.pose_error.dot(&forces.task.stiffness);
+        let spring = || 0.5 * gain.modulated_error.dot(&forces.nullspace.stiffness);
+        Storages {
+            admittance_energy,
+            task_potential,
+            nullspace_potential: variant.nullspace_potential(0.0, spring),
+            controller_energy: f64::NAN,
+        }
+    }
+
+    /// `T_adm + V_pi` and the `V_n` outside the books (what the sampled books' closing entry
+    /// subtracts from `H_c`).
+    #[inline]
+    pub fn outside_books(&self) -> f64 {
+        self.admittance_energy + self.task_potential + self.nullspace_potential
+    }
+
+    /// `V_n` and `H_c = T_adm + V_pi + V_n + E_t` after this step's update of `books`.
+    #[inline]
+    pub fn close(&mut self, variant: Variant, books: &Books) {
+        let outside = self.nullspace_potential;
+        self.nullspace_potential = variant.nullspace_potential(books.budget, || outside);
+        self.controller_energy =
+            self.admittance_energy + self.task_potential + self.nullspace_potential + books.tank_energy;
     }
 }

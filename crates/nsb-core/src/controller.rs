@@ -8,8 +8,7 @@
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
-pub use crate::books::Variant;
-use crate::books::{self, Books, Powers};
+use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages};
 use crate::dynamics;
 use crate::error::{check_input, Error, InputErrorKind};
 use crate::limits;
@@ -17,6 +16,10 @@ use crate::model::{Data, Model, Vec6, VecN, DOF};
 use crate::nullspace::{NullSpace, RowN};
 use crate::observer::MomentumObserver;
 use crate::params::{Gains, Params};
+pub use crate::report::Report;
+use crate::report::StepParts;
+use crate::torque::{Forces, Torques};
+pub use crate::variant::Variant;
 
 /// Everything the controller remembers between steps; [`Controller::state`] /
 /// [`Controller::restore`] read and replace it (for replay and tests).
@@ -39,96 +42,19 @@ pub struct ControllerState {
     pub observer: MomentumObserver,
     /// `τ_prev`, the last commanded torque.
     pub previous_torque: VecN,
+    /// `g(q)` of the last step: with [`Controller::set_torque_rate_without_gravity`] the rate
+    /// limit acts on `τ − g` around `τ_prev − g_prev`.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub previous_gravity: VecN,
     /// The last good null-space basis `Z` (orients the next one; used while singular).
     pub last_z: RowN,
-}
-
-/// Every quantity of one step that the spec names (§4, §5), for logging, plots and tests.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize))]
-pub struct Report {
-    /// Control time of this step, `step_index · dt`, s.
-    pub time: f64,
-    /// Step number in this run, from 0.
-    pub step_index: u64,
-    /// `τ`, the commanded joint torque (after the limits), N·m.
-    pub torque: VecN,
-    /// `E_t` after this step, J.
-    pub tank_energy: f64,
-    /// `w2` after this step (eq. 20b), J.
-    pub budget: f64,
-    /// `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a), J.
-    pub error_energy: f64,
-    /// `β` (eq. 19).
-    pub beta: f64,
-    /// `α` (eq. 15); 1 for the constant-gain controller, whose tank takes all dissipation.
-    pub alpha: f64,
-    /// `σ` (eq. 16).
-    pub sigma: f64,
-    /// `ψ` (eq. 21).
-    pub psi: f64,
-    /// `P_a = dxᵀσF_a`, W.
-    pub power_task: f64,
-    /// `P_n = (N dq)(Z σF_n)`, W.
-    pub power_nullspace: f64,
-    /// `P_e = v_dᵀσF_e`, W.
-    pub power_external: f64,
-    /// `B = dx̃ᵀK_ai x̃ + D_pi`, W.
-    pub power_bypass: f64,
-    /// `D = D_adm + D_pi`, W.
-    pub power_dissipation: f64,
-    /// `dqᵀ(τ_clipped − τ)`, the power the limits added, W.
-    pub power_clipping: f64,
-    /// `P_out = dqᵀ(τ − g)`, the power into the robot (gravity compensation excluded), W.
-    pub power_out: f64,
-    /// `T_adm = ½ v_dᵀΛ̄v_d`, J.
-    pub admittance_energy: f64,
-    /// `V_pi = ½ x̃ᵀK_ai x̃`, J.
-    pub task_potential: f64,
-    /// `V_n`: `w2` for the bypass controller, `½ q̃ᵀK_np q̃` for the constant-gain one, J.
-    pub nullspace_potential: f64,
-    /// `H_c = T_adm + V_pi + V_n + E_t`, J.
-    pub controller_energy: f64,
-    /// `F_e`, the external wrench the admittance model sees (estimated or measured).
-    pub external_wrench: Vec6,
-    /// `τ̂_h = r`, the momentum observer's external joint torque.
-    pub external_torque: VecN,
-    /// `x̃ = [p_d − p; Log(R_d Rᵀ)]`.
-    pub pose_error: Vec6,
-    /// `dx̃ = v_d − J dq`.
-    pub twist_error: Vec6,
-    /// `q̄ = q_d − q`.
-    pub joint_error: VecN,
-    /// `p_d`.
-    pub desired_position: Vector3<f64>,
-    /// `v_d`.
-    pub desired_twist: Vec6,
-    /// `p`, the TCP position.
-    pub tcp_position: Vector3<f64>,
-    /// `‖z‖ = √det(J Jᵀ)`.
-    pub manipulability: f64,
-    /// The rate limit changed the torque.
-    pub rate_limited: bool,
-    /// The effort limits changed the torque.
-    pub effort_limited: bool,
-    /// A full tank refused (part of) a charge.
-    pub tank_full: bool,
-    /// `w2` ran out; the deficit came from the tank.
-    pub budget_empty: bool,
-    /// β was capped at `β_max`.
-    pub beta_capped: bool,
-    /// `w1 = 0`; β kept its last value.
-    pub w1_zero: bool,
-    /// Singular pose (spec §7): `Z` frozen, `τ_μ` and the null-space torque dropped.
-    pub singular: bool,
-    /// `σ = 0`: the tank was empty, no admittance input and no task or null-space force.
-    pub tank_empty: bool,
-    /// The step used a measured wrench instead of the observer's estimate.
-    pub wrench_measured: bool,
-    /// A measured `q_i` was outside the URDF joint limits (accepted, and flagged: a real arm
-    /// reports a small overshoot at a limit, and a reading far beyond it is for the caller to
-    /// judge).
-    pub beyond_joint_limits: bool,
+    /// `Σ (period − params.dt)` over the measured periods of this run's steps after the first
+    /// (see [`Controller::step_with_period`]): the report's time is `step_index · dt` plus this,
+    /// which stays exactly `0.0` while every period is `params.dt`.
+    pub period_excess: f64,
+    /// The sampled books' `q_{k−1}`, `U(q_{k−1})` and `H_c(k−1)` (kept only with
+    /// `books = "sampled"`; with the paper's books it stays at the run's start).
+    pub ledger: Ledger,
 }
 
 /// The bypass controller or its constant-gain baseline, for one robot.
@@ -147,6 +73,8 @@ pub struct Controller {
     params: Params,
     gains: Gains,
     variant: Variant,
+    /// Rate-limit `τ − g` (libfranka's convention) instead of `τ`.
+    torque_rate_without_gravity: bool,
     state: ControllerState,
     report: Report,
 }
@@ -170,6 +98,7 @@ impl Controller {
             params,
             gains,
             variant,
+            torque_rate_without_gravity: false,
             state,
             report: Report::default(),
         })
@@ -188,6 +117,14 @@ impl Controller {
     /// Which controller this is.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+
+    /// Applies the torque-rate limit (spec §4.9) to `τ − g(q)`, around `τ_prev − g(q_prev)`,
+    /// instead of to `τ`: for a robot that adds gravity compensation itself and checks the rate
+    /// of what it is sent (libfranka's torque command is `τ − g`). The books charge the clipping
+    /// either way (`power_clipping`). Off by default.
+    pub fn set_torque_rate_without_gravity(&mut self, on: bool) {
+        self.torque_rate_without_gravity = on;
     }
 
     /// The report of the last successful step.
@@ -219,7 +156,7 @@ impl Controller {
         check_input("q", q, DOF)?;
         let q = VecN::from_column_slice(q);
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &VecN::zeros());
-        let state = ControllerState::started_at(&self.data, &self.gains, &self.params, &q);
+        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &q);
         if !state.is_finite() {
             return Err(Error::Numerical { quantity: "initial state" });
         }
@@ -229,24 +166,125 @@ impl Controller {
     }
 
     /// One control step from the measured `q`, `dq` (rad, rad/s), with the external wrench
-    /// estimated by the momentum observer. Returns the report; the torque is `report.torque`.
+    /// estimated by the momentum observer, a period `params.dt` after the previous step.
+    /// Returns the report; the torque is `report.torque`.
     pub fn step(&mut self, q: &[f64], dq: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, None)
+        self.step_impl(q, dq, None, None)
     }
 
     /// One control step with a measured TCP wrench `[f; m]` (world axes, at the TCP), which
     /// replaces the observer's estimate as `F_e` (the observer still runs).
     pub fn step_with_wrench(&mut self, q: &[f64], dq: &[f64], wrench: &[f64]) -> Result<&Report, Error> {
-        self.step_impl(q, dq, Some(wrench))
+        self.step_impl(q, dq, Some(wrench), None)
     }
 
-    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<&Report, Error> {
-        check_input("q", q, DOF)?;
-        check_input("dq", dq, DOF)?;
-        // The velocity policy (Params::velocity_limit_factor): a sample far above what the joint
-        // can do is a glitch, not a motion; refused before anything changes.
-        if let Some(i) = (0..DOF).find(|&i| !(dq[i].abs() <= self.velocity_bound[i])) {
-            return Err(Error::Input {
+    /// [`Controller::step`] `period` seconds after the previous step: the measured control
+    /// period (libfranka and ros2_control hand one to every update). The momentum observer, the
+    /// admittance model and the energy books integrate over `period` instead of `params.dt`, so
+    /// a late cycle (the torque was held longer) is booked as it happened. The torque-rate limit
+    /// stays per command, `τ_rate_max · params.dt` (the robot checks each command against the
+    /// last one it received). The report's `time` is the sum of the periods after the run's
+    /// first step (which is at time 0).
+    ///
+    /// A non-finite period, one ≤ 0 or one above [`MAX_PERIOD_RATIO`] `× params.dt` is
+    /// `Error::Input` naming `period`, and the state is untouched. With `period == params.dt`
+    /// this is bit for bit [`Controller::step`].
+    pub fn step_with_period(&mut self, q: &[f64], dq: &[f64], period: f64) -> Result<&Report, Error> {
+        self.step_impl(q, dq, None, Some(period))
+    }
+
+    /// [`Controller::step_with_wrench`] `period` seconds after the previous step (see
+    /// [`Controller::step_with_period`]).
+    pub fn step_with_wrench_and_period(
+        &mut self,
+        q: &[f64],
+        dq: &[f64],
+        wrench: &[f64],
+        period: f64,
+    ) -> Result<&Report, Error> {
+        self.step_impl(q, dq, Some(wrench), Some(period))
+    }
+
+    /// One step of spec §4, as a sequence of calls (one per spec step, each in the file of its
+    /// part: docs/architecture.md has the diagram and the table of equations).
+    fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>, dt: Option<f64>) -> Result<&Report, Error> {
+        let (q, dq, measured_wrench) = step_inputs(q, dq, wrench)?;
+        self.check_velocity(&dq)?;
+        let (gains, params, variant) = (&self.gains, &self.params, self.variant);
+        let dt = dt.map_or(Ok(params.dt), |period| check_period(period, params.dt))?; // the measured period
+
+        // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
+        dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
+        let data = &self.data;
+        let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
+        let start = || ControllerState::started_at(&self.model, data, gains, params, &q);
+        let mut state = if self.state.started { self.state } else { start() };
+        let sampled = params.books == BookKeeping::Sampled;
+        let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
+
+        // 2. Momentum observer (eq. 25), null space (eq. 3–6), the external wrench.
+        let (external_torque, nullspace, external_wrench) =
+            state.sense(data, gains, &mass_cholesky, params.manipulability_min, &dq, dt, measured_wrench);
+
+        // 3. Tank valve (eq. 16; the sampled books judge `E_t(k−1) − e_{k−1}`); 4. admittance model
+        // (eq. 8); 5. task errors.
+        let tank_before = if sampled { state.books.tank_energy - delivered } else { state.books.tank_energy };
+        let sigma = books::tank_valve(tank_before);
+        let valved_wrench = external_wrench * sigma;
+        state.admittance.update(&gains.virtual_mass_inverse, &gains.virtual_damping, &valved_wrench, dt);
+        let errors = state.admittance.task_errors(data, &dq);
+
+        // 6. Null-space gain (eq. 19–21).
+        let gain = NullspaceGain::compute(variant, gains, &q, &dq, state.books.budget, state.beta, params.beta_max);
+        state.beta = gain.update.beta;
+        state.books.budget = gain.update.budget;
+
+        // 7. Forces (eq. 9, 10); 8. torque (eq. 7); 9. limits.
+        let forces = Forces::compute(gains, &errors, &gain, sigma, valved_wrench);
+        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, sampled);
+        let mut torque = torques.unclipped;
+        let rate_reference = self.rate_reference(&state, data);
+        let clipped =
+            limits::clip_torque(&mut torque, &rate_reference, params.torque_rate_max * params.dt, &self.effort_limits);
+
+        // 10. Energy books (§5, or §5b sampled) and the storages.
+        let powers = Powers::compute(gains, &dq, &state.admittance.twist, &errors, &forces, &gain, &torques, &torque);
+        let alpha = variant.tank_share(gain.update.beta, tank_before, params.tank_max);
+        let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
+        let mut storages = Storages::held(variant, admittance_energy, &errors, &forces, &gain);
+        let tank_and_budget = state.ledger.controller_energy - delivered - storages.outside_books(); // sampled only
+        let rules = state.books.keep(params.books, variant, &powers, alpha, params.tank_max, dt, tank_and_budget);
+        storages.close(variant, &state.books);
+        state.end_step(&torque, data, &q, potential, storages.controller_energy, sampled, dt - params.dt);
+
+        let report = Report::assemble(&StepParts {
+            dt: params.dt,
+            state: &state,
+            data,
+            dq: &dq,
+            nullspace: &nullspace,
+            external_wrench,
+            wrench_measured: measured_wrench.is_some(),
+            beyond_joint_limits: (0..DOF).any(|i| !(q[i] >= self.lower_limits[i] && q[i] <= self.upper_limits[i])),
+            external_torque,
+            sigma,
+            alpha,
+            errors: &errors,
+            gain: &gain,
+            torque,
+            clipped,
+            powers: &powers,
+            rules,
+            storages: &storages,
+        });
+        self.commit(state, report)
+    }
+
+    /// The velocity policy ([`Params::velocity_limit_factor`]): a sample far above what the
+    /// joint can do is a glitch, not a motion; refused before anything changes.
+    fn check_velocity(&self, dq: &VecN) -> Result<(), Error> {
+        match (0..DOF).find(|&i| !(dq[i].abs() <= self.velocity_bound[i])) {
+            Some(i) => Err(Error::Input {
                 argument: "dq",
                 index: Some(i),
                 kind: InputErrorKind::AboveLimit {
@@ -254,172 +292,28 @@ impl Controller {
                     limit: self.velocity_bound[i],
                     bound: "velocity_limit_factor × the URDF velocity limit, rad/s",
                 },
-            });
+            }),
+            None => Ok(()),
         }
-        let measured_wrench = match wrench {
-            Some(w) => {
-                check_input("wrench", w, 6)?;
-                Some(Vec6::from_column_slice(w))
-            }
-            None => None,
-        };
-        let q = VecN::from_column_slice(q);
-        let dq = VecN::from_column_slice(dq);
-        let gains = &self.gains;
-        let params = &self.params;
-        let dt = params.dt;
+    }
 
-        // 1. Model terms.
-        dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
-        let data = &self.data;
-        let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
-
-        let mut state =
-            if self.state.started { self.state } else { ControllerState::started_at(data, gains, params, &q) };
-
-        // 2. Momentum observer (eq. 25) and the external wrench.
-        let external_torque = if state.observer_started {
-            state.observer.update(
-                &gains.observer_gain,
-                &data.mass_matrix,
-                &data.coriolis,
-                &data.gravity,
-                &dq,
-                &state.previous_torque,
-                dt,
-            )
+    /// The torque the rate limit is measured from: `τ_prev`, or with the rate limit on `τ − g`
+    /// ([`Controller::set_torque_rate_without_gravity`]) `τ_prev − g_prev + g`.
+    fn rate_reference(&self, state: &ControllerState, data: &Data) -> VecN {
+        if self.torque_rate_without_gravity {
+            state.previous_torque - state.previous_gravity + data.gravity
         } else {
-            state.observer = MomentumObserver::start(&data.mass_matrix, &dq);
-            state.observer_started = true;
-            state.observer.residual
-        };
-        let nullspace = NullSpace::compute(data, &mass_cholesky, &state.last_z, params.manipulability_min);
-        if !nullspace.singular {
-            state.last_z = nullspace.z;
+            state.previous_torque
         }
-        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
-        let external_wrench =
-            measured_wrench.unwrap_or_else(|| nullspace.lambda_x * (nullspace.minv_jt.transpose() * external_torque));
+    }
 
-        // 3. Tank valve (eq. 16).
-        let tank_before = state.books.tank_energy;
-        let sigma = books::tank_valve(tank_before);
-
-        // 4. Admittance model (eq. 8).
-        state.admittance.update(&gains.virtual_mass_inverse, &gains.virtual_damping, &(external_wrench * sigma), dt);
-
-        // 5. Task errors.
-        let pose_error = state.admittance.pose_error(&data.tcp_position, &data.tcp_rotation);
-        let tcp_twist: Vec6 = data.jacobian * dq;
-        let twist_error = state.admittance.twist - tcp_twist;
-
-        // 6. Null-space gain (eq. 19–21).
-        let joint_error = gains.q_desired - q;
-        let error_energy = 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error));
-        let beta_update =
-            books::adaptive_gain(self.variant, error_energy, state.books.budget, state.beta, params.beta_max);
-        state.beta = beta_update.beta;
-        state.books.budget = beta_update.budget;
-        let beta = beta_update.beta;
-        let psi = books::flow_valve(beta);
-        let modulated_error = joint_error * beta;
-        let modulated_error_rate = dq * -beta;
-
-        // 7. Forces (eq. 9, 10).
-        let task_force = gains.task_position_gain * pose_error + gains.task_velocity_gain * twist_error * psi;
-        let nullspace_force =
-            gains.nullspace_stiffness * modulated_error + gains.nullspace_damping * modulated_error_rate * psi;
-
-        // 8. Torque (eq. 7). At a singular pose the null-space torque and τμ are dropped (§7).
-        let task_torque = data.jacobian.transpose() * (task_force * sigma);
-        let (nullspace_torque, decoupling_torque) = if nullspace.singular {
-            (VecN::zeros(), VecN::zeros())
-        } else {
-            let projected = (nullspace.z * nullspace_force)[0] * sigma; // Z σF_n
-            (nullspace.n.transpose() * projected, nullspace.decoupling_torque(&data.jacobian, &dq))
-        };
-        let unclipped = data.gravity + task_torque + nullspace_torque + decoupling_torque;
-
-        // 9. Limits.
-        let mut torque = unclipped;
-        let clipped =
-            limits::clip_torque(&mut torque, &state.previous_torque, params.torque_rate_max * dt, &self.effort_limits);
-
-        // 10. Energy books (§5). B = dx̃ᵀK_ai x̃ + D_pi, from its two parts.
-        let pi_spring = twist_error.dot(&(gains.task_position_gain * pose_error));
-        let pi_dissipation = psi * twist_error.dot(&(gains.task_velocity_gain * twist_error));
-        let powers = Powers {
-            task: tcp_twist.dot(&(task_force * sigma)),
-            nullspace: dq.dot(&nullspace_torque),
-            external: state.admittance.twist.dot(&(external_wrench * sigma)),
-            bypass: pi_spring + pi_dissipation,
-            admittance_dissipation: state.admittance.twist.dot(&(gains.virtual_damping * state.admittance.twist)),
-            pi_dissipation,
-            pi_spring,
-            nullspace_spring: beta * dq.dot(&(gains.nullspace_stiffness * modulated_error)),
-            clipping: dq.dot(&(torque - unclipped)),
-        };
-        let alpha = match self.variant {
-            Variant::Bypass => books::tank_share(beta, tank_before, params.tank_max),
-            Variant::ConstantGain => 1.0,
-        };
-        let rules = state.books.update(self.variant, &powers, alpha, params.tank_max, dt);
-        state.previous_torque = torque;
-
-        let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
-        let task_potential = 0.5 * pose_error.dot(&(gains.task_position_gain * pose_error));
-        let nullspace_potential = match self.variant {
-            Variant::Bypass => state.books.budget,
-            Variant::ConstantGain => 0.5 * modulated_error.dot(&(gains.nullspace_stiffness * modulated_error)),
-        };
-        let report = Report {
-            time: state.step_index as f64 * dt,
-            step_index: state.step_index,
-            torque,
-            tank_energy: state.books.tank_energy,
-            budget: state.books.budget,
-            error_energy,
-            beta,
-            alpha,
-            sigma,
-            psi,
-            power_task: powers.task,
-            power_nullspace: powers.nullspace,
-            power_external: powers.external,
-            power_bypass: powers.bypass,
-            power_dissipation: powers.dissipation(),
-            power_clipping: powers.clipping,
-            power_out: dq.dot(&(torque - data.gravity)),
-            admittance_energy,
-            task_potential,
-            nullspace_potential,
-            controller_energy: admittance_energy + task_potential + nullspace_potential + state.books.tank_energy,
-            external_wrench,
-            external_torque,
-            pose_error,
-            twist_error,
-            joint_error,
-            desired_position: state.admittance.position,
-            desired_twist: state.admittance.twist,
-            tcp_position: data.tcp_position,
-            manipulability: nullspace.manipulability,
-            rate_limited: clipped.rate,
-            effort_limited: clipped.effort,
-            tank_full: rules.tank_full,
-            budget_empty: rules.budget_empty,
-            beta_capped: beta_update.capped,
-            w1_zero: beta_update.w1_zero,
-            singular: nullspace.singular,
-            tank_empty: sigma == 0.0,
-            wrench_measured: measured_wrench.is_some(),
-            beyond_joint_limits: (0..DOF).any(|i| !(q[i] >= self.lower_limits[i] && q[i] <= self.upper_limits[i])),
-        };
+    /// Commits a step's new state and report, only if fully finite (spec §7: never a NaN
+    /// torque, state untouched on error).
+    fn commit(&mut self, mut state: ControllerState, report: Report) -> Result<&Report, Error> {
         // Wrapping: a restored state may carry any index, and the step must not panic (overflow
         // checks in debug builds).
         state.step_index = state.step_index.wrapping_add(1);
-
-        // Commit only a fully finite result (spec §7: never a NaN torque, state untouched on error).
-        if !torque.iter().all(|v| v.is_finite()) {
+        if !report.torque.iter().all(|v| v.is_finite()) {
             return Err(Error::Numerical { quantity: "torque" });
         }
         if !state.is_finite() || !report.is_finite() {
@@ -435,6 +329,33 @@ impl Controller {
 /// step's own updates drift by rounding only (~1e-16 per step).
 const ROTATION_TOLERANCE: f64 = 1e-6;
 
+/// The largest accepted measured period, in units of `params.dt`
+/// ([`Controller::step_with_period`]): a longer gap is a stalled loop, not a late cycle, and
+/// integrating the observer or the admittance model over it would be meaningless.
+pub const MAX_PERIOD_RATIO: f64 = 100.0;
+
+/// The measured period, if it is finite, positive and at most [`MAX_PERIOD_RATIO`] `× dt`; else
+/// the `Error::Input` naming `period`.
+fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
+    if !period.is_finite() {
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::NonFinite });
+    }
+    if !(period > 0.0 && period <= MAX_PERIOD_RATIO * dt) {
+        let bound = "must be > 0 and at most 100 × params.dt";
+        return Err(Error::Input { argument: "period", index: None, kind: InputErrorKind::OutOfRange { bound } });
+    }
+    Ok(period)
+}
+
+/// The step's inputs, checked (length, finite; errors name the argument): `q`, `dq` and the
+/// measured wrench, if any.
+fn step_inputs(q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<(VecN, VecN, Option<Vec6>), Error> {
+    check_input("q", q, DOF)?;
+    check_input("dq", dq, DOF)?;
+    let wrench = wrench.map(|w| check_input("wrench", w, 6).map(|()| Vec6::from_column_slice(w))).transpose()?;
+    Ok((VecN::from_column_slice(q), VecN::from_column_slice(dq), wrench))
+}
+
 impl ControllerState {
     /// A state whose next step starts a run.
     fn unstarted(params: &Params) -> Self {
@@ -447,14 +368,16 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: VecN::zeros(),
+            previous_gravity: VecN::zeros(),
             last_z: RowN::zeros(),
+            period_excess: 0.0,
+            ledger: Ledger::start(&VecN::zeros(), 0.0, params.tank_initial),
         }
     }
 
     /// The initial state of spec §3 at `q`, from `data` filled at `q`.
-    fn started_at(data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
-        let joint_error = gains.q_desired - q;
-        let w1 = 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error));
+    fn started_at(model: &Model, data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
+        let (_, w1) = books::joint_error_energy(gains, q);
         let z = crate::nullspace::generalized_cross_product(&data.jacobian);
         let norm = z.norm();
         ControllerState {
@@ -466,7 +389,91 @@ impl ControllerState {
             beta: 1.0,
             observer: MomentumObserver::default(),
             previous_torque: data.gravity,
+            previous_gravity: data.gravity,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
+            period_excess: 0.0,
+            // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
+            // (constant gain, β = 1); T_adm = V_pi = 0.
+            ledger: Ledger::start(q, dynamics::gravitational_potential(model, data), params.tank_initial + w1),
+        }
+    }
+
+    /// The sampled books' `(U(q), e_{k−1})` (spec §5b): the potential at `q` and the energy
+    /// `τ_{k−1}` delivered while it was held from the last step to this one (none before a
+    /// run's first step); `(0, 0)` with the paper's books.
+    fn delivered(&self, model: &Model, data: &Data, q: &VecN, sampled: bool) -> (f64, f64) {
+        if !sampled {
+            return (0.0, 0.0);
+        }
+        let potential = dynamics::gravitational_potential(model, data);
+        let first = !self.observer_started;
+        (potential, if first { 0.0 } else { self.ledger.delivered(&self.previous_torque, q, potential) })
+    }
+
+    /// Step 2: the observer's `τ̂_h` ([`ControllerState::observe`]), the null space (eq. 3–6; the
+    /// last good `Z` kept) and `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when
+    /// `τ_h = Jᵀ F`), unless a measured wrench replaces it.
+    #[allow(clippy::too_many_arguments)] // step 2's inputs
+    fn sense(
+        &mut self,
+        data: &Data,
+        gains: &Gains,
+        mass_cholesky: &Cholesky<f64, nalgebra::Const<DOF>>,
+        manipulability_min: f64,
+        dq: &VecN,
+        dt: f64,
+        measured_wrench: Option<Vec6>,
+    ) -> (VecN, NullSpace, Vec6) {
+        let external_torque = self.observe(data, gains, dq, dt);
+        let nullspace = NullSpace::compute(data, mass_cholesky, &self.last_z, manipulability_min);
+        if !nullspace.singular {
+            self.last_z = nullspace.z;
+        }
+        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
+        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
+        (external_torque, nullspace, external_wrench)
+    }
+
+    /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first
+    /// step, from that step's `dq`.
+    fn observe(&mut self, data: &Data, gains: &Gains, dq: &VecN, dt: f64) -> VecN {
+        if self.observer_started {
+            self.observer.update(
+                &gains.observer_gain,
+                &data.mass_matrix,
+                &data.coriolis,
+                &data.gravity,
+                dq,
+                &self.previous_torque,
+                dt,
+            )
+        } else {
+            self.observer = MomentumObserver::start(&data.mass_matrix, dq);
+            self.observer_started = true;
+            self.observer.residual
+        }
+    }
+
+    /// What the next step needs of this one: `τ_prev`, `g_prev`, the sampled books' ledger
+    /// (`q`, `U(q)`, `H_c`), and the measured period's excess over `dt` (from the second step on).
+    #[allow(clippy::too_many_arguments)] // the state's fields the step leaves behind
+    fn end_step(
+        &mut self,
+        torque: &VecN,
+        data: &Data,
+        q: &VecN,
+        potential: f64,
+        controller_energy: f64,
+        sampled: bool,
+        period_excess: f64,
+    ) {
+        self.previous_torque = *torque;
+        self.previous_gravity = data.gravity;
+        if sampled {
+            self.ledger = Ledger::start(q, potential, controller_energy);
+        }
+        if self.step_index > 0 {
+            self.period_excess += period_excess;
         }
     }
 
@@ -506,38 +513,9 @@ impl ControllerState {
             && self.beta.is_finite()
             && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
             && self.previous_torque.iter().all(|v| v.is_finite())
+            && self.previous_gravity.iter().all(|v| v.is_finite())
             && self.last_z.iter().all(|v| v.is_finite())
-    }
-}
-
-impl Report {
-    fn is_finite(&self) -> bool {
-        let scalars = [
-            self.tank_energy,
-            self.budget,
-            self.error_energy,
-            self.beta,
-            self.alpha,
-            self.power_task,
-            self.power_nullspace,
-            self.power_external,
-            self.power_bypass,
-            self.power_dissipation,
-            self.power_clipping,
-            self.power_out,
-            self.admittance_energy,
-            self.task_potential,
-            self.nullspace_potential,
-            self.controller_energy,
-            self.manipulability,
-        ];
-        scalars.iter().all(|v| v.is_finite())
-            && self
-                .external_wrench
-                .iter()
-                .chain(self.pose_error.iter())
-                .chain(self.twist_error.iter())
-                .all(|v| v.is_finite())
-            && self.external_torque.iter().chain(self.joint_error.iter()).all(|v| v.is_finite())
+            && self.period_excess.is_finite()
+            && self.ledger.is_finite()
     }
 }

@@ -1,7 +1,8 @@
-//! # nsb-core — null-space bypass
+// The crate README (its example is compiled and run as a doctest), then the crate's structure.
+#![doc = include_str!("../README.md")]
 //!
-//! The controller of Yun et al., *Adaptive Passivation of Admittance Controllers by Bypassing
-//! Power to Null Space on Redundant Manipulators*, for 7-DOF arms such as the Franka Emika Panda.
+//! ## Structure
+//!
 //! The algorithm is defined precisely in `docs/spec/controller.md` of the repository; each module below is named
 //! after the part of that page it implements, so a reader finds each equation in one file.
 //!
@@ -18,9 +19,12 @@
 //! | [`observer`] | §4.2 momentum observer (eq. 25) |
 //! | [`admittance`] | §4.4–4.5 admittance model and task errors (eq. 8) |
 //! | [`books`] | §5 energy tank, null-space budget, β, α, σ, ψ (eq. 11–24) |
+//! | [`torque`] | §4.8 the torque (eq. 7) |
 //! | [`limits`] | §4.9 torque rate and effort limits |
 //! | [`params`] | §6 parameters (Table I) |
+//! | [`report`] | §4–§5 the step's report: its one field list |
 //! | [`controller`] | §3–§4 state and one step, which only calls the others |
+//! | [`variant`] | the variants (bypass, constant gain): their list and names |
 //! | [`log`] | MCAP logging (feature `mcap`) |
 
 #![deny(unsafe_op_in_unsafe_fn)]
@@ -38,11 +42,14 @@ pub mod model;
 pub mod nullspace;
 pub mod observer;
 pub mod params;
+pub mod report;
 pub mod so3;
+pub mod torque;
 #[cfg(feature = "urdf")]
 pub mod urdf;
+pub mod variant;
 
-pub use controller::{Controller, ControllerState, Report, Variant};
+pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};
 pub use params::{Gain, Params};

@@ -5,6 +5,10 @@
 //! exceptions in one place ([`errors`]). One module per exposed class: [`robot`] (and, next to
 //! it, `controller`), registered in [`_nsb`] below.
 
+// A cdylib with no public Rust API: its docs are for readers of the bindings and are built with
+// `cargo doc -p nsb-py --document-private-items` (scripts/test.sh), where these links resolve.
+#![allow(rustdoc::private_intra_doc_links)]
+
 mod controller;
 mod convert;
 mod errors;
@@ -24,7 +28,20 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::Report>()?;
     m.add_class::<controller::ControllerState>()?;
     m.add_class::<log::Logger>()?;
-    m.add("PANDA_TCP", robot::PANDA_TCP)?;
+    m.add("PANDA_TCP", nsb_core::urdf::PANDA_TCP)?;
+    // The variants and their names come from the core (baseline first): the CLI, the plots and
+    // the experiment read them from here.
+    let variants = nsb_core::Variant::ALL;
+    m.add("VARIANTS", pyo3::types::PyTuple::new(py, variants.iter().map(|v| v.name()))?)?;
+    let labels = pyo3::types::PyDict::new(py);
+    for v in variants {
+        labels.set_item(v.name(), v.label())?;
+    }
+    m.add("VARIANT_LABELS", labels)?;
+    // The book-keeping modes (the parameter `books`), from the core.
+    m.add("BOOKS", pyo3::types::PyTuple::new(py, nsb_core::books::BookKeeping::NAMES)?)?;
+    // Private: set as an attribute, so that it stays out of `__all__` (and the stubs).
+    m.setattr("_bench_rust_step", wrap_pyfunction!(controller::_bench_rust_step, m)?)?;
     // The bundled URDF ships inside the package, next to this extension module.
     let file: String = match m.getattr("__file__") {
         Ok(f) => f.extract()?,

@@ -54,7 +54,7 @@ pub struct Logger {
 }
 
 fn closed_error(path: &std::path::Path) -> NsbPyError {
-    nsb_core::Error::Log { reason: format!("{}: the logger is finished or aborted", path.display()) }.into()
+    nsb_core::Error::log(format!("{}: the logger is finished or aborted", path.display())).into()
 }
 
 fn stats_dict<'py>(py: Python<'py>, stats: &LogStats) -> PyResult<Bound<'py, PyDict>> {
@@ -224,21 +224,17 @@ impl Logger {
         match producer.try_push(&q, &dq, &report) {
             Ok(()) => Ok(true),
             Err(PushRefused::QueueFull) => Ok(false),
-            Err(PushRefused::NoStep) => Err(nsb_core::Error::Log {
-                reason: format!(
-                    "{}: push refused: the controller has not stepped since it was created, reset or restored",
-                    path.display()
-                ),
-            }
+            Err(PushRefused::NoStep) => Err(nsb_core::Error::log(format!(
+                "{}: push refused: the controller has not stepped since it was created, reset or restored",
+                path.display()
+            ))
             .into()),
-            Err(PushRefused::NotNewer { last, got }) => Err(nsb_core::Error::Log {
-                reason: format!(
-                    "{}: push refused: step {got} is not after step {last}, the last one logged (the same \
-                     report again after a failed step, or a new run after reset(): log each run with its \
-                     own Logger)",
-                    path.display()
-                ),
-            }
+            Err(PushRefused::NotNewer { last, got }) => Err(nsb_core::Error::log(format!(
+                "{}: push refused: step {got} is not after step {last}, the last one logged (the same \
+                 report again after a failed step, or a new run after reset(): log each run with its \
+                 own Logger)",
+                path.display()
+            ))
             .into()),
         }
     }

@@ -128,13 +128,12 @@ impl LogMetadata {
 
     fn to_map(&self, options: &LogOptions) -> Result<BTreeMap<String, String>, Error> {
         let json = |what: &str, value: &dyn erased::Json| {
-            value.to_json().map_err(|e| Error::Log { reason: format!("cannot serialise {what}: {e}") })
+            value.to_json().map_err(|e| Error::log_from(format_args!("cannot serialise {what}"), e))
         };
         let mut map = self.extra.clone();
         map.insert("robot".into(), self.robot.clone());
         map.insert("tcp".into(), self.tcp.clone());
-        let variant = json("variant", &self.variant)?;
-        map.insert("variant".into(), variant.trim_matches('"').to_string());
+        map.insert("variant".into(), self.variant.name().to_string());
         map.insert("params".into(), json("params", &self.params)?);
         map.insert("nsb_version".into(), NSB_VERSION.into());
         map.insert("dof".into(), crate::model::DOF.to_string());
@@ -279,7 +278,17 @@ pub enum PushRefused {
 const FINISH: u8 = 1;
 const ABORT: u8 = 2;
 
-/// State shared by the producer, the handle and the writer thread; atomics only.
+/// What the finishing writer writes after the last step ([`LogWriterHandle::finish_with`]).
+#[derive(Debug, Default)]
+struct Closing {
+    /// The run's end status; empty means [`STATUS_COMPLETE`].
+    status: String,
+    /// A metadata record to write before the end status ([`LogWriterHandle::finish_with_metadata`]).
+    metadata: Option<mcap::records::Metadata>,
+}
+
+/// State shared by the producer, the handle and the writer thread: atomics, and one mutex that
+/// only the finishing calls and the finishing writer touch (never the control thread).
 #[derive(Debug, Default)]
 struct Shared {
     pushed: AtomicU64,
@@ -290,9 +299,10 @@ struct Shared {
     refused: AtomicU64,
     stop: AtomicU8,
     failed: AtomicBool,
-    /// The status [`LogWriterHandle::finish_with_status`] writes (set before the stop request;
-    /// read once by the writer thread, off the control path).
-    end_status: std::sync::Mutex<String>,
+    /// How the run ended, for the finishing writer: the status record [`END_METADATA_NAME`]
+    /// and an optional metadata record before it (set by [`LogWriterHandle::finish_with`]
+    /// before the stop request; taken once by the writer thread, off the control path).
+    closing: std::sync::Mutex<Closing>,
 }
 
 impl Shared {
@@ -330,23 +340,23 @@ impl Logger {
         let path = path.as_ref().to_path_buf();
         options.validate()?;
         let entries = metadata.to_map(&options)?;
-        let io = |e: McapErrorRef<'_>| log_error(&path, e, None);
-        let file = File::create(&path).map_err(|e| io(McapErrorRef::Io(&e)))?;
+        let io = |e: mcap::McapError| log_error(&path, e, None);
+        let file = File::create(&path).map_err(|e| log_error(&path, e, None))?;
         let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options)
-            .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
+            .map_err(io)?;
         writer
             .write_metadata(&mcap::records::Metadata { name: METADATA_NAME.into(), metadata: entries })
-            .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
+            .map_err(io)?;
         let mut channels = [0u16; 3];
         for (channel, topic) in channels.iter_mut().zip(topic_schemas()) {
             let schema = writer
                 .add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes())
-                .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
+                .map_err(io)?;
             *channel = writer
                 .add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new())
-                .map_err(|e| io(McapErrorRef::Mcap(&e)))?;
+                .map_err(io)?;
         }
-        writer.flush().map_err(|e| io(McapErrorRef::Mcap(&e)))?;
+        writer.flush().map_err(io)?;
 
         let (mut producer, mut consumer) = rtrb::RingBuffer::<LogRecord>::new(options.queue_capacity);
         // Touch every slot once so that the control thread's first pushes do not page-fault.
@@ -366,9 +376,9 @@ impl Logger {
                     thread_shared.failed.store(true, Ordering::Relaxed);
                 }
                 let flushed = thread_shared.flushed.load(Ordering::Acquire);
-                result.map_err(|e| log_error(&thread_path, McapErrorRef::Mcap(&e), Some(flushed)))
+                result.map_err(|e| log_error(&thread_path, e, Some(flushed)))
             })
-            .map_err(|e| io(McapErrorRef::Io(&e)))?;
+            .map_err(|e| log_error(&path, e, None))?;
         Ok((
             LogProducer { producer, shared: Arc::clone(&shared), last_step: None },
             LogWriterHandle { thread: Some(thread), shared, path },
@@ -376,38 +386,25 @@ impl Logger {
     }
 }
 
-/// An I/O error, bare or inside an MCAP error (for [`log_error`]).
-enum McapErrorRef<'a> {
-    Io(&'a std::io::Error),
-    Mcap(&'a mcap::McapError),
-}
-
-/// The [`Error::Log`] for an error writing `path`; a full disk (ENOSPC) and a file over the
-/// size limit (EFBIG: the file system's, or `RLIMIT_FSIZE`) are said in words, with what the
-/// file still holds (`flushed` steps, when known).
-fn log_error(path: &Path, error: McapErrorRef<'_>, flushed: Option<u64>) -> Error {
-    let io = match error {
-        McapErrorRef::Io(e) => Some(e),
-        McapErrorRef::Mcap(mcap::McapError::Io(e)) => Some(e),
-        McapErrorRef::Mcap(_) => None,
-    };
-    let text = match error {
-        McapErrorRef::Io(e) => e.to_string(),
-        McapErrorRef::Mcap(e) => e.to_string(),
-    };
-    let cause = match io.map(|e| e.kind()) {
+/// The [`Error::Log`] for an error writing `path` (its source kept); a full disk (ENOSPC) and a
+/// file over the size limit (EFBIG: the file system's, or `RLIMIT_FSIZE`) are said in words,
+/// with what the file still holds (`flushed` steps, when known).
+fn log_error(path: &Path, error: impl std::error::Error + Send + Sync + 'static, flushed: Option<u64>) -> Error {
+    let source = crate::error::Source(Arc::new(error));
+    let cause = match source.io_error().map(|e| e.kind()) {
         Some(std::io::ErrorKind::StorageFull) => Some("the disk is full (ENOSPC)"),
         Some(std::io::ErrorKind::FileTooLarge) => {
             Some("the file is too large (EFBIG: over the file system's or RLIMIT_FSIZE's size limit)")
         }
         _ => None,
     };
+    let text = source.0.to_string();
     let holds = flushed.map(|n| format!("; the file holds the {n} steps of its completed chunks")).unwrap_or_default();
     let reason = match cause {
         Some(cause) => format!("{}: {cause}: {text}{holds}", path.display()),
         None => format!("{}: {text}{holds}", path.display()),
     };
-    Error::Log { reason }
+    Error::Log { reason, source: Some(source) }
 }
 
 fn open_writer(file: BufWriter<File>, options: &LogOptions) -> Result<mcap::Writer<BufWriter<File>>, mcap::McapError> {
@@ -476,8 +473,14 @@ fn write_loop(
         }
         if stop == FINISH && !popped {
             // The ring was empty after the stop request: everything pushed before it is in.
-            let status = shared.end_status.lock().map(|s| s.clone()).unwrap_or_else(|p| p.into_inner().clone());
-            let status = if status.is_empty() { STATUS_COMPLETE.to_string() } else { status };
+            let closing = match shared.closing.lock() {
+                Ok(mut c) => std::mem::take(&mut *c),
+                Err(poisoned) => std::mem::take(&mut *poisoned.into_inner()),
+            };
+            if let Some(metadata) = closing.metadata {
+                writer.write_metadata(&metadata)?;
+            }
+            let status = if closing.status.is_empty() { STATUS_COMPLETE.to_string() } else { closing.status };
             let stats = shared.stats();
             let end = BTreeMap::from([
                 ("status".to_string(), status),
@@ -660,10 +663,23 @@ impl LogWriterHandle {
     /// [`LogWriterHandle::finish`], recording `status` as how the run ended (the metadata
     /// record [`END_METADATA_NAME`]): e.g. `interrupted: SIGTERM` for a run cut short that
     /// still gets a finished file, so that a reader can tell it from a complete run.
-    pub fn finish_with_status(mut self, status: &str) -> Result<LogStats, Error> {
-        match self.shared.end_status.lock() {
-            Ok(mut s) => *s = status.to_string(),
-            Err(poisoned) => *poisoned.into_inner() = status.to_string(),
+    pub fn finish_with_status(self, status: &str) -> Result<LogStats, Error> {
+        self.finish_with(status, None)
+    }
+
+    /// [`LogWriterHandle::finish`], writing one more metadata record `name` (after the last
+    /// step, before the summary and the [`END_METADATA_NAME`] record, whose status is
+    /// [`STATUS_COMPLETE`]): how a run ended, say (the daemon's `nsb.stop`).
+    pub fn finish_with_metadata(self, name: &str, entries: BTreeMap<String, String>) -> Result<LogStats, Error> {
+        self.finish_with(STATUS_COMPLETE, Some(mcap::records::Metadata { name: name.into(), metadata: entries }))
+    }
+
+    /// The one finishing path: hands `status` and `metadata` to the writer thread, then stops it.
+    fn finish_with(mut self, status: &str, metadata: Option<mcap::records::Metadata>) -> Result<LogStats, Error> {
+        let closing = Closing { status: status.to_string(), metadata };
+        match self.shared.closing.lock() {
+            Ok(mut slot) => *slot = closing,
+            Err(poisoned) => *poisoned.into_inner() = closing,
         }
         self.stop(FINISH)
     }
@@ -681,7 +697,7 @@ impl LogWriterHandle {
         };
         self.shared.stop.store(how, Ordering::Release);
         thread.thread().unpark();
-        let result = thread.join().unwrap_or_else(|_| Err(Error::Log { reason: "writer thread panicked".into() }));
+        let result = thread.join().unwrap_or_else(|_| Err(Error::log("writer thread panicked")));
         result.map(|()| self.stats())
     }
 }
