@@ -211,7 +211,7 @@ impl Params {
     pub fn from_toml_table(table: toml::Table) -> Result<Params, Error> {
         let names = Params::names();
         if let Some(name) = table.keys().find(|k| !names.contains(&k.as_str())) {
-            return Err(Error::parameter(name.clone(), format!("unknown parameter; known: {}", names.join(", "))));
+            return Err(Error::parameter(name.clone(), format!("unknown parameter `{name}`; known: {}", names.join(", "))));
         }
         toml::Value::Table(table.clone()).try_into::<Params>().map_err(|error| {
             // Name the parameter: the first one that does not deserialise on its own.
