@@ -21,8 +21,9 @@ Subcommands:
 from __future__ import annotations
 
 import argparse
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -112,7 +113,8 @@ class _ProgressBar:
 
 
 def _param(text: str) -> tuple[str, object]:
-    """``name=value`` with ``value`` a float or JSON (e.g. a list) → ``(name, value)``."""
+    """``name=value`` with ``value`` a number or a JSON list (of lists) of numbers →
+    ``(name, value)``; anything else (``true``, ``null``, a string) is an argument error."""
     import json
 
     name, sep, value = text.partition("=")
@@ -129,12 +131,43 @@ def _param(text: str) -> tuple[str, object]:
             raise argparse.ArgumentTypeError(
                 f"{name}: value {value!r} is neither a number nor JSON"
             ) from None
+
+    def numeric(v: object) -> bool:
+        if isinstance(v, list):
+            return all(numeric(x) for x in v)
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if not numeric(parsed):
+        raise argparse.ArgumentTypeError(
+            f"{name}: value {value!r} is not a number or a list of numbers"
+        )
     return name.strip(), parsed
+
+
+def _number(minimum: float, strict: bool) -> Callable[[str], float]:
+    """An argparse type: a finite float ``> minimum`` (``strict``) or ``≥ minimum``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+            bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+            raise argparse.ArgumentTypeError(f"must be finite and {bound}, got {text!r}")
+        return value
+
+    return parse
+
+
+_POSITIVE = _number(0.0, strict=True)
+_NON_NEGATIVE = _number(0.0, strict=False)
 
 
 def _experiment(args: argparse.Namespace) -> int:
     """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
     import time
+    from pathlib import Path
 
     if args.video is not None:
         from nsb import video
@@ -172,6 +205,24 @@ def _experiment(args: argparse.Namespace) -> int:
     elif args.urdf is not None:
         # Another arm: start mid-range (0 for continuous joints) unless --q0 says otherwise.
         config.q0 = tuple(float(v) for v in _mid_range(config.robot()))
+    # Every setting is checked before the runs (which take seconds): a clean message, rc 2.
+    try:
+        config.validate()
+        robot = config.robot()
+        for variant in config.variants:
+            nsb.Controller(robot, variant=variant, **config.params)
+    except (nsb.NsbError, ValueError, TypeError) as error:
+        print(f"nsb experiment: {error}", file=sys.stderr)
+        return 2
+    try:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".nsb-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        print(f"nsb experiment: --out {args.out}: cannot write there: {error.strerror or error}", file=sys.stderr)
+        return 1
     # Progress frames (\r-redrawn) only on a terminal: in a pipe or a CI log they would pile up.
     progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
@@ -403,24 +454,24 @@ def _parser() -> argparse.ArgumentParser:
         "once with the bypass controller; writes summary.{txt,md,json}, six PNG plots and the "
         "raw recordings (.mcap logs and .npz) into --out, and prints the summary table.",
     )
-    experiment.add_argument("--duration", type=float, default=Config.duration, help="length of each run, s (default: %(default)s)")
+    experiment.add_argument("--duration", type=_POSITIVE, default=Config.duration, help="length of each run, s (default: %(default)s)")
     experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
     experiment.add_argument(
-        "--hand-stiffness", type=float, default=Config.hand_stiffness, help="hand spring stiffness, N/m (default: %(default)s)"
+        "--hand-stiffness", type=_NON_NEGATIVE, default=Config.hand_stiffness, help="hand spring stiffness, N/m (default: %(default)s)"
     )
     experiment.add_argument(
-        "--hand-damping", type=float, default=Config.hand_damping, help="hand damping, N·s/m (default: %(default)s)"
+        "--hand-damping", type=_NON_NEGATIVE, default=Config.hand_damping, help="hand damping, N·s/m (default: %(default)s)"
     )
     experiment.add_argument(
-        "--hand-rotational-stiffness", type=float, default=Config.hand_rotational_stiffness,
+        "--hand-rotational-stiffness", type=_NON_NEGATIVE, default=Config.hand_rotational_stiffness,
         help="orientation-hold stiffness, N·m/rad (default: %(default)s)",
     )  # fmt: skip
     experiment.add_argument(
-        "--hand-rotational-damping", type=float, default=Config.hand_rotational_damping,
+        "--hand-rotational-damping", type=_NON_NEGATIVE, default=Config.hand_rotational_damping,
         help="orientation-hold damping, N·m·s/rad (default: %(default)s)",
     )  # fmt: skip
-    experiment.add_argument("--side-length", type=float, default=Config.side_length, help="hexagon side, m (default: %(default)s)")
-    experiment.add_argument("--side-time", type=float, default=Config.side_time, help="time per side, s (default: %(default)s)")
+    experiment.add_argument("--side-length", type=_POSITIVE, default=Config.side_length, help="hexagon side, m (default: %(default)s)")
+    experiment.add_argument("--side-time", type=_POSITIVE, default=Config.side_time, help="time per side, s (default: %(default)s)")
     experiment.add_argument(
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="controller parameter for both runs (repeatable), named as nsb.Controller's "
@@ -557,7 +608,9 @@ def _missing_extra(command: str, modules: Sequence[str]) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``nsb`` command; returns the exit status."""
+    """Entry point of the ``nsb`` command; returns the exit status: 0 on success, 1 when the
+    work failed (an nsb error, a file that cannot be read or written, a diverged simulation),
+    2 for bad arguments, 130 when interrupted (Ctrl-C). Failures print one line, no traceback."""
     import importlib.util
 
     args = _parser().parse_args(argv)
@@ -575,6 +628,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         if module not in EXTRAS:
             raise
         return _missing_extra(args.command, [module])
+    except OSError as error:
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"nsb {args.command}: {where}{error.strerror or error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        # Files written so far are whole (written atomically); a log left by the interrupted
+        # run is finished with the end status "interrupted: KeyboardInterrupt".
+        print(f"nsb {args.command}: interrupted", file=sys.stderr)
+        return 130
     return status
 
 

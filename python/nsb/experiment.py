@@ -165,9 +165,7 @@ def run(
     :class:`Result` (:func:`write` copies the logs into its output folder).
     """
     config = config or Config()
-    for v in config.variants:
-        if v not in VARIANTS:
-            raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
+    config.validate()
     tmp = None
     folder: Path | None = None
     if log:
@@ -487,18 +485,34 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
+def _atomic_write(path: Path, write: Callable[[Any], None]) -> Path:
+    """Writes ``path`` through ``write(file)`` into a temporary file next to it, then renames it
+    into place: an interruption (SIGINT) leaves the old file or none, never half a file."""
+    tmp = path.with_name(f".{path.name}.partial")
+    try:
+        with open(tmp, "wb") as f:
+            write(f)
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
 def write_npz(rec: Recording, stem: Path) -> Path:
-    """Writes ``rec`` as ``<stem>.npz`` (every array, the report with its column names)."""
+    """Writes ``rec`` as ``<stem>.npz`` (every array, the report with its column names);
+    atomically (a temporary file renamed into place)."""
     path = stem.with_suffix(".npz")
     arrays = {name: getattr(rec, name) for name in Recording.ARRAYS}
-    np.savez_compressed(
+    return _atomic_write(
         path,
-        dt=np.float64(rec.dt),
-        columns=np.array(rec.columns, dtype=str),
-        meta=np.array(json.dumps(_jsonable(rec.meta))),
-        **arrays,
+        lambda f: np.savez_compressed(
+            f,
+            dt=np.float64(rec.dt),
+            columns=np.array(rec.columns, dtype=str),
+            meta=np.array(json.dumps(_jsonable(rec.meta))),
+            **arrays,
+        ),
     )
-    return path
 
 
 def read_npz(path: str | Path) -> Recording:
@@ -523,7 +537,8 @@ def write_mcap(rec: Recording, stem: Path) -> Path:
     path = stem.with_suffix(".mcap")
     src = Path(source)
     if not (path.exists() and path.resolve() == src.resolve()):
-        shutil.copyfile(src, path)
+        with open(src, "rb") as source:
+            _atomic_write(path, lambda f: shutil.copyfileobj(source, f))
     return path
 
 
@@ -556,12 +571,16 @@ def write(
     summary = result.summary or summarize(result.recordings, result.config.contact_interval)
     books = summary.get("books")
     extra = "" if not books else "\nEnergy books, paper vs sampled (spec §5b):\n" + format_books(books)
-    (out / "summary.txt").write_text(format_table(summary) + extra)
-    (out / "summary.md").write_text(
-        format_table(summary, markdown=True) + ("" if not books else "\n```\n" + extra.lstrip("\n") + "```\n")
-    )
     doc = {"config": _jsonable(asdict(result.config)), **_jsonable(summary)}
-    (out / "summary.json").write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n")
+    texts = {
+        "summary.txt": format_table(summary) + extra,
+        "summary.md": format_table(summary, markdown=True)
+        + ("" if not books else "\n```\n" + extra.lstrip("\n") + "```\n"),
+        "summary.json": json.dumps(doc, indent=2, allow_nan=True) + "\n",
+    }
+    for name, text in texts.items():
+        data = text.encode()
+        _atomic_write(out / name, lambda f: f.write(data))  # noqa: B023 - called at once
     for name in ("summary.txt", "summary.md", "summary.json"):
         paths[name] = out / name
     if formats is None:

@@ -8,6 +8,7 @@ module imports neither MuJoCo nor the simulation, so the command line can build 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -68,6 +69,40 @@ class Config:
     compare_books: bool = True
     """Also run every variant with the other energy books (``books`` = ``"paper"`` /
     ``"sampled"``, spec §5b) and put both side by side in the summary (``summary["books"]``)."""
+
+    def validate(self) -> None:
+        """Raises ``ValueError`` naming the first setting that cannot make an experiment: a
+        non-finite or non-positive length or time, a negative or non-finite hand gain, a run
+        that ends before the contact starts (its figures are taken over the contact), an unknown
+        variant."""
+
+        def finite(name: str, minimum: float, strict: bool) -> float:
+            value = getattr(self, name)
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: expected a number, got {value!r}") from None
+            if not math.isfinite(v) or v < minimum or (strict and v == minimum):
+                bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
+                raise ValueError(f"{name}: must be finite and {bound}, got {value!r}")
+            return v
+
+        duration = finite("duration", 0.0, True)
+        for name in ("side_length", "side_time"):
+            finite(name, 0.0, True)
+        for name in ("hand_stiffness", "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping"):
+            finite(name, 0.0, False)
+        start = finite("contact_start", 0.0, False)
+        if duration <= start:
+            raise ValueError(
+                f"duration: {duration:g} s ends before the contact starts ({start:g} s); the "
+                "experiment's figures are taken over the contact interval"
+            )
+        if len(self.q0) != 7 or not all(math.isfinite(float(v)) for v in self.q0):
+            raise ValueError(f"q0: expected 7 finite joint positions, got {self.q0!r}")
+        for v in self.variants:
+            if v not in VARIANTS:
+                raise ValueError(f"variant: {v!r} is not one of {VARIANTS}")
 
     def robot(self) -> nsb.Robot:
         """The controller's robot: the bundled Panda, or :attr:`urdf` with its options."""

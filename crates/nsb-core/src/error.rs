@@ -6,13 +6,17 @@
 
 use std::fmt;
 
-/// What is wrong with one step input.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// What is wrong with one step input. Only `Copy` data, so returning one never allocates.
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum InputErrorKind {
     /// An element is NaN or ±inf.
     NonFinite,
     /// An output buffer is a strided view where a contiguous one is required.
     NotContiguous,
+    /// An output buffer is read-only.
+    ReadOnly,
+    /// An output buffer is borrowed elsewhere (e.g. by another thread's call) for writing.
+    Borrowed,
     /// A scalar argument lies outside its valid range; `bound` says which range (static text,
     /// so that the error never allocates), e.g. the control period of
     /// [`crate::Controller::step_with_period`].
@@ -27,6 +31,26 @@ pub enum InputErrorKind {
         /// The length it had.
         got: usize,
     },
+    /// An element's magnitude is above the bound the controller accepts for it (a joint
+    /// velocity above `velocity_limit_factor` × the URDF limit: an encoder glitch or a dropped
+    /// packet rather than a motion).
+    AboveLimit {
+        /// The element's value.
+        value: f64,
+        /// The bound on its magnitude.
+        limit: f64,
+        /// What the bound is.
+        bound: &'static str,
+    },
+    /// A restored state does not fit this controller's parameters or model.
+    InvalidState {
+        /// The state's field.
+        field: &'static str,
+        /// Its value (the first offending element for a vector).
+        value: f64,
+        /// What it must satisfy.
+        requirement: &'static str,
+    },
 }
 
 impl fmt::Display for InputErrorKind {
@@ -34,9 +58,17 @@ impl fmt::Display for InputErrorKind {
         match self {
             InputErrorKind::NonFinite => write!(f, "is not finite (NaN or inf)"),
             InputErrorKind::NotContiguous => write!(f, "must be C-contiguous (got a strided view)"),
+            InputErrorKind::ReadOnly => write!(f, "is read-only (flags.writeable is False)"),
+            InputErrorKind::Borrowed => write!(f, "is borrowed elsewhere and cannot be written now"),
             InputErrorKind::OutOfRange { bound } => write!(f, "{bound}"),
             InputErrorKind::WrongLength { expected, got } => {
                 write!(f, "has length {got}, expected {expected}")
+            }
+            InputErrorKind::AboveLimit { value, limit, bound } => {
+                write!(f, "is {value}, beyond ±{limit} ({bound})")
+            }
+            InputErrorKind::InvalidState { field, value, requirement } => {
+                write!(f, "has {field} = {value}: {requirement}")
             }
         }
     }

@@ -49,6 +49,7 @@ macro_rules! report_fields {
                 singular: "Singular pose (spec §7): `Z` frozen, `τ_μ` and the null-space torque dropped.",
                 tank_empty: "`σ = 0`: the tank was empty, no admittance input and no task or null-space force.",
                 wrench_measured: "The step used a measured wrench instead of the observer's estimate.",
+                beyond_joint_limits: "A measured `q_i` was outside the URDF joint limits (accepted, and flagged: a real arm reports a small overshoot at a limit, and a reading far beyond it is for the caller to judge; a continuous joint's limits are ±∞).",
             }
             vectors {
                 torque: VecN [7]: "`τ`, the commanded joint torque (after the limits), N·m.",
@@ -133,6 +134,8 @@ pub struct StepParts<'a> {
     pub external_wrench: Vec6,
     /// `true` when `F_e` was measured.
     pub wrench_measured: bool,
+    /// `true` when a measured `q_i` was outside the URDF joint limits.
+    pub beyond_joint_limits: bool,
     /// `τ̂_h`.
     pub external_torque: VecN,
     /// `σ`.
@@ -191,6 +194,7 @@ impl Report {
             singular: parts.nullspace.singular,
             tank_empty: parts.sigma == 0.0,
             wrench_measured: parts.wrench_measured,
+            beyond_joint_limits: parts.beyond_joint_limits,
             torque: parts.torque,
             external_wrench: parts.external_wrench,
             external_torque: parts.external_torque,

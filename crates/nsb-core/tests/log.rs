@@ -54,6 +54,12 @@ impl Run {
     }
 }
 
+/// `report` as the `k`-th step after it: the logger refuses a report that is not a new step
+/// (issue 12 item 6), so tests that flood the ring push copies with increasing step indices.
+fn nth(report: &Report, k: u64) -> Report {
+    Report { step_index: report.step_index + k, ..*report }
+}
+
 fn metadata(controller: &Controller) -> LogMetadata {
     let mut metadata = LogMetadata::from_controller(controller);
     metadata.extra.insert("backend".into(), "test".into());
@@ -199,10 +205,14 @@ fn a_run_reads_back_exactly() {
         assert_eq!(required.len(), fields.len());
     }
 
-    // The metadata record.
-    assert_eq!(summary.metadata_indexes.len(), 1);
+    // The metadata records: the run's, and the end record (issue 12 item 12).
+    assert_eq!(summary.metadata_indexes.len(), 2);
     let metadata = mcap::read::metadata(&bytes, &summary.metadata_indexes[0]).unwrap();
     assert_eq!(metadata.name, METADATA_NAME);
+    let end = mcap::read::metadata(&bytes, &summary.metadata_indexes[1]).unwrap();
+    assert_eq!(end.name, nsb_core::log::END_METADATA_NAME);
+    assert_eq!(end.metadata["status"], nsb_core::log::STATUS_COMPLETE);
+    assert_eq!(end.metadata["steps"], N.to_string());
     let entries = &metadata.metadata;
     assert_eq!(entries["robot"], run.controller.model().name);
     assert_eq!(entries["tcp"], nsb_core::urdf::PANDA_TCP);
@@ -265,8 +275,8 @@ fn abort_without_finish_leaves_completed_chunks_readable() {
     assert_crashed_file(&path, &pushed, stats);
     // The producer outlives the writer harmlessly: its pushes fill the ring, then drop.
     let (q, dq, report) = run.step();
-    for _ in 0..5000 {
-        producer.push(&q, &dq, &report);
+    for k in 0..5000 {
+        producer.push(&q, &dq, &nth(&report, k));
     }
     assert!(producer.dropped() > 0);
     let _ = std::fs::remove_file(&path);
@@ -350,7 +360,8 @@ fn a_full_queue_counts_drops_and_never_blocks() {
     let (q, dq, report) = run.step();
     let mut worst = Duration::ZERO;
     let mut accepted = 0;
-    for _ in 0..10_000 {
+    for k in 0..10_000 {
+        let report = nth(&report, k);
         let start = Instant::now();
         accepted += producer.push(&q, &dq, &report) as u64;
         worst = worst.max(start.elapsed());
@@ -382,8 +393,8 @@ fn a_slow_writer_drops_instead_of_blocking() {
     let (q, dq, report) = run.step();
     let start = Instant::now();
     let mut accepted = 0u64;
-    for _ in 0..20_000 {
-        accepted += producer.push(&q, &dq, &report) as u64;
+    for k in 0..20_000 {
+        accepted += producer.push(&q, &dq, &nth(&report, k)) as u64;
     }
     let elapsed = start.elapsed();
     let stats = writer.finish().unwrap();
@@ -410,11 +421,52 @@ fn start_errors_are_log_errors() {
         }
         other => panic!("expected Error::Log, got {other:?}"),
     }
-    let options = LogOptions { queue_capacity: 0, ..LogOptions::default() };
-    assert!(matches!(
-        Logger::start_with_options(temp_path("zero.mcap"), metadata(&run.controller), options),
-        Err(nsb_core::Error::Log { .. })
-    ));
+    // Options out of their bounds are parameter errors naming the option, refused before the
+    // ring is allocated (issue 12 item 2: `queue_capacity = 1e12` aborted the process).
+    let bad = [
+        ("queue_capacity", LogOptions { queue_capacity: 0, ..LogOptions::default() }),
+        ("queue_capacity", LogOptions { queue_capacity: 1_000_000_000_000, ..LogOptions::default() }),
+        ("queue_capacity", LogOptions { queue_capacity: usize::MAX, ..LogOptions::default() }),
+        ("chunk_size", LogOptions { chunk_size: 0, ..LogOptions::default() }),
+        ("chunk_size", LogOptions { chunk_size: u64::MAX, ..LogOptions::default() }),
+        ("flush_interval", LogOptions { flush_interval: Duration::ZERO, ..LogOptions::default() }),
+        ("poll_interval", LogOptions { poll_interval: Duration::ZERO, ..LogOptions::default() }),
+    ];
+    for (name, options) in bad {
+        let path = temp_path("bounded.mcap");
+        match Logger::start_with_options(&path, metadata(&run.controller), options) {
+            Err(nsb_core::Error::Parameter { name: got, .. }) => assert_eq!(got, name),
+            other => panic!("{name}: expected a parameter error, got {other:?}"),
+        }
+        assert!(!path.exists(), "{name}: no file is created for refused options");
+    }
+    let largest = LogOptions { queue_capacity: nsb_core::log::MAX_QUEUE_CAPACITY, ..LogOptions::default() };
+    assert!(largest.validate().is_ok());
+}
+
+/// Issue 12 item 6: pushes the log could not hold in order are refused (and counted), so that
+/// the file the logger writes is always readable: no step yet, the same report twice (a failed
+/// step leaves the last report), a new run after a reset.
+#[test]
+fn pushes_that_are_not_new_steps_are_refused() {
+    use nsb_core::log::PushRefused;
+    let mut run = Run::new();
+    let path = temp_path("refused.mcap");
+    let (mut producer, writer) = Logger::start(&path, metadata(&run.controller)).unwrap();
+    let (q, dq) = state(0);
+    assert_eq!(producer.try_push(&q, &dq, run.controller.report()), Err(PushRefused::NoStep));
+    let (q, dq, report) = run.step();
+    assert_eq!(producer.try_push(&q, &dq, &report), Ok(()));
+    assert_eq!(producer.try_push(&q, &dq, &report), Err(PushRefused::NotNewer { last: 0, got: 0 }));
+    let (q, dq, report) = run.step();
+    assert!(producer.push(&q, &dq, &report));
+    run.controller.reset(q.as_slice()).unwrap();
+    assert_eq!(producer.try_push(&q, &dq, run.controller.report()), Err(PushRefused::NoStep));
+    run.k = 0;
+    let (q, dq, report) = run.step();
+    assert_eq!(producer.try_push(&q, &dq, &report), Err(PushRefused::NotNewer { last: 1, got: 0 }));
+    let stats = writer.finish().unwrap();
+    assert_eq!((stats.pushed, stats.refused, stats.written), (2, 4, 2));
 }
 
 #[test]

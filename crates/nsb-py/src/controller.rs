@@ -2,7 +2,9 @@
 //! as Python classes. No control logic here: arguments are converted ([`crate::convert`]), one
 //! core call is made, results are converted back.
 
-use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArrayMethods};
+use std::sync::{Mutex, MutexGuard};
+
+use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadwriteArray1, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
@@ -93,9 +95,23 @@ fn param_to_py<'py>(py: Python<'py>, value: &toml::Value) -> PyResult<Bound<'py,
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the
 /// joint torque (gravity compensation included) and keeps a :class:`Report` of every quantity.
-#[pyclass(module = "nsb._nsb", name = "Controller")]
+///
+/// :meth:`step` releases the GIL around the core step, so controllers on different threads run
+/// in parallel. One controller may be used from several threads: each call is atomic (the core
+/// controller sits behind a lock that is only taken after every argument has been converted).
+#[pyclass(module = "nsb._nsb", name = "Controller", frozen)]
 pub struct Controller {
-    pub(crate) inner: nsb_core::Controller,
+    /// Locked without the GIL in `step` (held only inside `py.detach`, so a thread waiting for
+    /// it with the GIL never blocks the holder) and briefly, GIL held, everywhere else.
+    inner: Mutex<nsb_core::Controller>,
+}
+
+impl Controller {
+    /// The core controller (a poisoned lock is taken over: the core never panics mid-update,
+    /// and its state is only committed whole).
+    pub(crate) fn core(&self) -> MutexGuard<'_, nsb_core::Controller> {
+        self.inner.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
 }
 
 #[pymethods]
@@ -116,11 +132,17 @@ impl Controller {
         let mut table = toml::Table::new();
         for (key, value) in params.iter().flat_map(|p| p.iter()) {
             let name: String = key.extract()?;
-            let value = param_value(&name, &value)?;
+            // The name first: `varient="constant"` is an unknown parameter, not a bad number
+            // (`from_toml_table` checks the names before any value, whatever the placeholder).
+            let value = if Params::names().contains(&name.as_str()) {
+                param_value(&name, &value)?
+            } else {
+                toml::Value::Boolean(false)
+            };
             table.insert(name, value);
         }
         let core_params = Params::from_toml_table(table)?;
-        Ok(Controller { inner: nsb_core::Controller::new(model, core_params, variant)? })
+        Ok(Controller { inner: Mutex::new(nsb_core::Controller::new(model, core_params, variant)?) })
     }
 
     /// One control step from the measured joint positions ``q`` and velocities ``dq`` (7 values
@@ -132,11 +154,13 @@ impl Controller {
     /// ``dt`` is the measured time since the previous step, s (``None``: the parameter ``dt``);
     /// the observer, the admittance model and the energy books integrate over it.
     ///
-    /// Raises :class:`InputError` (wrong length, NaN/inf; ``dt`` not finite, ≤ 0 or above 100 ×
-    /// the parameter ``dt``) or :class:`NumericalError`; then the controller state is unchanged.
+    /// Raises :class:`InputError` (wrong length, NaN/inf, a velocity above
+    /// ``velocity_limit_factor`` × the URDF limit, a bad ``out``; ``dt`` not finite, ≤ 0 or above
+    /// 100 × the parameter ``dt``) or :class:`NumericalError`; then the controller state is
+    /// unchanged.
     #[pyo3(signature = (q, dq, wrench = None, out = None, dt = None))]
     fn step<'py>(
-        &mut self,
+        &self,
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
@@ -144,58 +168,64 @@ impl Controller {
         out: Option<&Bound<'py, PyAny>>,
         dt: Option<f64>,
     ) -> NsbResult<Bound<'py, PyAny>> {
+        // Every argument is converted, and `out` checked and borrowed for writing, before the
+        // step: a bad `out` (read-only, wrong dtype/shape, strided) leaves the state unchanged.
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
         let wrench = wrench.map(|w| vector::<6>(w, "wrench")).transpose()?;
-        // Check `out` before stepping, so a bad `out` leaves the state unchanged.
-        let out = out.map(|o| out_array(o, "out", DOF)).transpose()?;
-        let (q, dq) = (q.as_slice(), dq.as_slice());
-        let stepped = match (wrench, dt) {
-            (Some(w), Some(period)) => self.inner.step_with_wrench_and_period(q, dq, w.as_slice(), period),
-            (Some(w), None) => self.inner.step_with_wrench(q, dq, w.as_slice()),
-            (None, Some(period)) => self.inner.step_with_period(q, dq, period),
-            (None, None) => self.inner.step(q, dq),
-        };
-        // The core names the measured period `period`; in Python it is the argument `dt`.
-        let report = stepped.map_err(|e| match e {
-            nsb_core::Error::Input { argument: "period", index, kind } => {
-                nsb_core::Error::Input { argument: "dt", index, kind }
-            }
-            e => e,
+        let mut out = out.map(|o| writable_out(o, "out", DOF)).transpose()?;
+        // The core step without the GIL, on the fixed-size copies above.
+        let torque = py.detach(|| {
+            let mut core = self.core();
+            let (q, dq) = (q.as_slice(), dq.as_slice());
+            let stepped = match (&wrench, dt) {
+                (Some(w), Some(period)) => core.step_with_wrench_and_period(q, dq, w.as_slice(), period),
+                (Some(w), None) => core.step_with_wrench(q, dq, w.as_slice()),
+                (None, Some(period)) => core.step_with_period(q, dq, period),
+                (None, None) => core.step(q, dq),
+            };
+            // The core names the measured period `period`; in Python it is the argument `dt`.
+            let report = stepped.map_err(|e| match e {
+                nsb_core::Error::Input { argument: "period", index, kind } => {
+                    nsb_core::Error::Input { argument: "dt", index, kind }
+                }
+                e => e,
+            })?;
+            Ok::<_, nsb_core::Error>(report.torque)
         })?;
-        match out {
-            Some(array) => {
-                write_into(&array, report.torque.as_slice())?;
-                Ok(array.into_any())
+        match out.as_mut() {
+            Some((array, view)) => {
+                view.as_slice_mut().map_err(PyErr::from)?.copy_from_slice(torque.as_slice());
+                Ok(array.clone().into_any())
             }
-            None => Ok(PyArray1::from_slice(py, report.torque.as_slice()).into_any()),
+            None => Ok(PyArray1::from_slice(py, torque.as_slice()).into_any()),
         }
     }
 
     /// Starts a new run at the pose ``q``: desired pose = the TCP pose, ``E_t = E_t,init``,
     /// ``w2 = w1`` (β = 1), previous torque = ``g(q)``; the observer starts at the next step.
-    fn reset(&mut self, q: &Bound<'_, PyAny>) -> NsbResult<()> {
+    fn reset(&self, q: &Bound<'_, PyAny>) -> NsbResult<()> {
         let q = vector::<DOF>(q, "q")?;
-        Ok(self.inner.reset(q.as_slice())?)
+        Ok(self.core().reset(q.as_slice())?)
     }
 
     /// The :class:`Report` of the last successful step (a copy).
     #[getter]
     fn report(&self) -> Report {
-        Report { inner: *self.inner.report() }
+        Report { inner: *self.core().report() }
     }
 
     /// The last report flattened in :attr:`Report.COLUMNS` order (booleans as 0/1) into a new
     /// float64 array, or into ``out`` (float64, shape ``(len(Report.COLUMNS),)``), returned.
     #[pyo3(signature = (out = None))]
     fn report_row<'py>(&self, py: Python<'py>, out: Option<&Bound<'py, PyAny>>) -> NsbResult<Bound<'py, PyAny>> {
+        let mut out = out.map(|o| writable_out(o, "out", REPORT_WIDTH)).transpose()?;
         let mut row = [0.0; REPORT_WIDTH];
-        flatten(self.inner.report(), &mut row);
-        match out {
-            Some(o) => {
-                let array = out_array(o, "out", REPORT_WIDTH)?;
-                write_into(&array, &row)?;
-                Ok(array.into_any())
+        flatten(self.core().report(), &mut row);
+        match out.as_mut() {
+            Some((array, view)) => {
+                view.as_slice_mut().map_err(PyErr::from)?.copy_from_slice(&row);
+                Ok(array.clone().into_any())
             }
             None => Ok(PyArray1::from_slice(py, &row).into_any()),
         }
@@ -203,19 +233,22 @@ impl Controller {
 
     /// A copy of the controller's full state, for :meth:`restore`.
     fn state(&self) -> ControllerState {
-        ControllerState { inner: self.inner.state() }
+        ControllerState { inner: self.core().state() }
     }
 
-    /// Replaces the state with one from :meth:`state` (of this or another controller).
-    fn restore(&mut self, state: PyRef<'_, ControllerState>) -> NsbResult<()> {
-        Ok(self.inner.restore(&state.inner)?)
+    /// Replaces the state with one from :meth:`state` (of this or another controller). The
+    /// state is checked against this controller's parameters first (finite, tank at most
+    /// ``tank_max``, ``w2 ≥ 0``, ``R_d`` a rotation); an invalid one raises :class:`InputError`
+    /// naming the field and leaves the controller unchanged.
+    fn restore(&self, state: PyRef<'_, ControllerState>) -> NsbResult<()> {
+        Ok(self.core().restore(&state.inner)?)
     }
 
     /// The parameters in effect, as a dict (gains as float, 1-D diagonal or 2-D matrix), in the
     /// order of :class:`nsb_core::Params`'s fields.
     #[getter]
     fn params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let table = self.inner.params().to_toml_table();
+        let table = self.core().params().to_toml_table();
         let dict = PyDict::new(py);
         for name in Params::names() {
             if let Some(value) = table.get(*name) {
@@ -228,23 +261,24 @@ impl Controller {
     /// The variant's name, one of :data:`nsb.VARIANTS`.
     #[getter]
     fn variant(&self) -> &'static str {
-        self.inner.variant().name()
+        self.core().variant().name()
     }
 
     /// The control period, s.
     #[getter]
     fn dt(&self) -> f64 {
-        self.inner.params().dt
+        self.core().params().dt
     }
 
     /// The robot this controller is for (a new :class:`Robot` with its own workspace).
     #[getter]
     fn robot(&self) -> Robot {
-        Robot::from_model(self.inner.model().clone())
+        Robot::from_model(self.core().model().clone())
     }
 
     fn __repr__(&self) -> String {
-        format!("Controller(robot={:?}, variant={:?})", self.inner.model().name, self.variant())
+        let name = self.core().model().name.clone();
+        format!("Controller(robot={name:?}, variant={:?})", self.variant())
     }
 }
 
@@ -254,23 +288,31 @@ impl Controller {
 /// step alone in the same process. Advances the controller's state.
 #[pyfunction]
 pub fn _bench_rust_step(
-    mut controller: PyRefMut<'_, Controller>,
+    controller: PyRef<'_, Controller>,
     q: &Bound<'_, PyAny>,
     dq: &Bound<'_, PyAny>,
     iterations: u32,
 ) -> NsbResult<f64> {
     let q = vector::<DOF>(q, "q")?;
     let dq = vector::<DOF>(dq, "dq")?;
+    let mut core = controller.core();
     let start = std::time::Instant::now();
     for _ in 0..iterations {
-        std::hint::black_box(controller.inner.step(q.as_slice(), dq.as_slice())?.torque[0]);
+        std::hint::black_box(core.step(q.as_slice(), dq.as_slice())?.torque[0]);
     }
     Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
 }
 
-/// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`: `TypeError`
-/// for another type or dtype, :class:`InputError` for another shape or a strided view.
-fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -> NsbResult<Bound<'py, PyArray1<f64>>> {
+/// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`, borrowed for
+/// writing (so that nothing else writes it until the result is in): `TypeError` for another type
+/// or dtype, :class:`InputError` for another shape, a strided view or a read-only array. Called
+/// before any state changes.
+#[allow(clippy::type_complexity)]
+fn writable_out<'py>(
+    obj: &Bound<'py, PyAny>,
+    argument: &'static str,
+    len: usize,
+) -> NsbResult<(Bound<'py, PyArray1<f64>>, PyReadwriteArray1<'py, f64>)> {
     let array = match obj.cast::<PyArray1<f64>>() {
         Ok(a) => a.clone(),
         Err(_) => {
@@ -295,7 +337,14 @@ fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, len: usize) -
             nsb_core::Error::Input { argument, index: None, kind: nsb_core::InputErrorKind::NotContiguous }.into()
         );
     }
-    Ok(array)
+    let view = array.try_readwrite().map_err(|e| {
+        let kind = match e {
+            numpy::BorrowError::NotWriteable => nsb_core::InputErrorKind::ReadOnly,
+            _ => nsb_core::InputErrorKind::Borrowed,
+        };
+        NsbPyError::from(nsb_core::Error::Input { argument, index: None, kind })
+    })?;
+    Ok((array, view))
 }
 
 pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
@@ -303,29 +352,6 @@ pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
         Ok(a) => format!("an array of dtype {} and shape {:?}", a.dtype(), a.shape()),
         Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_default(),
     }
-}
-
-fn write_into(array: &Bound<'_, PyArray1<f64>>, values: &[f64]) -> NsbResult<()> {
-    // Fast path, without numpy's borrow bookkeeping (which costs more than the write): the GIL
-    // is held and the binding holds no other reference into the array while it writes.
-    // SAFETY: reads the flags of the live array object `array` refers to.
-    if unsafe { (*array.as_array_ptr()).fields.flags } & numpy::npyffi::NPY_ARRAY_WRITEABLE != 0 {
-        // SAFETY: as above; `as_slice_mut` checks alignment and contiguity.
-        if let Ok(slice) = unsafe { array.as_slice_mut() } {
-            for (slot, value) in slice.iter_mut().zip(values) {
-                *slot = *value;
-            }
-            return Ok(());
-        }
-    }
-    let mut view = array.try_readwrite().map_err(|e| {
-        // Read-only, or borrowed elsewhere.
-        NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!("argument `out` is not writable: {e}")))
-    })?;
-    for (slot, value) in view.as_array_mut().iter_mut().zip(values) {
-        *slot = *value;
-    }
-    Ok(())
 }
 
 /// A copy of the controller's full state (from :meth:`Controller.state`), to hand to

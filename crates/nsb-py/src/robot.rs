@@ -82,6 +82,19 @@ fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
     vector::<DOF>(obj, name)
 }
 
+/// `values` if every element is finite, else a :class:`NumericalError` naming `quantity`: no
+/// dynamics call returns NaN or inf (finite but extreme inputs, e.g. `ddq = 1e308`, overflow).
+fn finite<'a, T: ?Sized>(quantity: &'static str, values: &'a T) -> NsbResult<&'a T>
+where
+    &'a T: IntoIterator<Item = &'a f64>,
+{
+    if values.into_iter().all(|v| v.is_finite()) {
+        Ok(values)
+    } else {
+        Err(nsb_core::Error::Numerical { quantity }.into())
+    }
+}
+
 #[pymethods]
 impl Robot {
     /// The Franka Emika Panda bundled with the package.
@@ -209,7 +222,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
-        Ok(matrix_result(py, dynamics::crba(&self.model, &mut self.data, &q), out))
+        Ok(matrix_result(py, finite("mass_matrix", dynamics::crba(&self.model, &mut self.data, &q))?, out))
     }
 
     /// Coriolis/centrifugal matrix ``C(q, dq)`` (Christoffel), shape (7, 7):
@@ -225,7 +238,7 @@ impl Robot {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
-        Ok(matrix_result(py, dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq), out))
+        Ok(matrix_result(py, finite("coriolis", dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq))?, out))
     }
 
     /// Gravity torque ``g(q)``, N·m, shape (7,).
@@ -238,7 +251,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
-        Ok(matrix_result(py, dynamics::generalized_gravity(&self.model, &mut self.data, &q), out))
+        Ok(matrix_result(py, finite("gravity", dynamics::generalized_gravity(&self.model, &mut self.data, &q))?, out))
     }
 
     /// Gravitational potential energy ``U(q) = −Σ m_b gᵀ c_b(q)``, J (zero with every centre of
@@ -259,7 +272,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
-        Ok(matrix_result(py, dynamics::tcp_jacobian(&self.model, &mut self.data, &q), out))
+        Ok(matrix_result(py, finite("jacobian", dynamics::tcp_jacobian(&self.model, &mut self.data, &q))?, out))
     }
 
     /// Time derivative of the TCP Jacobian along ``dq``, ``dJ(q, dq)``, shape (6, 7).
@@ -274,7 +287,7 @@ impl Robot {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
-        Ok(matrix_result(py, dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq), out))
+        Ok(matrix_result(py, finite("jacobian_dot", dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq))?, out))
     }
 
     /// TCP pose at ``q``: ``(position, rotation)``, shapes (3,) and (3, 3), in the world frame;
@@ -290,6 +303,8 @@ impl Robot {
         let outs = out.map(|o| out_tuple::<2>(o, &["out[0]", "out[1]"], &[&[3], &[3, 3]])).transpose()?;
         dynamics::forward_kinematics(&self.model, &mut self.data, &q);
         let d = &self.data;
+        finite("tcp_position", &d.tcp_position)?;
+        finite("tcp_rotation", &d.tcp_rotation)?;
         Ok(match (out, outs) {
             (Some(out), Some([position, rotation])) => {
                 position.write(&d.tcp_position);
@@ -314,7 +329,7 @@ impl Robot {
         let dq = q_arg(dq, "dq")?;
         let ddq = q_arg(ddq, "ddq")?;
         let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
-        Ok(matrix_result(py, dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq), out))
+        Ok(matrix_result(py, finite("rnea", dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq))?, out))
     }
 
     /// ``(M, C, g, J, dJ)`` at ``(q, dq)`` in one call (one kinematics pass); shapes
@@ -342,6 +357,11 @@ impl Robot {
             .transpose()?;
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
         let d = &self.data;
+        finite("mass_matrix", &d.mass_matrix)?;
+        finite("coriolis", &d.coriolis)?;
+        finite("gravity", &d.gravity)?;
+        finite("jacobian", &d.jacobian)?;
+        finite("jacobian_dot", &d.jacobian_dot)?;
         Ok(match (out, outs) {
             (Some(out), Some([mass, coriolis, gravity, jacobian, jacobian_dot])) => {
                 mass.write(&d.mass_matrix);

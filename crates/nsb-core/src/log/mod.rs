@@ -82,6 +82,22 @@ pub const METADATA_NAME: &str = "nsb";
 /// The crate version written into the metadata (`nsb_version`).
 pub const NSB_VERSION: &str = env!("CARGO_PKG_VERSION");
 
+/// Name of the metadata record written last, by [`LogWriterHandle::finish_with_status`]: how
+/// the run ended (`status`: [`STATUS_COMPLETE`] or, e.g., `interrupted: KeyboardInterrupt`) and
+/// the counters (`steps`, `dropped`, `refused`). A reader that finds a status other than
+/// [`STATUS_COMPLETE`] knows the run was cut short, although the file is finished.
+pub const END_METADATA_NAME: &str = "nsb_end";
+
+/// The `status` of a run that ended normally ([`LogWriterHandle::finish`]).
+pub const STATUS_COMPLETE: &str = "complete";
+
+/// Largest [`LogOptions::queue_capacity`]: 2²⁰ steps (~17 min at 1 kHz, ~740 MB of ring).
+/// Bounded so that a typo (`1e12`) is an error, not an allocation that aborts the process.
+pub const MAX_QUEUE_CAPACITY: usize = 1 << 20;
+
+/// Largest [`LogOptions::chunk_size`], bytes (a chunk is buffered in memory until closed).
+pub const MAX_CHUNK_SIZE: u64 = 256 << 20;
+
 /// What the run was: written once, as the MCAP metadata record [`METADATA_NAME`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogMetadata {
@@ -172,6 +188,31 @@ pub struct LogOptions {
     pub start_time_ns: u64,
 }
 
+impl LogOptions {
+    /// Checks every option against its bounds; the error names the option.
+    pub fn validate(&self) -> Result<(), Error> {
+        if !(1..=MAX_QUEUE_CAPACITY).contains(&self.queue_capacity) {
+            return Err(Error::parameter(
+                "queue_capacity",
+                format!("must be within 1..={MAX_QUEUE_CAPACITY} steps, got {}", self.queue_capacity),
+            ));
+        }
+        if !(1..=MAX_CHUNK_SIZE).contains(&self.chunk_size) {
+            return Err(Error::parameter(
+                "chunk_size",
+                format!("must be within 1..={MAX_CHUNK_SIZE} bytes, got {}", self.chunk_size),
+            ));
+        }
+        // The intervals bound no allocation (the chunk size does); zero would spin the writer.
+        for (name, value) in [("flush_interval", self.flush_interval), ("poll_interval", self.poll_interval)] {
+            if value.is_zero() {
+                return Err(Error::parameter(name, "must be > 0"));
+            }
+        }
+        Ok(())
+    }
+}
+
 impl Default for LogOptions {
     fn default() -> Self {
         LogOptions {
@@ -210,14 +251,44 @@ pub struct LogStats {
     pub flushed: u64,
     /// Completed chunks.
     pub chunks: u64,
+    /// Pushes refused because their report was not a new step ([`PushRefused`]).
+    pub refused: u64,
+}
+
+/// Why [`LogProducer::try_push`] did not queue a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PushRefused {
+    /// The ring was full (a counted drop).
+    QueueFull,
+    /// The report is empty ([`Report::default`]): the controller has not stepped since it was
+    /// created, reset or restored.
+    NoStep,
+    /// The report's step is not after the last one pushed: the same report again (a failed step
+    /// leaves the last report in place), or a new run after a reset. A log holds one run with
+    /// strictly increasing steps; log each run with its own logger.
+    NotNewer {
+        /// The step index last pushed.
+        last: u64,
+        /// The step index of the refused report.
+        got: u64,
+    },
 }
 
 // `Shared::stop`: 0 while running, then one of these.
 const FINISH: u8 = 1;
 const ABORT: u8 = 2;
 
+/// What the finishing writer writes after the last step ([`LogWriterHandle::finish_with`]).
+#[derive(Debug, Default)]
+struct Closing {
+    /// The run's end status; empty means [`STATUS_COMPLETE`].
+    status: String,
+    /// A metadata record to write before the end status ([`LogWriterHandle::finish_with_metadata`]).
+    metadata: Option<mcap::records::Metadata>,
+}
+
 /// State shared by the producer, the handle and the writer thread: atomics, and one mutex that
-/// only `finish_with_metadata` and the finishing writer touch (never the control thread).
+/// only the finishing calls and the finishing writer touch (never the control thread).
 #[derive(Debug, Default)]
 struct Shared {
     pushed: AtomicU64,
@@ -225,11 +296,13 @@ struct Shared {
     written: AtomicU64,
     flushed: AtomicU64,
     chunks: AtomicU64,
+    refused: AtomicU64,
     stop: AtomicU8,
     failed: AtomicBool,
-    /// A metadata record to write just before the summary ([`LogWriterHandle::finish_with_metadata`]);
-    /// set and taken only outside the control thread.
-    closing_metadata: std::sync::Mutex<Option<mcap::records::Metadata>>,
+    /// How the run ended, for the finishing writer: the status record [`END_METADATA_NAME`]
+    /// and an optional metadata record before it (set by [`LogWriterHandle::finish_with`]
+    /// before the stop request; taken once by the writer thread, off the control path).
+    closing: std::sync::Mutex<Closing>,
 }
 
 impl Shared {
@@ -240,6 +313,7 @@ impl Shared {
             written: self.written.load(Ordering::Relaxed),
             flushed: self.flushed.load(Ordering::Relaxed),
             chunks: self.chunks.load(Ordering::Relaxed),
+            refused: self.refused.load(Ordering::Relaxed),
         }
     }
 }
@@ -255,33 +329,34 @@ impl Logger {
         Logger::start_with_options(path, metadata, LogOptions::default())
     }
 
-    /// [`Logger::start`] with `options`. Errors (file creation, a zero queue capacity or chunk
-    /// size) are [`Error::Log`].
+    /// [`Logger::start`] with `options`. An option out of its bounds ([`LogOptions::validate`])
+    /// is an [`Error::Parameter`] naming it; an I/O or MCAP error is an [`Error::Log`] naming the
+    /// file (and saying so when the disk is full or the file too large).
     pub fn start_with_options(
         path: impl AsRef<Path>,
         metadata: LogMetadata,
         options: LogOptions,
     ) -> Result<(LogProducer, LogWriterHandle), Error> {
         let path = path.as_ref().to_path_buf();
-        if options.queue_capacity == 0 {
-            return Err(Error::log("queue_capacity must be > 0"));
-        }
-        if options.chunk_size == 0 {
-            return Err(Error::log("chunk_size must be > 0"));
-        }
+        options.validate()?;
         let entries = metadata.to_map(&options)?;
-        let file = File::create(&path).map_err(|e| Error::log_from(path.display(), e))?;
-        let io = |e: mcap::McapError| Error::log_from(path.display(), e);
-        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options).map_err(io)?;
+        let io = |e: mcap::McapError| log_error(&path, e, None);
+        let file = File::create(&path).map_err(|e| log_error(&path, e, None))?;
+        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options)
+            .map_err(io)?;
         writer
             .write_metadata(&mcap::records::Metadata { name: METADATA_NAME.into(), metadata: entries })
             .map_err(io)?;
         let mut channels = [0u16; 3];
         for (channel, topic) in channels.iter_mut().zip(topic_schemas()) {
-            let schema = writer.add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes()).map_err(io)?;
-            *channel = writer.add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new()).map_err(io)?;
+            let schema = writer
+                .add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes())
+                .map_err(io)?;
+            *channel = writer
+                .add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new())
+                .map_err(io)?;
         }
-        writer.flush().map_err(|e| Error::log_from(path.display(), e))?;
+        writer.flush().map_err(io)?;
 
         let (mut producer, mut consumer) = rtrb::RingBuffer::<LogRecord>::new(options.queue_capacity);
         // Touch every slot once so that the control thread's first pushes do not page-fault.
@@ -300,14 +375,36 @@ impl Logger {
                 if result.is_err() {
                     thread_shared.failed.store(true, Ordering::Relaxed);
                 }
-                result.map_err(|e| Error::log_from(thread_path.display(), e))
+                let flushed = thread_shared.flushed.load(Ordering::Acquire);
+                result.map_err(|e| log_error(&thread_path, e, Some(flushed)))
             })
-            .map_err(|e| Error::log_from(path.display(), e))?;
+            .map_err(|e| log_error(&path, e, None))?;
         Ok((
-            LogProducer { producer, shared: Arc::clone(&shared) },
+            LogProducer { producer, shared: Arc::clone(&shared), last_step: None },
             LogWriterHandle { thread: Some(thread), shared, path },
         ))
     }
+}
+
+/// The [`Error::Log`] for an error writing `path` (its source kept); a full disk (ENOSPC) and a
+/// file over the size limit (EFBIG: the file system's, or `RLIMIT_FSIZE`) are said in words,
+/// with what the file still holds (`flushed` steps, when known).
+fn log_error(path: &Path, error: impl std::error::Error + Send + Sync + 'static, flushed: Option<u64>) -> Error {
+    let source = crate::error::Source(Arc::new(error));
+    let cause = match source.io_error().map(|e| e.kind()) {
+        Some(std::io::ErrorKind::StorageFull) => Some("the disk is full (ENOSPC)"),
+        Some(std::io::ErrorKind::FileTooLarge) => {
+            Some("the file is too large (EFBIG: over the file system's or RLIMIT_FSIZE's size limit)")
+        }
+        _ => None,
+    };
+    let text = source.0.to_string();
+    let holds = flushed.map(|n| format!("; the file holds the {n} steps of its completed chunks")).unwrap_or_default();
+    let reason = match cause {
+        Some(cause) => format!("{}: {cause}: {text}{holds}", path.display()),
+        None => format!("{}: {text}{holds}", path.display()),
+    };
+    Error::Log { reason, source: Some(source) }
 }
 
 fn open_writer(file: BufWriter<File>, options: &LogOptions) -> Result<mcap::Writer<BufWriter<File>>, mcap::McapError> {
@@ -376,10 +473,22 @@ fn write_loop(
         }
         if stop == FINISH && !popped {
             // The ring was empty after the stop request: everything pushed before it is in.
-            let closing = shared.closing_metadata.lock().map(|mut m| m.take()).unwrap_or(None);
-            if let Some(metadata) = closing {
+            let closing = match shared.closing.lock() {
+                Ok(mut c) => std::mem::take(&mut *c),
+                Err(poisoned) => std::mem::take(&mut *poisoned.into_inner()),
+            };
+            if let Some(metadata) = closing.metadata {
                 writer.write_metadata(&metadata)?;
             }
+            let status = if closing.status.is_empty() { STATUS_COMPLETE.to_string() } else { closing.status };
+            let stats = shared.stats();
+            let end = BTreeMap::from([
+                ("status".to_string(), status),
+                ("steps".to_string(), written.to_string()),
+                ("dropped".to_string(), stats.dropped.to_string()),
+                ("refused".to_string(), stats.refused.to_string()),
+            ]);
+            writer.write_metadata(&mcap::records::Metadata { name: END_METADATA_NAME.into(), metadata: end })?;
             writer.finish()?;
             shared.flushed.store(written, Ordering::Release);
             let mut file = writer.into_inner();
@@ -450,22 +559,49 @@ pub fn seconds_to_ns(seconds: f64) -> u64 {
 pub struct LogProducer {
     producer: rtrb::Producer<LogRecord>,
     shared: Arc<Shared>,
+    /// The step index of the last step queued (or dropped for a full ring).
+    last_step: Option<u64>,
 }
 
 impl LogProducer {
     /// Queues one step. Real-time safe: no allocation, no lock, no system call, never blocks
-    /// (a copy of ~1 KB and a few atomic operations). Returns `false` — and counts a drop —
-    /// when the ring is full (the writer is behind, stalled or has failed).
+    /// (a copy of ~1 KB and a few atomic operations). Returns `false` when the step was not
+    /// queued ([`LogProducer::try_push`] says why): the ring was full (the writer is behind,
+    /// stalled or has failed; a counted drop), or the report is not a new step (counted as
+    /// refused).
     #[inline]
     pub fn push(&mut self, q: &VecN, dq: &VecN, report: &Report) -> bool {
+        self.try_push(q, dq, report).is_ok()
+    }
+
+    /// [`LogProducer::push`], with the reason of a refusal. The log stays readable whatever is
+    /// pushed: a report that is not after the last one pushed (the same report after a failed
+    /// step, a new run after a reset or a restore) or an empty report (no step yet) is refused
+    /// rather than written, since a reader rejects steps out of order.
+    #[inline]
+    pub fn try_push(&mut self, q: &VecN, dq: &VecN, report: &Report) -> Result<(), PushRefused> {
+        let refused = if *report == Report::default() {
+            Some(PushRefused::NoStep)
+        } else {
+            match self.last_step {
+                Some(last) if report.step_index <= last => Some(PushRefused::NotNewer { last, got: report.step_index }),
+                _ => None,
+            }
+        };
+        if let Some(reason) = refused {
+            self.shared.refused.fetch_add(1, Ordering::Relaxed);
+            return Err(reason);
+        }
+        // A dropped step still counts as taken: the next one must come after it.
+        self.last_step = Some(report.step_index);
         match self.producer.push(LogRecord { q: *q, dq: *dq, report: *report }) {
             Ok(()) => {
                 self.shared.pushed.fetch_add(1, Ordering::Relaxed);
-                true
+                Ok(())
             }
             Err(_) => {
                 self.shared.dropped.fetch_add(1, Ordering::Relaxed);
-                false
+                Err(PushRefused::QueueFull)
             }
         }
     }
@@ -520,15 +656,30 @@ impl LogWriterHandle {
     /// Drains the ring, closes the last chunk, writes the summary and footer, syncs the file
     /// and joins the writer thread. Call it after the last push (steps pushed concurrently with
     /// `finish` may or may not be written). Not real-time: it waits for the disk.
-    pub fn finish(mut self) -> Result<LogStats, Error> {
-        self.stop(FINISH)
+    pub fn finish(self) -> Result<LogStats, Error> {
+        self.finish_with_status(STATUS_COMPLETE)
+    }
+
+    /// [`LogWriterHandle::finish`], recording `status` as how the run ended (the metadata
+    /// record [`END_METADATA_NAME`]): e.g. `interrupted: SIGTERM` for a run cut short that
+    /// still gets a finished file, so that a reader can tell it from a complete run.
+    pub fn finish_with_status(self, status: &str) -> Result<LogStats, Error> {
+        self.finish_with(status, None)
     }
 
     /// [`LogWriterHandle::finish`], writing one more metadata record `name` (after the last
-    /// step, before the summary): how a run ended, say (the daemon's `nsb.stop`).
-    pub fn finish_with_metadata(mut self, name: &str, entries: BTreeMap<String, String>) -> Result<LogStats, Error> {
-        if let Ok(mut slot) = self.shared.closing_metadata.lock() {
-            *slot = Some(mcap::records::Metadata { name: name.into(), metadata: entries });
+    /// step, before the summary and the [`END_METADATA_NAME`] record, whose status is
+    /// [`STATUS_COMPLETE`]): how a run ended, say (the daemon's `nsb.stop`).
+    pub fn finish_with_metadata(self, name: &str, entries: BTreeMap<String, String>) -> Result<LogStats, Error> {
+        self.finish_with(STATUS_COMPLETE, Some(mcap::records::Metadata { name: name.into(), metadata: entries }))
+    }
+
+    /// The one finishing path: hands `status` and `metadata` to the writer thread, then stops it.
+    fn finish_with(mut self, status: &str, metadata: Option<mcap::records::Metadata>) -> Result<LogStats, Error> {
+        let closing = Closing { status: status.to_string(), metadata };
+        match self.shared.closing.lock() {
+            Ok(mut slot) => *slot = closing,
+            Err(poisoned) => *poisoned.into_inner() = closing,
         }
         self.stop(FINISH)
     }
