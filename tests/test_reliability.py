@@ -510,11 +510,13 @@ def test_a_velocity_spike_is_refused_and_leaves_the_state() -> None:
     with pytest.raises(nsb.InputError, match=r"`dq`\[3\].*velocity_limit_factor"):
         c.step(Q0, dq)
     assert c.state() == before
-    # The limit is k × the URDF velocity limit, k = velocity_limit_factor (default 2).
+    # The limit is k × the URDF velocity limit, k = velocity_limit_factor (default 10).
+    k = c.params["velocity_limit_factor"]
+    assert k == 10.0
     limit = ROBOT.velocity_limits[3]
-    dq[3] = 1.99 * limit
+    dq[3] = 0.99 * k * limit
     c.step(Q0, dq)
-    dq[3] = 2.01 * limit
+    dq[3] = 1.01 * k * limit
     with pytest.raises(nsb.InputError, match=r"`dq`\[3\]"):
         c.step(Q0, dq)
     loose = nsb.Controller(velocity_limit_factor=1e3)

@@ -375,7 +375,7 @@ class Controller:
     default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
     diagonal, or a symmetric positive-definite matrix), or a name (``books``: ``"paper"``, the
     default, or ``"sampled"``, exact discrete-time energy books). ``velocity_limit_factor``
-    (default 2): a step with ``|dq_i|`` above this × the URDF velocity limit is an
+    (default 10): a step with ``|dq_i|`` above this × the URDF velocity limit is an
     :class:`InputError`. Invalid or absurd values (outside the sanity bounds of
     ``docs/spec/controller.md`` §6) raise :class:`ParameterError` naming the parameter.
 

@@ -7,6 +7,8 @@
 
 use std::sync::Arc;
 
+use std::cmp::Ordering;
+
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
@@ -303,7 +305,8 @@ impl Controller {
     /// The velocity policy ([`Params::velocity_limit_factor`]): a sample far above what the
     /// joint can do is a glitch, not a motion; refused before anything changes.
     fn check_velocity(&self, dq: &VecN) -> Result<(), Error> {
-        match (0..DOF).find(|&i| !(dq[i].abs() <= self.velocity_bound[i])) {
+        // Above the bound, or not comparable with it (NaN), is refused.
+        match (0..DOF).find(|&i| !matches!(dq[i].abs().partial_cmp(&self.velocity_bound[i]), Some(Ordering::Less | Ordering::Equal))) {
             Some(i) => Err(Error::Input {
                 argument: "dq",
                 index: Some(i),

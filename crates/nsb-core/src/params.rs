@@ -126,7 +126,9 @@ pub struct Params {
     /// `k`: a step whose `|dq_i|` exceeds `k ×` the URDF velocity limit of joint `i` is refused
     /// as an input error, state untouched (one sample of 1000 rad/s, an encoder glitch or a
     /// dropped packet, would otherwise be taken for a motion and drain the tank by hundreds of
-    /// joules). Default 2; at least 1.
+    /// joules). Default 10: the simulated arm, pulled hard with Table I's light admittance, reaches
+    /// 6–7× the Panda's limits (`nsb guide`), which a real arm's own limits would stop but which
+    /// is a motion, not a glitch; a glitch is orders of magnitude above. At least 1.
     pub velocity_limit_factor: f64,
     /// How the energy books are kept: `"paper"` (eq. 11–24, rectangle rule; the default) or
     /// `"sampled"` (exact in discrete time: `H_c` changes by the energy the held torque
@@ -166,7 +168,7 @@ impl Default for Params {
             dt: 0.001,
             torque_rate_max: 1000.0,
             manipulability_min: 1e-4,
-            velocity_limit_factor: 2.0,
+            velocity_limit_factor: 10.0,
             books: BookKeeping::Paper,
         }
     }
@@ -300,7 +302,7 @@ impl Params {
             .ok_or_else(|| Error::parameter("virtual_mass", "cannot be inverted"))?;
         // Λ̄⁻¹μ̄ is similar to L⁻¹μ̄L⁻ᵀ (Λ̄ = LLᵀ), which is symmetric.
         let damping_rate = largest_eigenvalue(&(mass_factor_inverse * virtual_damping * mass_factor_inverse.transpose()));
-        if !(damping_rate * self.dt < 2.0) {
+        if !matches!((damping_rate * self.dt).partial_cmp(&2.0), Some(std::cmp::Ordering::Less)) {
             return Err(Error::parameter(
                 "virtual_damping",
                 format!(
@@ -312,7 +314,7 @@ impl Params {
             ));
         }
         let observer_rate = largest_eigenvalue(&observer_gain);
-        if !(observer_rate * self.dt < 2.0) {
+        if !matches!((observer_rate * self.dt).partial_cmp(&2.0), Some(std::cmp::Ordering::Less)) {
             return Err(Error::parameter(
                 "observer_gain",
                 format!(

@@ -664,12 +664,12 @@ fn issue12_velocity_spikes_are_refused_and_q_beyond_limits_flagged() {
     dq[2] = 1000.0;
     match controller.step(&Q_START, &dq) {
         Err(Error::Input { argument: "dq", index: Some(2), kind: InputErrorKind::AboveLimit { limit, .. } }) => {
-            assert_eq!(limit, 2.0 * limits[2]);
+            assert_eq!(limit, Params::default().velocity_limit_factor * limits[2]);
         }
         other => panic!("{other:?}"),
     }
     assert_eq!(controller.state(), before);
-    dq[2] = -2.0 * limits[2];
+    dq[2] = -Params::default().velocity_limit_factor * limits[2];
     controller.step(&Q_START, &dq).unwrap();
     let mut q = Q_START;
     q[6] = model.upper_limits()[6] + 1e6;
