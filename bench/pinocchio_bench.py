@@ -79,8 +79,12 @@ def measure(loops: dict[str, Loop], repeats: dict[str, int]) -> dict[str, dict[s
             wall[name].append((t1 - t0) / n)
             cpu[name].append((c1 - c0) / n)
     return {
-        k: {"median": statistics.median(wall[k]), "min": min(wall[k]),
-            "cpu_median": statistics.median(cpu[k]), "samples": len(wall[k])}
+        k: {
+            "median": statistics.median(wall[k]),
+            "min": min(wall[k]),
+            "cpu_median": statistics.median(cpu[k]),
+            "samples": len(wall[k]),
+        }
         for k in loops
     }
 
@@ -96,10 +100,7 @@ def trajectory(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
     q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
     amp = 0.3 * np.array([1.0, 0.8, 0.6, 0.5, 0.7, 0.4, 0.9])
     omega = 2 * np.pi * np.array([0.5, 0.7, 0.3, 0.9, 0.6, 0.4, 0.8])
-    return [
-        (q0 + amp * np.sin(omega * k * DT), amp * omega * np.cos(omega * k * DT))
-        for k in range(n)
-    ]
+    return [(q0 + amp * np.sin(omega * k * DT), amp * omega * np.cos(omega * k * DT)) for k in range(n)]
 
 
 def mujoco_panda() -> tuple[Any, Any]:
@@ -124,10 +125,22 @@ def rust_medians(mode: str) -> tuple[dict[str, float], str]:
     if mode == "skip":
         return {}, "Rust side skipped"
     if mode == "run":
-        cmd = ["cargo", "bench", "-p", "nsb-core", "--bench", "dynamics", "--bench",
-               "controller", "--", "--warm-up-time", "1", "--measurement-time", "3"]
-        done = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                              text=True)
+        cmd = [
+            "cargo",
+            "bench",
+            "-p",
+            "nsb-core",
+            "--bench",
+            "dynamics",
+            "--bench",
+            "controller",
+            "--",
+            "--warm-up-time",
+            "1",
+            "--measurement-time",
+            "3",
+        ]
+        done = subprocess.run(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         if done.returncode != 0:
             sys.exit(f"cargo bench failed:\n{done.stderr}")
         note = "criterion medians, measured now by `" + " ".join(cmd) + "`"
@@ -157,9 +170,12 @@ def main() -> None:
     ap.add_argument("--states", type=int, default=500)
     ap.add_argument("--rust", choices=["run", "read", "skip"], default="read")
     ap.add_argument("--json", type=Path)
-    ap.add_argument("--count-loop", metavar="NAME",
-                    help="run only the loop NAME (a row of the table) once over the first "
-                    "--calls of the --states states, untimed: for bench/callgrind.sh")
+    ap.add_argument(
+        "--count-loop",
+        metavar="NAME",
+        help="run only the loop NAME (a row of the table) once over the first "
+        "--calls of the --states states, untimed: for bench/callgrind.sh",
+    )
     ap.add_argument("--calls", type=int, default=0)
     args = ap.parse_args()
     R = args.repeats
@@ -182,6 +198,7 @@ def main() -> None:
             f = robot.all_terms
             for q, dq in states:
                 f(q, dq)
+
         return len(states), run
 
     term_buffers = (np.empty((7, 7)), np.empty((7, 7)), np.empty(7), np.empty((6, 7)), np.empty((6, 7)))
@@ -192,6 +209,7 @@ def main() -> None:
             out = term_buffers
             for q, dq in states:
                 f(q, dq, out)
+
         return len(states), run
 
     def pin_terms() -> tuple[int, Callable[[], None]]:
@@ -203,6 +221,7 @@ def main() -> None:
                 pdata.M, pdata.g  # noqa: B018 (the terms, as a user reads them)
                 pin.getFrameJacobian(pmodel, pdata, fid, LWA)
                 pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA)
+
         return len(states), run
 
     def pin_terms_lean() -> tuple[int, Callable[[], None]]:
@@ -214,6 +233,7 @@ def main() -> None:
                 pin.computeJointJacobiansTimeVariation(pmodel, pdata, q, dq)
                 pin.getFrameJacobian(pmodel, pdata, fid, LWA)
                 pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA)
+
         return len(states), run
 
     # Sanity: both sides compute the same terms on these states.
@@ -224,8 +244,13 @@ def main() -> None:
         C = pin.computeCoriolisMatrix(pmodel, pdata, q, dq)
         pin.computeJointJacobiansTimeVariation(pmodel, pdata, q, dq)
         M = np.triu(pdata.M) + np.triu(pdata.M, 1).T
-        theirs = (M, C, pdata.g, pin.getFrameJacobian(pmodel, pdata, fid, LWA),
-                  pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA))
+        theirs = (
+            M,
+            C,
+            pdata.g,
+            pin.getFrameJacobian(pmodel, pdata, fid, LWA),
+            pin.getFrameJacobianTimeVariation(pmodel, pdata, fid, LWA),
+        )
         for a, b in zip(ours, theirs):
             assert np.allclose(a, b, rtol=1e-9, atol=1e-9)
 
@@ -233,8 +258,9 @@ def main() -> None:
         assert 0 < args.calls <= args.states
         states, traj = states[: args.calls], traj[: args.calls]
 
-    def controller_loop(make: Callable[[], Any], inputs: list[Any],
-                        use_out: bool = False, record: bool = False) -> Loop:
+    def controller_loop(
+        make: Callable[[], Any], inputs: list[Any], use_out: bool = False, record: bool = False
+    ) -> Loop:
         """A new controller per sample (built outside the timed region), so that every sample
         sees the same inputs and edge rules. ``record``: also copy each step's report into a
         row of a preallocated table with ``report_row(out=)`` (the recording fast path)."""
@@ -288,6 +314,7 @@ def main() -> None:
         "pin terms (lean path)": pin_terms_lean,
     }
     for variant in nsb.VARIANTS:
+
         def make(v: str = variant) -> Any:
             return nsb.Controller(variant=v)
 
@@ -306,15 +333,18 @@ def main() -> None:
         def loop() -> tuple[int, Callable[[], None]]:
             n = len(states)
             return n, lambda: None if hook(n) else None
+
         return loop
 
     if not args.count_loop:
         q_s, dq_s = states[0]
-        loops["Rust compute_all_terms (in-process)"] = rust_loop(
-            lambda n: robot._bench_rust_all_terms(q_s, dq_s, n))
+        loops["Rust compute_all_terms (in-process)"] = rust_loop(lambda n: robot._bench_rust_all_terms(q_s, dq_s, n))
         for variant in ("bypass", "constant"):
-            def rust_step(n: int, c: Any = nsb.Controller(variant=variant)) -> float:
-                return float(c._bench_rust_step(q0, 0.1 * np.ones(7), n))
+            controller = nsb.Controller(variant=variant)
+
+            def rust_step(n: int, c: Any = controller) -> float:
+                return float(nsb._nsb._bench_rust_step(c, q0, 0.1 * np.ones(7), n))
+
             loops[f"Rust Controller::step {variant} (in-process)"] = rust_loop(rust_step)
     if args.count_loop:
         loops[args.count_loop]()[1]()
@@ -358,38 +388,60 @@ def main() -> None:
         "| ratio of medians | wall | CPU |",
         "|---|---:|---:|",
         "| nsb all_terms / pin terms (computeAllTerms path) | "
-        + ratio("nsb all_terms (Python)", "pin terms (computeAllTerms path)") + " |",
-        "| nsb all_terms / pin terms (lean path) | "
-        + ratio("nsb all_terms (Python)", "pin terms (lean path)") + " |",
+        + ratio("nsb all_terms (Python)", "pin terms (computeAllTerms path)")
+        + " |",
+        "| nsb all_terms / pin terms (lean path) | " + ratio("nsb all_terms (Python)", "pin terms (lean path)") + " |",
         "| nsb all_terms out= / pin terms (computeAllTerms path) | "
-        + ratio("nsb all_terms (Python, out=)", "pin terms (computeAllTerms path)") + " |",
+        + ratio("nsb all_terms (Python, out=)", "pin terms (computeAllTerms path)")
+        + " |",
     ]
     for variant in nsb.VARIANTS:
-        lines.append(f"| numpy+pin step / nsb step, {variant} | "
-                     + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python)", ".0f")
-                     + " |")
-        lines.append(f"| numpy+pin step / nsb step out=, {variant} | "
-                     + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python, out=)",
-                             ".0f") + " |")
+        lines.append(
+            f"| numpy+pin step / nsb step, {variant} | "
+            + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python)", ".0f")
+            + " |"
+        )
+        lines.append(
+            f"| numpy+pin step / nsb step out=, {variant} | "
+            + ratio(f"numpy+pin step {variant}", f"nsb step {variant} (Python, out=)", ".0f")
+            + " |"
+        )
     lines.append("| nsb step bypass / mj_step | " + ratio("nsb step bypass (Python)", "mujoco mj_step", ".2f") + " |")
     if "Rust compute_all_terms (in-process)" in t:
-        lines.append("| nsb all_terms out= (Python) / Rust compute_all_terms, in-process | "
-                     + ratio("nsb all_terms (Python, out=)", "Rust compute_all_terms (in-process)", ".2f") + " |")
-        lines.append("| nsb step out= (Python) / Rust step, in-process, bypass | "
-                     + ratio("nsb step bypass (Python, out=)", "Rust Controller::step bypass (in-process)", ".2f")
-                     + " |")
+        lines.append(
+            "| nsb all_terms out= (Python) / Rust compute_all_terms, in-process | "
+            + ratio("nsb all_terms (Python, out=)", "Rust compute_all_terms (in-process)", ".2f")
+            + " |"
+        )
+        lines.append(
+            "| nsb step out= (Python) / Rust step, in-process, bypass | "
+            + ratio("nsb step bypass (Python, out=)", "Rust Controller::step bypass (in-process)", ".2f")
+            + " |"
+        )
     if "compute_all_terms" in rust:
-        lines.append(f"| nsb all_terms from Python / Rust compute_all_terms (criterion) | "
-                     f"{t['nsb all_terms (Python)'] / rust['compute_all_terms']:.2f} | |")
+        lines.append(
+            f"| nsb all_terms from Python / Rust compute_all_terms (criterion) | "
+            f"{t['nsb all_terms (Python)'] / rust['compute_all_terms']:.2f} | |"
+        )
     if "step_bypass" in rust:
-        lines.append(f"| nsb step from Python / Rust step (criterion), bypass | "
-                     f"{t['nsb step bypass (Python)'] / rust['step_bypass']:.2f} | |")
+        lines.append(
+            f"| nsb step from Python / Rust step (criterion), bypass | "
+            f"{t['nsb step bypass (Python)'] / rust['step_bypass']:.2f} | |"
+        )
     print("\n".join(lines))
     if args.json:
-        args.json.write_text(json.dumps(
-            {"python_ns": res,
-             "rust_ns": rust, "rust_note": rust_note,
-             "load_start": load_start, "load_end": load_end}, indent=2))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "python_ns": res,
+                    "rust_ns": rust,
+                    "rust_note": rust_note,
+                    "load_start": load_start,
+                    "load_end": load_end,
+                },
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -164,9 +164,7 @@ class ReferenceController:
         self.report: dict[str, Any] = {}
 
     # -- §2 ---------------------------------------------------------------------------------
-    def nullspace(
-        self, M: Array, C: Array, J: Array, dJ: Array, dq: Array
-    ) -> dict[str, Any]:
+    def nullspace(self, M: Array, C: Array, J: Array, dJ: Array, dq: Array) -> dict[str, Any]:
         """Null-space coordinates and the decoupling torque (spec §2, §7)."""
         Minv = np.linalg.inv(M)
         z, dz = cofactor_z(J, dJ)
@@ -181,15 +179,12 @@ class ReferenceController:
             pd = False
         singular = not (norm_z >= self.p.manipulability_min) or not pd
         if singular:
-            Z = self.Z_prev if self.Z_prev is not None else (
-                z / norm_z if norm_z > 0 else np.eye(7)[6]
-            )
+            Z = self.Z_prev if self.Z_prev is not None else (z / norm_z if norm_z > 0 else np.eye(7)[6])
             delta = SINGULAR_DAMPING * max(abs(float(np.trace(A))), 1.0)
             Lam_x = np.linalg.inv(A + delta * np.eye(6))
             Lam_n = float(Z @ M @ Z)
             N = (Z @ M) / Lam_n
-            return dict(Z=Z, N=N, Lam_x=Lam_x, Minv=Minv, tau_mu=np.zeros(7), singular=True,
-                        manipulability=norm_z)
+            return dict(Z=Z, N=N, Lam_x=Lam_x, Minv=Minv, tau_mu=np.zeros(7), singular=True, manipulability=norm_z)
         Z = z / norm_z
         dZ = (dz - Z * float(Z @ dz)) / norm_z
         dM = C + C.T
@@ -209,8 +204,17 @@ class ReferenceController:
         coupling[6, :6] = mu_nx
         tau_mu = Je.T @ coupling @ Je @ dq
         Lam_x = np.linalg.inv(A)
-        return dict(Z=Z, N=N, Lam_x=Lam_x, Minv=Minv, tau_mu=tau_mu, singular=False,
-                    manipulability=norm_z, mu_e=mu_e, Lam_e=Lam_e)
+        return dict(
+            Z=Z,
+            N=N,
+            Lam_x=Lam_x,
+            Minv=Minv,
+            tau_mu=tau_mu,
+            singular=False,
+            manipulability=norm_z,
+            mu_e=mu_e,
+            Lam_e=Lam_e,
+        )
 
     # -- §3, §4 -----------------------------------------------------------------------------
     def step(self, q: Any, dq: Any, wrench: Any = None) -> Array:

@@ -230,7 +230,17 @@ class FrankaSim:
         self.log_path = tmp / f"franka_sim_{port}_{time.monotonic_ns()}.log"
         self.log = open(self.log_path, "w")
         self.process = subprocess.Popen(
-            [str(python), str(SERVER), "--port", str(port), "--workdir", str(tmp / "mjcf"), "--max-seconds", "120", *extra],
+            [
+                str(python),
+                str(SERVER),
+                "--port",
+                str(port),
+                "--workdir",
+                str(tmp / "mjcf"),
+                "--max-seconds",
+                "120",
+                *extra,
+            ],
             stdout=self.log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
@@ -291,9 +301,15 @@ def parse_timing(stdout: str) -> dict[str, float]:
 def franka_end_to_end(daemon, tmp, python):
     log = tmp / "franka.mcap"
     # With the real-time settings a real arm would use (as root here, so they apply).
-    config = write_config(tmp, "franka_rt.toml", FRANKA_CONFIG, {"realtime.fifo_priority": "80", "realtime.mlockall": "true"})
-    with FrankaSim(python, tmp, 13371, "--push-force", "0", str(PUSH_N), "0", "--push-start", "2", "--push-duration", "1") as sim:
-        r = run_daemon(daemon, "--config", config, "--address", "127.0.0.1:13371", "--duration", "6", "--log", log, timeout=120)
+    config = write_config(
+        tmp, "franka_rt.toml", FRANKA_CONFIG, {"realtime.fifo_priority": "80", "realtime.mlockall": "true"}
+    )
+    with FrankaSim(
+        python, tmp, 13371, "--push-force", "0", str(PUSH_N), "0", "--push-start", "2", "--push-duration", "1"
+    ) as sim:
+        r = run_daemon(
+            daemon, "--config", config, "--address", "127.0.0.1:13371", "--duration", "6", "--log", log, timeout=120
+        )
         server = sim.output()
     print(r.stdout)
     print(r.stderr, file=sys.stderr)
@@ -354,8 +370,20 @@ def franka_end_to_end(daemon, tmp, python):
 def franka_nan_state(daemon, tmp, python):
     log = tmp / "franka_nan.mcap"
     with FrankaSim(python, tmp, 13372) as sim:
-        r = run_daemon(daemon, "--config", FRANKA_CONFIG, "--address", "127.0.0.1:13372", "--duration", "5",
-                       "--log", log, "--inject-nan-at", "1500", timeout=60)
+        r = run_daemon(
+            daemon,
+            "--config",
+            FRANKA_CONFIG,
+            "--address",
+            "127.0.0.1:13372",
+            "--duration",
+            "5",
+            "--log",
+            log,
+            "--inject-nan-at",
+            "1500",
+            timeout=60,
+        )
         server = sim.output()
     assert r.returncode == 1, (r.returncode, r.stderr, server[-3000:])
     assert "FAULT: controller step 1500 refused the state" in r.stderr, r.stderr
@@ -371,8 +399,17 @@ def franka_server_killed(daemon, tmp, python):
     log = tmp / "franka_killed.mcap"
     with FrankaSim(python, tmp, 13373) as sim:
         process = subprocess.Popen(
-            [str(daemon), "--config", str(FRANKA_CONFIG), "--address", "127.0.0.1:13373", "--duration", "30",
-             "--log", str(log)],
+            [
+                str(daemon),
+                "--config",
+                str(FRANKA_CONFIG),
+                "--address",
+                "127.0.0.1:13373",
+                "--duration",
+                "30",
+                "--log",
+                str(log),
+            ],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -423,7 +460,15 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="nsb-daemon-") as name:
         tmp = Path(name)
         tmp.chmod(0o755)
-        simulation = [duration_flags, duration_config, dt_mismatch, log_queue, realtime_rights, signals, nan_state_simulation]
+        simulation = [
+            duration_flags,
+            duration_config,
+            dt_mismatch,
+            log_queue,
+            realtime_rights,
+            signals,
+            nan_state_simulation,
+        ]
         franka = [franka_end_to_end, franka_nan_state, franka_server_killed]
         for fn in simulation:
             if args.only in fn.__qualname__:

@@ -35,16 +35,12 @@ def _runs(result: experiment.Result) -> tuple[dict, dict, dict]:
 
 def test_bypass_shrinks_non_passive_energy_tenfold(result: experiment.Result) -> None:
     c, b, _ = _runs(result)
-    assert c["non_passive_energy"] >= 10 * b["non_passive_energy"], experiment.format_table(
-        result.summary
-    )
+    assert c["non_passive_energy"] >= 10 * b["non_passive_energy"], experiment.format_table(result.summary)
 
 
 def test_bypass_shrinks_stored_energy_swing_fivefold(result: experiment.Result) -> None:
     c, b, _ = _runs(result)
-    assert c["stored_energy_swing"] >= 5 * b["stored_energy_swing"], experiment.format_table(
-        result.summary
-    )
+    assert c["stored_energy_swing"] >= 5 * b["stored_energy_swing"], experiment.format_table(result.summary)
 
 
 def test_human_work_is_the_same(result: experiment.Result) -> None:
@@ -90,9 +86,7 @@ def test_outputs_are_written(result: experiment.Result, written: dict[str, Path]
     assert "non-passive energy" in text and "1.61 → 0.12" in text
     assert (out / "summary.md").read_text().startswith("| figure")
     doc = json.loads((out / "summary.json").read_text())
-    assert doc["runs"]["bypass"]["tank_end"] == pytest.approx(
-        result.summary["runs"]["bypass"]["tank_end"]
-    )
+    assert doc["runs"]["bypass"]["tank_end"] == pytest.approx(result.summary["runs"]["bypass"]["tank_end"])
     assert doc["config"]["hand_stiffness"] == 300.0
     # The raw recordings read back identical.
     for variant in ("constant", "bypass"):

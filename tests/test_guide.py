@@ -82,9 +82,7 @@ def test_scripted_pull_moves_the_tcp(tmp_path: Path, capsys: pytest.CaptureFixtu
         ([{"time": 0.0, "body": "no_such_body", "wrench": [0, 0, 0, 0, 0, 0]}], "no_such_body"),
     ],
 )
-def test_bad_script_is_rejected(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], script: list, message: str
-) -> None:
+def test_bad_script_is_rejected(tmp_path: Path, capsys: pytest.CaptureFixture[str], script: list, message: str) -> None:
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(script))
     args = ["guide", "--headless", "--script", str(path), "--log", str(tmp_path / "x.mcap")]

@@ -83,9 +83,7 @@ def _messages_by_topic(path: Path) -> dict[str, list[Any]]:
     return out
 
 
-def _check_messages(
-    by_topic: dict[str, list[Any]], reports: list[dict[str, Any]], states: list[Any]
-) -> None:
+def _check_messages(by_topic: dict[str, list[Any]], reports: list[dict[str, Any]], states: list[Any]) -> None:
     """Every message of the first ``len(by_topic[...])`` steps equals what Python saw."""
     n = len(by_topic["/nsb/controller"])
     assert len(by_topic["/nsb/state"]) == len(by_topic["/nsb/command"]) == n
@@ -264,9 +262,7 @@ def test_abort_leaves_the_flushed_steps(tmp_path: Path) -> None:
     log = nsb.read_log(path)
     assert not log.complete and len(log) == flushed
     np.testing.assert_array_equal(log.step_index, np.arange(flushed))
-    np.testing.assert_array_equal(
-        log["tank_energy"], np.array([r["tank_energy"] for r in reports[:flushed]])
-    )
+    np.testing.assert_array_equal(log["tank_energy"], np.array([r["tank_energy"] for r in reports[:flushed]]))
     np.testing.assert_array_equal(log.q, np.array([s[0] for s in states[:flushed]]))
     assert log.metadata["variant"] == "bypass"
 

@@ -55,9 +55,7 @@ ARMS: dict[str, Arm] = {
     "baxter_left": Arm("baxter_description/urdf/baxter.urdf", "left_gripper"),
     # Right arm: the torso lift (prismatic, on the path) locked; forearm and wrist roll are
     # continuous; the other arm, head, casters and (mimic) gripper locked at 0.
-    "pr2_right": Arm(
-        "pr2_description/urdf/pr2.urdf", "r_gripper_tool_frame", {"torso_lift_joint": 0.15}
-    ),
+    "pr2_right": Arm("pr2_description/urdf/pr2.urdf", "r_gripper_tool_frame", {"torso_lift_joint": 0.15}),
     # Torso lift locked; the hand's fingers (mimic joints) and the head at 0.
     "tiago": Arm("tiago_description/robots/tiago.urdf", "arm_tool_link", {"torso_lift_joint": 0.2}),
     # Left arm of the humanoid with its two torso joints locked (legs, right arm, head at 0).
@@ -305,9 +303,7 @@ def test_loader_options_errors() -> None:
     with pytest.raises(nsb.UrdfError, match="joint 'panda_finger_joint1'.*outside its limits"):
         nsb.Robot.from_urdf(panda, tcp, locked={"panda_finger_joint1": 0.5})
     with pytest.raises(nsb.UrdfError, match="joint 'panda_finger_joint2'.*mimics"):
-        nsb.Robot.from_urdf(
-            panda, tcp, locked={"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.0}
-        )
+        nsb.Robot.from_urdf(panda, tcp, locked={"panda_finger_joint1": 0.04, "panda_finger_joint2": 0.0})
     with pytest.raises(nsb.UrdfError, match="link 'panda_leftfinger'.*8 movable joints.*lock 1"):
         nsb.Robot.from_urdf(panda, "panda_leftfinger")
     with pytest.raises(nsb.UrdfError, match="link 'nowhere'"):
@@ -342,9 +338,7 @@ def test_absurd_numbers_and_chain_mimic_are_refused(panda_urdf_text: str) -> Non
         nsb.Robot.from_urdf_string(heavy, nsb.PANDA_TCP)
     start = panda_urdf_text.index('<joint name="panda_joint2"')
     end = panda_urdf_text.index("</joint>", start)
-    mimic = (
-        panda_urdf_text[:end] + '<mimic joint="panda_joint1"/>' + panda_urdf_text[end:]
-    )
+    mimic = panda_urdf_text[:end] + '<mimic joint="panda_joint1"/>' + panda_urdf_text[end:]
     with pytest.raises(nsb.UrdfError, match="joint 'panda_joint2'.*mimics joint 'panda_joint1'"):
         nsb.Robot.from_urdf_string(mimic, nsb.PANDA_TCP)
 

@@ -98,8 +98,14 @@ def trajectory(n: int, wrench_scale: float) -> Iterator[tuple[Array, Array, Arra
     for k in range(n):
         t = k * DT
         wrench = wrench_scale * np.array(
-            [5 * np.sin(3 * t), 3 * np.cos(2 * t), -4 * np.sin(t),
-             0.5 * np.sin(4 * t), 0.3 * np.cos(5 * t), 0.2 * np.sin(2 * t)]
+            [
+                5 * np.sin(3 * t),
+                3 * np.cos(2 * t),
+                -4 * np.sin(t),
+                0.5 * np.sin(4 * t),
+                0.3 * np.cos(5 * t),
+                0.2 * np.sin(2 * t),
+            ]
         )
         yield q0 + amp * np.sin(omega * t), amp * omega * np.cos(omega * t), wrench
 
@@ -112,12 +118,25 @@ def assert_beta_close(beta: float, beta_ref: float, w1: float, where: str) -> No
     assert abs(beta - beta_ref) <= 1e-6 * max(1.0, beta_ref), f"{where}: β"
 
 
-ENERGIES = ("tank_energy", "budget", "controller_energy", "admittance_energy",
-            "task_potential", "nullspace_potential", "error_energy")
-POWERS = ("power_task", "power_nullspace", "power_external", "power_bypass",
-          "power_dissipation", "power_clipping", "power_out")
-FLAGS = ("rate_limited", "effort_limited", "tank_full", "budget_empty", "beta_capped",
-         "w1_zero", "singular")
+ENERGIES = (
+    "tank_energy",
+    "budget",
+    "controller_energy",
+    "admittance_energy",
+    "task_potential",
+    "nullspace_potential",
+    "error_energy",
+)
+POWERS = (
+    "power_task",
+    "power_nullspace",
+    "power_external",
+    "power_bypass",
+    "power_dissipation",
+    "power_clipping",
+    "power_out",
+)
+FLAGS = ("rate_limited", "effort_limited", "tank_full", "budget_empty", "beta_capped", "w1_zero", "singular")
 
 CASES = {
     "observer": (False, 1.0),
@@ -156,8 +175,9 @@ def test_controller_agrees_with_reference(variant: str, case: str) -> None:
         if rr["sigma"] == 0.0:
             fired.add("tank_empty")
     rel = max_dtau / tau_scale
-    print(f"{variant}/{case}: max |Δτ| / max |τ| = {rel:.2e} (torque scale {tau_scale:.1f} N·m);"
-          f" fired: {sorted(fired)}")
+    print(
+        f"{variant}/{case}: max |Δτ| / max |τ| = {rel:.2e} (torque scale {tau_scale:.1f} N·m); fired: {sorted(fired)}"
+    )
     assert rel <= TORQUE_RTOL
     # The sequence exercises the limits and the edge rules, so they are compared too.
     assert {"rate_limited", "effort_limited"} <= fired or case == "measured-strong"

@@ -109,9 +109,7 @@ def random_states(robot: nsb.Robot, n: int, seed: int) -> list[tuple[Array, Arra
     rng = np.random.default_rng(seed)
     lo, hi = robot.lower_limits, robot.upper_limits
     v = robot.velocity_limits
-    return [
-        (rng.uniform(lo, hi), rng.uniform(-v, v), rng.uniform(-5.0, 5.0, 7)) for _ in range(n)
-    ]
+    return [(rng.uniform(lo, hi), rng.uniform(-v, v), rng.uniform(-5.0, 5.0, 7)) for _ in range(n)]
 
 
 def test_panda_model_is_the_visual_one() -> None:
@@ -139,6 +137,7 @@ def test_robot_matches_urdf(pair: tuple[nsb.Robot, Mj]) -> None:
     moving = mj.model.body_weldid != 0
     assert robot.total_mass == pytest.approx(float(np.sum(mj.model.body_mass[moving])), rel=1e-12)
 
+
 def test_against_mujoco(pair: tuple[nsb.Robot, Mj]) -> None:
     robot, mj = pair
     for i, (q, dq, _) in enumerate(random_states(robot, N_STATES, seed=1)):
@@ -154,9 +153,7 @@ def test_against_mujoco(pair: tuple[nsb.Robot, Mj]) -> None:
         assert_close(R, R_mj, what=f"{tag} R")
         # The single-term methods agree with MuJoCo as well.
         assert_close(robot.mass_matrix(q), mj.mass_matrix(), what=f"{tag} mass_matrix")
-        assert_close(
-            robot.coriolis(q, dq) @ dq + robot.gravity(q), mj.bias(), what=f"{tag} coriolis"
-        )
+        assert_close(robot.coriolis(q, dq) @ dq + robot.gravity(q), mj.bias(), what=f"{tag} coriolis")
         assert_close(robot.jacobian(q), mj.jacobian(), what=f"{tag} jacobian")
         # Gravity alone: MuJoCo's bias at zero velocity.
         if i % 10 == 0:

@@ -36,7 +36,9 @@ def robot() -> nsb.Robot:
 
 
 @pytest.mark.parametrize(("method", "args", "shape"), SINGLE)
-def test_out_equals_the_allocating_call(robot: nsb.Robot, method: str, args: tuple[Any, ...], shape: tuple[int, ...]) -> None:
+def test_out_equals_the_allocating_call(
+    robot: nsb.Robot, method: str, args: tuple[Any, ...], shape: tuple[int, ...]
+) -> None:
     out = np.full(shape, np.nan)
     result = getattr(robot, method)(*args, out=out)
     assert result is out
@@ -76,7 +78,9 @@ def _bad_outs(shape: tuple[int, ...]) -> list[tuple[object, type[BaseException],
 
 
 @pytest.mark.parametrize(("method", "args", "shape"), SINGLE)
-def test_bad_out_is_rejected_by_name(robot: nsb.Robot, method: str, args: tuple[Any, ...], shape: tuple[int, ...]) -> None:
+def test_bad_out_is_rejected_by_name(
+    robot: nsb.Robot, method: str, args: tuple[Any, ...], shape: tuple[int, ...]
+) -> None:
     for out, exception, words in _bad_outs(shape):
         with pytest.raises(exception, match="`out`") as info:
             getattr(robot, method)(*args, out=out)

@@ -167,9 +167,7 @@ def _balance_residual(robot: nsb.Robot, variant: str, dt: float) -> tuple[float,
     q_next = np.vstack([rec.q[1:], rec.q_end])
     dq_next = np.vstack([rec.dq[1:], rec.dq_end])
     a = int(round(2.0 / dt)) - 1  # storage at t = 2 s, when the hand takes hold
-    kinetic = np.array(
-        [0.5 * v @ robot.mass_matrix(q) @ v for q, v in zip(q_next[a:], dq_next[a:])]
-    )
+    kinetic = np.array([0.5 * v @ robot.mass_matrix(q) @ v for q, v in zip(q_next[a:], dq_next[a:])])
     storage = kinetic + rec["controller_energy"][a:]
     work = rec.work_h[a:]
     residual = (storage - storage[0]) - (work - work[0])

@@ -17,7 +17,7 @@ from pathlib import Path
 import nsb
 import nsb._nsb
 
-USAGE = '''
+USAGE = """
 import numpy as np
 import numpy.typing as npt
 import nsb
@@ -36,14 +36,14 @@ except nsb.InputError as e:
     message: str = str(e)
 except nsb.NsbError:
     pass
-'''
+"""
 
-BAD_USAGE = '''
+BAD_USAGE = """
 import nsb
 robot = nsb.Robot()
 x: int = robot.mass_matrix([0.0] * 7)
 robot.no_such_method()
-'''
+"""
 
 
 def _mypy(source: str, tmp_path: Path) -> subprocess.CompletedProcess[str]:
@@ -102,9 +102,7 @@ def test_command_line(tmp_path: Path) -> None:
     """The installed ``nsb`` entry point and ``python -m nsb``."""
     nsb_exe = Path(sys.executable).with_name("nsb")
     for command in ([str(nsb_exe)], [sys.executable, "-m", "nsb"]):
-        info = subprocess.run(
-            [*command, "info"], cwd=tmp_path, capture_output=True, text=True, check=False
-        )
+        info = subprocess.run([*command, "info"], cwd=tmp_path, capture_output=True, text=True, check=False)
         assert info.returncode == 0, info.stderr
         assert "panda_hand_tcp" in info.stdout and "panda_joint7" in info.stdout
         experiment = subprocess.run(

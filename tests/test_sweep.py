@@ -38,9 +38,8 @@ def test_sweep_row_matches_experiment_alone(tmp_path: Path) -> None:
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     rows = sweep.read_table(out / sweep.TABLE)
-    assert [(r["nullspace_stiffness"], r["hand_stiffness"]) for r in sorted(rows, key=lambda r: r["hand_stiffness"])] == [
-        (4.0, 200.0), (4.0, 300.0)
-    ]  # fmt: skip
+    by_stiffness = sorted(rows, key=lambda r: r["hand_stiffness"])
+    assert [(r["nullspace_stiffness"], r["hand_stiffness"]) for r in by_stiffness] == [(4.0, 200.0), (4.0, 300.0)]
     row = next(r for r in rows if r["hand_stiffness"] == 200.0)
     expected = sweep.flatten_summary(_experiment_alone(tmp_path, 4.0, 200.0))
     assert expected and set(expected) <= set(row)

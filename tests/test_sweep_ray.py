@@ -27,7 +27,7 @@ pytest.importorskip("ray", reason="Ray is not installed for this Python (pip ins
 DURATION = 2.5
 AXES = {"nullspace_stiffness": [1.0, 4.0], "hand_stiffness": [200.0, 300.0]}
 
-CHILD = r'''
+CHILD = r"""
 import fcntl, json, os, socket, struct, sys
 
 # Bring the namespace's loopback interface up (SIOCGIFFLAGS / SIOCSIFFLAGS, IFF_UP).
@@ -50,7 +50,7 @@ try:
 finally:
     ray.shutdown()
 print(json.dumps({"rows": len(rows), "interfaces": interfaces}))
-'''
+"""
 
 
 def test_ray_sweep_equals_local_sweep(tmp_path: Path) -> None:
@@ -61,7 +61,9 @@ def test_ray_sweep_equals_local_sweep(tmp_path: Path) -> None:
     if probe.returncode != 0:
         pytest.skip(f"the kernel refuses an unprivileged network namespace: {probe.stderr.strip()}")
 
-    local = sweep.sweep(sweep.grid(AXES), tmp_path / "local", experiment.Config(duration=DURATION, compare_books=False), workers=2)
+    local = sweep.sweep(
+        sweep.grid(AXES), tmp_path / "local", experiment.Config(duration=DURATION, compare_books=False), workers=2
+    )
 
     child = subprocess.run(
         [unshare, "-rn", sys.executable, "-c", CHILD, str(tmp_path / "ray"), str(DURATION), json.dumps(AXES)],

@@ -52,10 +52,7 @@ def test_ten_frames_are_not_blank(short_run: experiment.Result) -> None:
     scene = video.Scene(panel_w, panel_h - video.LABEL_HEIGHT)
     try:
         frames = list(video.frames(recordings, times, scene=scene))
-        masks = [
-            scene.robot_mask(recordings["constant"].q[video._index(recordings["constant"], t)])
-            for t in times
-        ]
+        masks = [scene.robot_mask(recordings["constant"].q[video._index(recordings["constant"], t)]) for t in times]
         scene.option.geomgroup[1] = 0  # hide the arm's (visual, group 1) geoms
         empty = scene.render(recordings["constant"].q[0]).astype(int)
     finally:
@@ -82,6 +79,7 @@ def test_ten_frames_are_not_blank(short_run: experiment.Result) -> None:
         # ... and so do the composed frames there (the same renderer, so the same pixels).
         moved = (np.abs(a - b).max(axis=2) > 30) & (masks[i] | masks[i + 1])
         assert moved.sum() > 30, (i, int(moved.sum()))
+
     # Left and right show their own runs: the same scene while the runs agree (at 0 s exactly;
     # at 2 s up to ~1e-6 rad, a few pixels off by a few levels), different once the bypass run
     # has diverged.
@@ -96,9 +94,7 @@ def test_ten_frames_are_not_blank(short_run: experiment.Result) -> None:
     assert not np.array_equal(frames[2][panel_h:], frames[-1][panel_h:])
 
 
-def test_video_leaves_summary_bit_identical(
-    tmp_path: Path, capfd: pytest.CaptureFixture[str]
-) -> None:
+def test_video_leaves_summary_bit_identical(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     import imageio_ffmpeg
 
     common = ["experiment", "--duration", "3", "--no-plots"]

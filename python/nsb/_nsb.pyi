@@ -2,8 +2,8 @@
 
 import os
 import pathlib
-from types import TracebackType
 from collections.abc import Mapping
+from types import TracebackType
 from typing import ClassVar, Final, final
 
 import numpy as np
@@ -188,14 +188,13 @@ class Robot:
     def jacobian_dot(self, q: _Vector, dq: _Vector, out: _F64Array | None = None) -> _F64Array:
         """Time derivative of the TCP Jacobian along ``dq``, shape (6, 7); ``out`` as for mass_matrix."""
 
-    def tcp_pose(
-        self, q: _Vector, out: tuple[_F64Array, _F64Array] | None = None
-    ) -> tuple[_F64Array, _F64Array]:
+    def tcp_pose(self, q: _Vector, out: tuple[_F64Array, _F64Array] | None = None) -> tuple[_F64Array, _F64Array]:
         """TCP ``(position, rotation)`` at ``q``, shapes (3,) and (3, 3), world frame; with
         ``out=(position, rotation)`` written into those arrays and ``out`` returned."""
 
     def rnea(self, q: _Vector, dq: _Vector, ddq: _Vector, out: _F64Array | None = None) -> _F64Array:
-        """Inverse dynamics ``τ = M ddq + C dq + g`` (recursive Newton–Euler), shape (7,); ``out`` as for mass_matrix."""
+        """Inverse dynamics ``τ = M ddq + C dq + g`` (recursive Newton–Euler), shape (7,); ``out``
+        as for mass_matrix."""
 
     def all_terms(
         self,
@@ -383,9 +382,7 @@ class Controller:
     may be shared between threads.
     """
 
-    def __new__(
-        cls, robot: Robot | None = None, variant: str = "bypass", **params: _ParamValue
-    ) -> Controller: ...
+    def __new__(cls, robot: Robot | None = None, variant: str = "bypass", **params: _ParamValue) -> Controller: ...
     def step(
         self,
         q: _Vector,
@@ -519,9 +516,7 @@ class Logger:
         compression: str = "zstd",
         start_time_ns: int | None = None,
     ) -> Logger: ...
-    def push(
-        self, source: Controller | Report, q: _Vector, dq: _Vector, *, block: bool = False
-    ) -> bool:
+    def push(self, source: Controller | Report, q: _Vector, dq: _Vector, *, block: bool = False) -> bool:
         """Queues one step: ``source``'s last report (a :class:`Controller`'s, copied without
         creating a :class:`Report`, or a :class:`Report`) with the measured ``q`` and ``dq``.
 

@@ -128,9 +128,7 @@ def _param(text: str) -> tuple[str, object]:
         try:
             parsed = json.loads(value)
         except json.JSONDecodeError:
-            raise argparse.ArgumentTypeError(
-                f"{name}: value {value!r} is neither a number nor JSON"
-            ) from None
+            raise argparse.ArgumentTypeError(f"{name}: value {value!r} is neither a number nor JSON") from None
 
     def numeric(v: object) -> bool:
         if isinstance(v, list):
@@ -138,9 +136,7 @@ def _param(text: str) -> tuple[str, object]:
         return isinstance(v, (int, float)) and not isinstance(v, bool)
 
     if not numeric(parsed):
-        raise argparse.ArgumentTypeError(
-            f"{name}: value {value!r} is not a number or a list of numbers"
-        )
+        raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a number or a list of numbers")
     return name.strip(), parsed
 
 
@@ -248,9 +244,7 @@ def _experiment(args: argparse.Namespace) -> int:
         target = Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
         bar = _ProgressBar() if not args.quiet and sys.stderr.isatty() else None
         start = time.perf_counter()
-        written = experiment.render(
-            result, target, progress=None if bar is None else (lambda d, n: bar("video", d, n))
-        )
+        written = experiment.render(result, target, progress=None if bar is None else (lambda d, n: bar("video", d, n)))
         print(f"video: {written} ({time.perf_counter() - start:.1f} s to render)")
     return 0
 
@@ -383,7 +377,10 @@ def _range(text: str) -> tuple[str, tuple[float, float]]:
         raise argparse.ArgumentTypeError(f"expected name=low:high, got {text!r}") from None
 
 
-DEFAULT_SWEEP = {"nullspace_stiffness": [0.5, 1.0, 2.0, 4.0, 8.0], "hand_stiffness": [100.0, 200.0, 300.0, 400.0, 500.0]}
+DEFAULT_SWEEP = {
+    "nullspace_stiffness": [0.5, 1.0, 2.0, 4.0, 8.0],
+    "hand_stiffness": [100.0, 200.0, 300.0, 400.0, 500.0],
+}
 """``nsb sweep`` without --grid or --random: K_np × hand stiffness, 5 × 5."""
 
 
@@ -391,8 +388,7 @@ def _sweep(args: argparse.Namespace) -> int:
     """Runs a sweep of the experiment (nsb.sweep), writes its table and plots."""
     import time
 
-    from nsb import experiment
-    from nsb import sweep
+    from nsb import experiment, sweep
 
     if args.random is not None:
         if not args.range:
@@ -432,9 +428,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     """The argument parser of :func:`main`."""
-    parser = argparse.ArgumentParser(
-        prog="nsb", description="Null-space bypass admittance control (Rust core)."
-    )
+    parser = argparse.ArgumentParser(prog="nsb", description="Null-space bypass admittance control (Rust core).")
     parser.add_argument("--version", action="version", version=f"nsb {nsb.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     info = sub.add_parser("info", help="print a summary of the robot model")
@@ -454,13 +448,21 @@ def _parser() -> argparse.ArgumentParser:
         "once with the bypass controller; writes summary.{txt,md,json}, six PNG plots and the "
         "raw recordings (.mcap logs and .npz) into --out, and prints the summary table.",
     )
-    experiment.add_argument("--duration", type=_POSITIVE, default=Config.duration, help="length of each run, s (default: %(default)s)")
+    experiment.add_argument(
+        "--duration", type=_POSITIVE, default=Config.duration, help="length of each run, s (default: %(default)s)"
+    )
     experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
     experiment.add_argument(
-        "--hand-stiffness", type=_NON_NEGATIVE, default=Config.hand_stiffness, help="hand spring stiffness, N/m (default: %(default)s)"
+        "--hand-stiffness",
+        type=_NON_NEGATIVE,
+        default=Config.hand_stiffness,
+        help="hand spring stiffness, N/m (default: %(default)s)",
     )
     experiment.add_argument(
-        "--hand-damping", type=_NON_NEGATIVE, default=Config.hand_damping, help="hand damping, N·s/m (default: %(default)s)"
+        "--hand-damping",
+        type=_NON_NEGATIVE,
+        default=Config.hand_damping,
+        help="hand damping, N·s/m (default: %(default)s)",
     )
     experiment.add_argument(
         "--hand-rotational-stiffness", type=_NON_NEGATIVE, default=Config.hand_rotational_stiffness,
@@ -470,8 +472,12 @@ def _parser() -> argparse.ArgumentParser:
         "--hand-rotational-damping", type=_NON_NEGATIVE, default=Config.hand_rotational_damping,
         help="orientation-hold damping, N·m·s/rad (default: %(default)s)",
     )  # fmt: skip
-    experiment.add_argument("--side-length", type=_POSITIVE, default=Config.side_length, help="hexagon side, m (default: %(default)s)")
-    experiment.add_argument("--side-time", type=_POSITIVE, default=Config.side_time, help="time per side, s (default: %(default)s)")
+    experiment.add_argument(
+        "--side-length", type=_POSITIVE, default=Config.side_length, help="hexagon side, m (default: %(default)s)"
+    )
+    experiment.add_argument(
+        "--side-time", type=_POSITIVE, default=Config.side_time, help="time per side, s (default: %(default)s)"
+    )
     experiment.add_argument(
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="controller parameter for both runs (repeatable), named as nsb.Controller's "
@@ -482,9 +488,7 @@ def _parser() -> argparse.ArgumentParser:
         "--variant", choices=nsb.VARIANTS, action="append",
         help="run only this controller (repeatable; default: both)",
     )  # fmt: skip
-    experiment.add_argument(
-        "--urdf", help="run on another arm: its URDF file (default: the bundled Panda)"
-    )
+    experiment.add_argument("--urdf", help="run on another arm: its URDF file (default: the bundled Panda)")
     experiment.add_argument("--tcp", help="TCP link of --urdf (required with it)")
     experiment.add_argument("--base", help="base link of --urdf (default: its root)")
     experiment.add_argument(

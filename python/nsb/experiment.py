@@ -35,13 +35,13 @@ import numpy as np
 import numpy.typing as npt
 
 import nsb
+from nsb.experiment_config import BOOKS as BOOKS
 
 # The settings live in nsb.experiment_config (no MuJoCo import); they are part of this module's API.
 from nsb.experiment_config import Q0 as Q0
-from nsb.experiment_config import BOOKS as BOOKS
 from nsb.experiment_config import VARIANTS as VARIANTS
 from nsb.experiment_config import Config as Config
-from nsb.sim import HexagonPath, Person, Plant, Recording, simulate
+from nsb.sim import HexagonPath, Person, Recording, simulate
 
 Array = npt.NDArray[np.float64]
 
@@ -131,9 +131,7 @@ def run_variant(
     report = None if progress is None else (lambda done, total: progress(label, done, total))
     meta: dict[str, Any] = {"variant": variant, "books": books, "params": _jsonable(controller.params)}
     if log_path is None:
-        return simulate(
-            controller, plant, person, duration=config.duration, q0=q0, progress=report, meta=meta
-        )
+        return simulate(controller, plant, person, duration=config.duration, q0=q0, progress=report, meta=meta)
     extra = {
         "generator": "nsb.experiment",
         "experiment_config": json.dumps(_jsonable(asdict(config))),
@@ -176,8 +174,7 @@ def run(
             folder = Path(log_dir)
             folder.mkdir(parents=True, exist_ok=True)
     recordings = {
-        v: run_variant(v, config, progress, None if folder is None else folder / f"{v}.mcap")
-        for v in config.variants
+        v: run_variant(v, config, progress, None if folder is None else folder / f"{v}.mcap") for v in config.variants
     }
     logs = {v: Path(r.meta["mcap"]) for v, r in recordings.items() if "mcap" in r.meta}
     other: dict[str, dict[str, Recording]] = {}
@@ -189,9 +186,7 @@ def run(
     result = Result(config, recordings, logs=logs, _tmp=tmp, other_books=other)
     result.summary = summarize(recordings, config.contact_interval)
     if other:
-        result.summary["books"] = compare_books(
-            {config.books: recordings, **other}, config.contact_interval
-        )
+        result.summary["books"] = compare_books({config.books: recordings, **other}, config.contact_interval)
     return result
 
 
@@ -252,9 +247,7 @@ def summarize_run(rec: Recording, interval: tuple[float, float]) -> dict[str, An
         "effort_limited_steps": int(np.sum(rec["effort_limited"] > 0.5)),
         "singular_steps": int(np.sum(rec["singular"] > 0.5)),
         "joint_limit_steps": int(rec.meta.get("limit_steps", 0)),
-        "tcp_path_error_max": float(
-            np.max(np.linalg.norm(rec.tcp[w] - rec.hand[w], axis=1), initial=0.0)
-        ),
+        "tcp_path_error_max": float(np.max(np.linalg.norm(rec.tcp[w] - rec.hand[w], axis=1), initial=0.0)),
     }
     reg = rec["beta"][w] * qerr[w]
     out["regulated_error_min"] = float(reg.min())
@@ -303,9 +296,7 @@ FIGURES = (
 """The figures compared between the book-keeping modes (:func:`compare_books`)."""
 
 
-def compare_books(
-    runs: Mapping[str, Mapping[str, Recording]], interval: tuple[float, float]
-) -> dict[str, Any]:
+def compare_books(runs: Mapping[str, Mapping[str, Recording]], interval: tuple[float, float]) -> dict[str, Any]:
     """The figures of :data:`FIGURES` per book mode and variant, and their relative change from
     the paper's books to the sampled ones (the rule for the default mode: below 1 %)."""
     out: dict[str, Any] = {}
@@ -327,9 +318,7 @@ def compare_books(
                 for key, _ in FIGURES if key != "energy_excess_max"
             }  # fmt: skip
         out["relative_change"] = change
-        out["max_relative_change"] = max(
-            (v for c in change.values() for v in c.values()), default=0.0
-        )
+        out["max_relative_change"] = max((v for c in change.values() for v in c.values()), default=0.0)
     return out
 
 
@@ -383,8 +372,7 @@ def summarize(recordings: Mapping[str, Recording], interval: tuple[float, float]
             "joint_error_rmse": qe_rmse,
             "joint_error_max_abs": qe_max,
             "non_passive_ratio": rc["non_passive_energy"] / max(rb["non_passive_energy"], 1e-12),
-            "stored_energy_swing_ratio": rc["stored_energy_swing"]
-            / max(rb["stored_energy_swing"], 1e-12),
+            "stored_energy_swing_ratio": rc["stored_energy_swing"] / max(rb["stored_energy_swing"], 1e-12),
         }
     return summary
 

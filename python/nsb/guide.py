@@ -87,8 +87,8 @@ def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]
                 raise ValueError
         except (KeyError, TypeError, ValueError):
             raise ValueError(
-                f"script: {path}: pull {i} must be {{\"time\": t ≥ 0, \"body\": name, "
-                f"\"wrench\": [6 finite numbers]}}, got {entry!r}"
+                f'script: {path}: pull {i} must be {{"time": t ≥ 0, "body": name, '
+                f'"wrench": [6 finite numbers]}}, got {entry!r}'
             ) from None
         pulls.append(Pull(float(t), str(body), w))
     if duration is not None and not (isinstance(duration, (int, float)) and duration > 0):
@@ -139,9 +139,7 @@ class Session:
             n = len(self.logs)
             path = base if n == 0 else base.with_name(f"{base.stem}-{n}{base.suffix}")
             extra = {"generator": "nsb.guide", "segment": str(n), "reason": reason}
-            self._logger = nsb.Logger(
-                path, self.controller, extra, start_time_ns=int(round(self.time * 1e9))
-            )
+            self._logger = nsb.Logger(path, self.controller, extra, start_time_ns=int(round(self.time * 1e9)))
             self.logs.append(path)
 
     def _finish_log(self) -> None:

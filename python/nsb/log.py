@@ -251,9 +251,7 @@ def _decompress(chunk: Any) -> bytes:
         raise _Damaged(f"chunk decompresses to {len(records)} bytes, its header says {size}")
     crc = zlib.crc32(records)
     if crc != chunk.uncompressed_crc:
-        raise _Damaged(
-            f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}, computed {crc:#010x})"
-        )
+        raise _Damaged(f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}, computed {crc:#010x})")
     return records
 
 
@@ -388,17 +386,14 @@ def _scan(data: bytes) -> _Scan:
             crc = zlib.crc32(data[:pos])
             if record.data_section_crc not in (0, crc):
                 raise _Damaged(
-                    f"data section CRC mismatch (stored {record.data_section_crc:#010x}, "
-                    f"computed {crc:#010x})"
+                    f"data section CRC mismatch (stored {record.data_section_crc:#010x}, computed {crc:#010x})"
                 )
             in_summary = True
         elif isinstance(record, Footer):
             start = record.summary_start or pos
             crc = zlib.crc32(data[start : pos + 9 + 16])
             if record.summary_crc not in (0, crc):
-                raise _Damaged(
-                    f"summary CRC mismatch (stored {record.summary_crc:#010x}, computed {crc:#010x})"
-                )
+                raise _Damaged(f"summary CRC mismatch (stored {record.summary_crc:#010x}, computed {crc:#010x})")
             tail = data[end:]
             if tail != _MAGIC:
                 if len(tail) < len(_MAGIC) and _MAGIC.startswith(tail):
@@ -468,10 +463,7 @@ def _read(path: Path, data: bytes) -> Log:
 
     n = len(report)
     if not (len(state) == len(command) == n):
-        raise _error(
-            f"{path}: topics disagree: {len(state)} state, {len(command)} command, "
-            f"{n} controller messages"
-        )
+        raise _error(f"{path}: topics disagree: {len(state)} state, {len(command)} command, {n} controller messages")
     log_time = np.array([t for t, _ in scan.messages[TOPIC_CONTROLLER]], dtype=np.int64)
     for topic in (TOPIC_STATE, TOPIC_COMMAND):
         times = np.array([t for t, _ in scan.messages[topic]], dtype=np.int64)
@@ -483,9 +475,7 @@ def _read(path: Path, data: bytes) -> Log:
         raise _Damaged("controller messages without a step_index")
     if n and np.any(np.diff(steps) <= 0):
         k = int(np.argmax(np.diff(steps) <= 0))
-        raise _error(
-            f"{path}: steps out of order or duplicated: step {steps[k + 1]} after {steps[k]}"
-        )
+        raise _error(f"{path}: steps out of order or duplicated: step {steps[k + 1]} after {steps[k]}")
     start = int(metadata.get("start_time_ns", 0))
     dof = int(metadata.get("dof", 7))
 
@@ -523,4 +513,13 @@ def _read(path: Path, data: bytes) -> Log:
     )
 
 
-__all__ = ["END_METADATA_NAME", "Log", "STATUS_COMPLETE", "TOPICS", "TOPIC_COMMAND", "TOPIC_CONTROLLER", "TOPIC_STATE", "read_log"]
+__all__ = [
+    "END_METADATA_NAME",
+    "Log",
+    "STATUS_COMPLETE",
+    "TOPICS",
+    "TOPIC_COMMAND",
+    "TOPIC_CONTROLLER",
+    "TOPIC_STATE",
+    "read_log",
+]

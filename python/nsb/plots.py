@@ -104,10 +104,7 @@ def beta(recordings: Mapping[str, Run], interval: tuple[float, float] | None) ->
 
 def stored_energy(recordings: Mapping[str, Run], interval: tuple[float, float] | None) -> Figure:
     """``T_adm + V_pi + V_n`` of each run (paper Fig. 6)."""
-    s = {
-        v: r["admittance_energy"] + r["task_potential"] + r["nullspace_potential"]
-        for v, r in recordings.items()
-    }
+    s = {v: r["admittance_energy"] + r["task_potential"] + r["nullspace_potential"] for v, r in recordings.items()}
     return _time_plot(
         recordings, interval, s, "$T_{adm} + V_{pi} + V_n$ [J]", "Stored energy (admittance + null space)"
     )
@@ -161,9 +158,7 @@ def path(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> 
     return fig
 
 
-def write_all(
-    recordings: Mapping[str, Recording], interval: tuple[float, float], out: str | Path
-) -> list[Path]:
+def write_all(recordings: Mapping[str, Recording], interval: tuple[float, float], out: str | Path) -> list[Path]:
     """Writes the six plots as PNGs into ``out``; returns their paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

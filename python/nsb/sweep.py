@@ -38,9 +38,7 @@ import numpy as np
 
 from nsb import experiment
 
-SETTINGS = tuple(
-    f.name for f in fields(experiment.Config) if f.name not in ("params", "variants", "locked")
-)
+SETTINGS = tuple(f.name for f in fields(experiment.Config) if f.name not in ("params", "variants", "locked"))
 """Axes that are experiment settings (fields of :class:`nsb.experiment.Config`); any other
 axis is a controller parameter."""
 

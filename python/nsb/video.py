@@ -211,9 +211,9 @@ class Scene:
         finally:
             self.renderer.disable_segmentation_rendering()
         # The floor is the last (decoration) geom: keep only the model's geoms.
-        mask: npt.NDArray[np.bool_] = (seg[..., 1] == int(self._mujoco.mjtObj.mjOBJ_GEOM)) & (
-            seg[..., 0] >= 0
-        ) & (seg[..., 0] < self.model.ngeom)
+        mask: npt.NDArray[np.bool_] = (
+            (seg[..., 1] == int(self._mujoco.mjtObj.mjOBJ_GEOM)) & (seg[..., 0] >= 0) & (seg[..., 0] < self.model.ngeom)
+        )
         return mask
 
 

@@ -306,7 +306,9 @@ impl Controller {
     /// joint can do is a glitch, not a motion; refused before anything changes.
     fn check_velocity(&self, dq: &VecN) -> Result<(), Error> {
         // Above the bound, or not comparable with it (NaN), is refused.
-        match (0..DOF).find(|&i| !matches!(dq[i].abs().partial_cmp(&self.velocity_bound[i]), Some(Ordering::Less | Ordering::Equal))) {
+        match (0..DOF).find(|&i| {
+            !matches!(dq[i].abs().partial_cmp(&self.velocity_bound[i]), Some(Ordering::Less | Ordering::Equal))
+        }) {
             Some(i) => Err(Error::Input {
                 argument: "dq",
                 index: Some(i),

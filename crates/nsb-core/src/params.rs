@@ -213,7 +213,10 @@ impl Params {
     pub fn from_toml_table(table: toml::Table) -> Result<Params, Error> {
         let names = Params::names();
         if let Some(name) = table.keys().find(|k| !names.contains(&k.as_str())) {
-            return Err(Error::parameter(name.clone(), format!("unknown parameter `{name}`; known: {}", names.join(", "))));
+            return Err(Error::parameter(
+                name.clone(),
+                format!("unknown parameter `{name}`; known: {}", names.join(", ")),
+            ));
         }
         toml::Value::Table(table.clone()).try_into::<Params>().map_err(|error| {
             // Name the parameter: the first one that does not deserialise on its own.
@@ -301,7 +304,8 @@ impl Params {
             .and_then(|c| c.l().try_inverse())
             .ok_or_else(|| Error::parameter("virtual_mass", "cannot be inverted"))?;
         // Λ̄⁻¹μ̄ is similar to L⁻¹μ̄L⁻ᵀ (Λ̄ = LLᵀ), which is symmetric.
-        let damping_rate = largest_eigenvalue(&(mass_factor_inverse * virtual_damping * mass_factor_inverse.transpose()));
+        let damping_rate =
+            largest_eigenvalue(&(mass_factor_inverse * virtual_damping * mass_factor_inverse.transpose()));
         if !matches!((damping_rate * self.dt).partial_cmp(&2.0), Some(std::cmp::Ordering::Less)) {
             return Err(Error::parameter(
                 "virtual_damping",

@@ -205,7 +205,9 @@ fn check_root_element(urdf: &str) -> Result<(), Error> {
         };
         match skip {
             Some(i) => rest = rest[i..].trim_start(),
-            None => return Err(Error::urdf("document", "is not a valid URDF: unterminated XML declaration or comment")),
+            None => {
+                return Err(Error::urdf("document", "is not a valid URDF: unterminated XML declaration or comment"))
+            }
         }
     }
     let Some(tag) = rest.strip_prefix('<') else {

@@ -600,7 +600,8 @@ fn issue12_absurd_parameters_are_refused_by_name() {
 /// Item 16: a TOML value of the wrong type is reported under its key, not as `toml`.
 #[test]
 fn issue12_typed_toml_keys_are_named() {
-    for (text, key) in [("dt = true\n", "dt"), ("virtual_mass = \"heavy\"\n", "virtual_mass"), ("beta_max = [1]\n", "beta_max")]
+    for (text, key) in
+        [("dt = true\n", "dt"), ("virtual_mass = \"heavy\"\n", "virtual_mass"), ("beta_max = [1]\n", "beta_max")]
     {
         match Params::from_toml_str(text) {
             Err(Error::Parameter { name, .. }) => assert_eq!(name, key, "{text}"),
@@ -628,7 +629,10 @@ fn issue12_restore_validates_against_the_parameters() {
     controller.step(&Q_START, &[0.0; DOF]).unwrap();
     let before = controller.state();
     let err = controller.restore(&source.state()).unwrap_err();
-    assert!(matches!(err, Error::Input { argument: "state", kind: InputErrorKind::InvalidState { field: "tank_energy", .. }, .. }));
+    assert!(matches!(
+        err,
+        Error::Input { argument: "state", kind: InputErrorKind::InvalidState { field: "tank_energy", .. }, .. }
+    ));
     assert_eq!(controller.state(), before);
 
     let mut negative_budget = before;

@@ -102,7 +102,10 @@ fn count_option(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<u64> {
     }
     match value.extract::<u64>() {
         Ok(n) => Ok(n),
-        Err(_) => Err(nsb_core::Error::parameter(name, format!("must be a non-negative integer below 2⁶⁴, got {value}")).into()),
+        Err(_) => {
+            Err(nsb_core::Error::parameter(name, format!("must be a non-negative integer below 2⁶⁴, got {value}"))
+                .into())
+        }
     }
 }
 
@@ -120,7 +123,11 @@ fn extra_entries(extra: Option<&Bound<'_, PyAny>>) -> NsbResult<BTreeMap<String,
     for item in mapping.items()?.iter() {
         let (key, value): (Bound<'_, PyAny>, Bound<'_, PyAny>) = item.extract()?;
         let key_text: String = key.extract().map_err(|_| {
-            type_error(format!("argument `extra`: keys must be str, got {} ({})", name_of(&key), key.repr().map(|r| r.to_string()).unwrap_or_default()))
+            type_error(format!(
+                "argument `extra`: keys must be str, got {} ({})",
+                name_of(&key),
+                key.repr().map(|r| r.to_string()).unwrap_or_default()
+            ))
         })?;
         let value_text: String = value.extract().map_err(|_| {
             type_error(format!(

@@ -287,7 +287,11 @@ impl Robot {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
-        Ok(matrix_result(py, finite("jacobian_dot", dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq))?, out))
+        Ok(matrix_result(
+            py,
+            finite("jacobian_dot", dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq))?,
+            out,
+        ))
     }
 
     /// TCP pose at ``q``: ``(position, rotation)``, shapes (3,) and (3, 3), in the world frame;

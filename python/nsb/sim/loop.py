@@ -178,9 +178,7 @@ def simulate(
     every = max(1, int(progress_every))
     for k in range(n):
         if person is not None:
-            contact = person.act(
-                k * dt, plant.tcp_position, plant.tcp_rotation, plant.jacobian, dq, tau_h
-            )
+            contact = person.act(k * dt, plant.tcp_position, plant.tcp_rotation, plant.jacobian, dq, tau_h)
             contact_rec[k] = contact
             hand_rec[k] = person.hand_position
             if contact:

@@ -8,7 +8,8 @@ While the path says the hand is in contact, the person applies at the TCP the wr
   orientation when the person was started),
 
 which reaches the joints as ``τ_h = Jᵀ [F; m]`` (``J`` the plant's own TCP Jacobian). Out of
-contact the wrench is zero. The defaults are read from :class:`nsb.experiment.Config`. The controller never sees ``τ_h``.
+contact the wrench is zero. The defaults are read from :class:`nsb.experiment.Config`. The
+controller never sees ``τ_h``.
 """
 
 from __future__ import annotations
@@ -72,9 +73,7 @@ class Person:
         """Sets ``R0``, the TCP orientation the hand holds."""
         self.hold_rotation = np.array(rotation, dtype=float).reshape(3, 3)
 
-    def act(
-        self, t: float, position: Array, rotation: Array, jacobian: Array, dq: Array, tau_out: Array
-    ) -> bool:
+    def act(self, t: float, position: Array, rotation: Array, jacobian: Array, dq: Array, tau_out: Array) -> bool:
         """The person's joint torque at time ``t``, written into ``tau_out``.
 
         ``position``/``rotation``: the TCP pose; ``jacobian``: the 6×n TCP Jacobian (rows

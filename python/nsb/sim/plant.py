@@ -208,9 +208,7 @@ class Plant:
             chain = set(robot.joint_names)
             values = robot.locked_joints
             # Joints above the base (ignored by nsb) are locked at 0 too.
-            everything = {
-                j.name: values.get(j.name, 0.0) for j in spec_joints if j.name not in chain
-            }
+            everything = {j.name: values.get(j.name, 0.0) for j in spec_joints if j.name not in chain}
             model = compile_urdf(
                 urdf, tcp, timestep=timestep, integrator=integrator,
                 gravity=list(robot.gravity_vector), locked=everything, base=robot.base,
@@ -219,9 +217,7 @@ class Plant:
         self._setup(model, TCP_SITE, joint_names)
 
     @classmethod
-    def from_model(
-        cls, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None = None
-    ) -> Plant:
+    def from_model(cls, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None = None) -> Plant:
         """A plant on a user's MuJoCo ``model`` whose TCP is the site named ``site``.
 
         ``joint_names`` orders the controlled joints (default: every hinge joint of the model,
@@ -231,17 +227,13 @@ class Plant:
         plant._setup(model, site, joint_names)
         return plant
 
-    def _setup(
-        self, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None
-    ) -> None:
+    def _setup(self, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.site_id = int(model.site(site).id)
         if joint_names is None:
             joint_names = [
-                model.joint(j).name
-                for j in range(model.njnt)
-                if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+                model.joint(j).name for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
             ]
         self.joint_names = list(joint_names)
         ids = [model.joint(n).id for n in self.joint_names]

@@ -342,19 +342,14 @@ impl Logger {
         let entries = metadata.to_map(&options)?;
         let io = |e: mcap::McapError| log_error(&path, e, None);
         let file = File::create(&path).map_err(|e| log_error(&path, e, None))?;
-        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options)
-            .map_err(io)?;
+        let mut writer = open_writer(BufWriter::with_capacity(256 * 1024, file), &options).map_err(io)?;
         writer
             .write_metadata(&mcap::records::Metadata { name: METADATA_NAME.into(), metadata: entries })
             .map_err(io)?;
         let mut channels = [0u16; 3];
         for (channel, topic) in channels.iter_mut().zip(topic_schemas()) {
-            let schema = writer
-                .add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes())
-                .map_err(io)?;
-            *channel = writer
-                .add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new())
-                .map_err(io)?;
+            let schema = writer.add_schema(topic.name, SCHEMA_ENCODING, topic.schema.as_bytes()).map_err(io)?;
+            *channel = writer.add_channel(schema, topic.topic, MESSAGE_ENCODING, &BTreeMap::new()).map_err(io)?;
         }
         writer.flush().map_err(io)?;
 
