@@ -550,7 +550,7 @@ def _parser() -> argparse.ArgumentParser:
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="a fixed controller parameter for every point (repeatable), as for nsb experiment",
     )  # fmt: skip
-    sweep.add_argument("--variant", choices=["constant", "bypass"], action="append",
+    sweep.add_argument("--variant", choices=nsb.VARIANTS, action="append",
                        help="run only this controller (repeatable; default: both)")  # fmt: skip
     sweep.add_argument("--out", default="./out/sweep", help="output folder (default: %(default)s)")
     sweep.add_argument("--workers", type=int, help="worker processes (default: one per core)")
@@ -572,7 +572,7 @@ def _parser() -> argparse.ArgumentParser:
         "On exit the session's MCAP log and its pulls (LOG.script.json) are written. "
         "--headless --script FILE replays pulls without a window.",
     )
-    guide.add_argument("--variant", choices=["bypass", "constant"], default="bypass",
+    guide.add_argument("--variant", choices=nsb.VARIANTS, default="bypass",
                        help="controller to start with (default: %(default)s)")  # fmt: skip
     guide.add_argument("--log", default="./out/guide/session.mcap",
                        help="MCAP log of the session (default: %(default)s)")  # fmt: skip
