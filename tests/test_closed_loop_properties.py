@@ -28,7 +28,16 @@ from hypothesis import event, given, settings
 
 import nsb
 import strategies as S
-from nsb.sim import TCP_SITE, Person, Plant, PolylinePath, Recording, compile_urdf, simulate
+from nsb.sim import (
+    TCP_SITE,
+    DivergenceError,
+    Person,
+    Plant,
+    PolylinePath,
+    Recording,
+    compile_urdf,
+    simulate,
+)  # fmt: skip
 from test_properties import Run, check_invariants, epsilons
 
 Array = npt.NDArray[np.float64]
@@ -155,10 +164,23 @@ def balance(case: S.ClosedCase, variant: str, rec: Recording) -> tuple[Array, Ar
 
 
 def simulate_case(case: S.ClosedCase, variant: str) -> tuple[Recording, Plant]:
+    """The run of ``case``; if it diverged, the run up to the divergence (``meta["diverged"]``).
+
+    Some drawn loops are unstable as sampled systems: e.g. a torque rate limit of 100 N·m/s
+    with a null-space damping of 10 N·m·s/rad at 1 ms sets the wrist into a growing oscillation
+    until the plant passes 10× its velocity limit. Passivity does not promise stability, and
+    the zero-order-hold work that drives it is what the tolerance charges; so the books are
+    checked over the steps before the divergence."""
     dt = case.params["dt"]
     c = nsb.Controller(variant=variant, **case.params)
     p = plant(dt)
-    rec = simulate(c, p, actor(case, dt), duration=case.duration, q0=case.start)
+    try:
+        rec = simulate(c, p, actor(case, dt), duration=case.duration, q0=case.start)
+        rec.meta["diverged"] = False
+    except DivergenceError as e:
+        assert e.recording is not None
+        rec = e.recording
+        rec.meta["diverged"] = True
     return rec, p
 
 
@@ -168,6 +190,7 @@ def test_closed_loop_storage_grows_by_at_most_the_human_work(case: S.ClosedCase)
     for variant in VARIANTS:
         rec, _ = simulate_case(case, variant)
         event(f"{variant}: {'off the limits' if free_steps(rec) == len(rec) else 'touched a limit'}")
+        event(f"{variant}: {'diverged' if rec.meta['diverged'] else 'stable'}")
         check_balance(case, variant, rec)
         # The plant-free invariants hold along the closed-loop trajectory too (the tolerance
         # there is built from the report's own deltas, so it does not need q_{k+1} = q_k + dt dq_k).
@@ -175,3 +198,23 @@ def test_closed_loop_storage_grows_by_at_most_the_human_work(case: S.ClosedCase)
         run.q[:], run.dq[:], run.rows[:] = rec.q, rec.dq, rec.report
         check_invariants(S.Case(case.params, case.start, S.Motion("still"), S.Push("observed"),
                                 len(rec)), variant, run)  # fmt: skip
+
+
+def test_regression_rate_limited_wrist_diverges() -> None:
+    """Found by the property in CI: a 100 N·m/s torque rate limit against a null-space damping
+    of 10 N·m·s/rad at 1 ms is an unstable sampled loop (the wrist, M₇₇ ≈ 0.007 kg·m², winds
+    up to 10× its velocity limit at t ≈ 0.93 s; at 1000 N·m/s it stays under 0.3 rad/s). The
+    DivergenceError carries the run, and the books hold over it."""
+    params = {
+        "virtual_mass": 1.0, "virtual_damping": 1.0, "observer_gain": 1.0,
+        "task_velocity_gain": 1.0, "task_position_gain": (1.0,) * 6, "nullspace_stiffness": 1.0,
+        "nullspace_damping": 10.0, "tank_max": 1.0, "tank_initial": 1.0, "beta_max": 1.0,
+        "dt": 0.001, "torque_rate_max": 100.0,
+    }  # fmt: skip
+    start = S.LOWER + np.asarray((0.5, 0.625, 0.5, 0.5, 0.25, 0.5, 0.5)) * (S.UPPER - S.LOWER)
+    case = S.ClosedCase(params, start, S.Shove(S.Push("smooth", 1.0, seed=0), 1.0), 1.0)
+    rec, _ = simulate_case(case, "constant")
+    assert rec.meta["diverged"]
+    assert 900 < len(rec) < 1000
+    assert np.abs(rec.dq_end).max() > 26.0  # what the controller refused
+    check_balance(case, "constant", rec)

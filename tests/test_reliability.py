@@ -309,8 +309,16 @@ def test_a_diverging_simulation_is_an_error_not_a_result() -> None:
     plant = Plant()
     path = HexagonPath(robot.tcp_pose(Q0)[0], t_start=0.0)
     person = Person(path, stiffness=1e9, damping=30.0)
-    with pytest.raises(DivergenceError, match="diverged"):
+    with pytest.raises(DivergenceError, match="diverged") as caught:
         simulate(nsb.Controller(robot), plant, person, duration=0.5, q0=Q0)
+    # The run up to the divergence comes with the error: finite, and consistent with its step.
+    # (Here the controller refuses |dq| at step 4: the recording holds steps 0–3.)
+    rec = caught.value.recording
+    assert rec is not None
+    assert f"(step {len(rec)})" in str(caught.value)
+    assert np.abs(rec.dq_end).max() > 10 * 2.61  # the state that was refused
+    assert np.isfinite(rec.q).all() and np.isfinite(rec.tau).all() and np.isfinite(rec.q_end).all()
+    np.testing.assert_array_equal(rec.t, np.arange(len(rec)) * plant.dt)
 
 
 def test_mujoco_reset_is_detected() -> None:

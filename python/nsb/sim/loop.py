@@ -169,6 +169,19 @@ def simulate(
     contact_rec = np.zeros(n, dtype=bool)
     report = np.empty((n, len(cols)))
 
+    def finish(steps: int, q_end: Array, dq_end: Array) -> Recording:
+        """The recording of the first ``steps`` steps, ending in state ``(q_end, dq_end)``."""
+        power_h = np.einsum("ij,ij->i", dq_rec[:steps], tau_h_rec[:steps])
+        info: dict[str, Any] = {"limit_steps": plant.limit_steps}
+        info.update(meta or {})
+        return Recording(
+            dt=dt, t=t[:steps], q=q_rec[:steps], dq=dq_rec[:steps], tau=tau_rec[:steps],
+            tau_h=tau_h_rec[:steps], wrench_h=wrench_rec[:steps], power_h=power_h,
+            work_h=np.cumsum(power_h) * dt, tcp=tcp_rec[:steps], hand=hand_rec[:steps],
+            contact=contact_rec[:steps], report=report[:steps], columns=cols, q_end=q_end,
+            dq_end=dq_end, meta=info,
+        )  # fmt: skip
+
     tau_c = np.zeros(dof)
     tau_h = np.zeros(dof)
     tau_total = np.zeros(dof)
@@ -189,7 +202,9 @@ def simulate(
         except nsb.InputError as e:
             # The plant's state left what a controller accepts (e.g. |dq| beyond its velocity
             # policy): in a simulation that is the plant diverging, not a sensor glitch.
-            raise DivergenceError(f"the simulation diverged at t = {k * dt:.4f} s (step {k}): {e}") from e
+            error = DivergenceError(f"the simulation diverged at t = {k * dt:.4f} s (step {k}): {e}")
+            error.recording = finish(k, q.copy(), dq.copy())
+            raise error from e
         if report_row is not None:
             report_row(out=report[k])
         if log_push is not None:
@@ -199,18 +214,15 @@ def simulate(
         tau_rec[k] = tau_c
         tcp_rec[k] = plant.tcp_position
         np.add(tau_c, tau_h, out=tau_total)
-        plant.step(tau_total)
+        try:
+            plant.step(tau_total)
+        except DivergenceError as e:
+            # MuJoCo reset the plant; the last good state is the one step k started from.
+            e.recording = finish(k, q_rec[k].copy(), dq_rec[k].copy())
+            raise
         if progress is not None and (k + 1) % every == 0:
             progress(k + 1, n)
     if progress is not None and n % every != 0:
         progress(n, n)
 
-    power_h = np.einsum("ij,ij->i", dq_rec, tau_h_rec)
-    work_h = np.cumsum(power_h) * dt
-    info = {"limit_steps": plant.limit_steps}
-    info.update(meta or {})
-    return Recording(
-        dt=dt, t=t, q=q_rec, dq=dq_rec, tau=tau_rec, tau_h=tau_h_rec, wrench_h=wrench_rec,
-        power_h=power_h, work_h=work_h, tcp=tcp_rec, hand=hand_rec, contact=contact_rec,
-        report=report, columns=cols, q_end=plant.q.copy(), dq_end=plant.dq.copy(), meta=info,
-    )  # fmt: skip
+    return finish(n, plant.q.copy(), plant.dq.copy())

@@ -14,12 +14,16 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
 import nsb
+
+if TYPE_CHECKING:
+    from nsb.sim.loop import Recording
 
 Array = npt.NDArray[np.float64]
 
@@ -30,7 +34,13 @@ TCP_SITE = "nsb_tcp"
 class DivergenceError(nsb.NsbError, ArithmeticError):
     """The co-simulation diverged: MuJoCo flagged a bad state (it then resets the plant
     silently, which would make the run's figures meaningless), or the plant's motion left what
-    the controller accepts (its velocity policy). The message says when and why."""
+    the controller accepts (its velocity policy). The message says when and why.
+
+    Raised by :func:`nsb.sim.simulate`, it carries the run up to the divergence as
+    ``recording`` (the steps that completed; ``q_end``/``dq_end`` the last state the controller
+    accepted or the plant reached), so the lead-up can be plotted and checked."""
+
+    recording: Recording | None = None
 
 
 _DIVERGENCE_WARNINGS = (
