@@ -60,6 +60,12 @@ for target in "${targets[@]}"; do
     mkdir -p "corpus/$target" "artifacts/$target"
     before=$(find "artifacts/$target" -type f | wc -l)
     log="$logs/$target.log"
+    # Every input kept in regressions/ for this target (named <target>-<what>) must still pass.
+    mapfile -t kept < <(find regressions -maxdepth 1 -type f -name "$target-*" 2>/dev/null | sort)
+    if [ ${#kept[@]} -gt 0 ] && ! "${fuzz[@]}" run -O -a "$target" "${kept[@]}" >"$logs/$target.regressions.log" 2>&1; then
+        echo "$target: a kept regression input fails again (see $logs/$target.regressions.log)"
+        found_any=1
+    fi
     # -print_final_stats=1 prints stat::number_of_executed_units; the corpus grows in place.
     "${fuzz[@]}" run -O -a "$target" -- -max_total_time="$seconds" -print_final_stats=1 >"$log" 2>&1
     status=$?

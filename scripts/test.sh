@@ -58,11 +58,8 @@ FRANKA_VENV="$ROOT/.venv-franka"
 timeout 900 "$ROOT/.venv/bin/python" scripts/daemon_checks.py \
     --daemon "$CARGO_TARGET_DIR/release/examples/daemon" --franka-python "$FRANKA_VENV/bin/python"
 
-echo "== fuzz: every cargo-fuzz target, ${NSB_FUZZ_SECONDS:-15} s each (skips if the toolchain cannot build them)"
-# The books target is left out of CI for now: its spec oracle (new this session) has open findings
-# at the edges (an infinite tank-full excess; attojoule rounding at storages below 1e-11 J), inputs
-# in fuzz/regressions/. Run it by hand: bash scripts/fuzz.sh 30 books
-bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}" step urdf urdf_panda
+echo "== fuzz: every cargo-fuzz target, ${NSB_FUZZ_SECONDS:-15} s each, after its kept regressions (skips if the toolchain cannot build them)"
+bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}"
 
 echo "== the installed wheel is manylinux2014 (auditwheel show)"
 AUDIT=$("$ROOT/.venv/bin/auditwheel" show dist/wheels/nsb-*.whl)

@@ -134,7 +134,15 @@ fuzz_target!(|input: Input| {
         (change - expected).abs() <= scale,
         "Δ(E_t + w2) = {change:e}, formed {d_tank:e} + {d_budget:e} − refused {refused:e} = {expected:e}"
     );
+    // Tank full only on a charge that does not fit. A charge within rounding of zero may have
+    // either sign in the two formations (regressions/books-infinite-excess: the oracle's ΔE_t
+    // is exactly 0, books.rs's a subnormal charge into a tank above its 5e-324 J capacity,
+    // refused): the oracle then has no excess (−inf), and the refusal is below `scale`.
     if rules.tank_full {
-        assert!(edge.excess >= -scale || (tank_max - tank).abs() <= scale, "tank full, excess {:e}", edge.excess);
+        assert!(
+            edge.excess >= -scale || (tank_max - tank).abs() <= scale || d_tank.abs() <= scale,
+            "tank full, excess {:e}",
+            edge.excess
+        );
     }
 });
