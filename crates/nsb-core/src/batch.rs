@@ -9,7 +9,10 @@
 //!
 //! The thread pool is built once, at construction; the step itself allocates no buffer (the
 //! rollback copies and error slots are preallocated). With one thread the members are stepped in
-//! the caller's thread, without rayon at all.
+//! the caller's thread, without rayon at all, and a step allocates nothing. With a pool, each
+//! step hands one job to rayon's queue from outside the pool, and that queue (crossbeam's
+//! `Injector`) allocates one block per 63 jobs: one allocation every 63 steps
+//! (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
 
 use std::fmt;
 use std::sync::Arc;

@@ -47,6 +47,7 @@ pub const N: usize = DOF;
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Wraps the system allocator and counts `alloc`, `alloc_zeroed` and `realloc` calls, per
 /// thread: a test counts what its own thread allocates, so libtest's other threads (its
@@ -60,8 +61,18 @@ thread_local! {
     static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
 }
 
+/// Every thread's allocation calls together (for a test binary without libtest's threads,
+/// `harness = false`, where the pool threads of the code under test must be counted too).
+static ALL_THREADS: AtomicUsize = AtomicUsize::new(0);
+
 fn count_one() {
     let _ = ALLOCATIONS.try_with(|count| count.set(count.get() + 1));
+    ALL_THREADS.fetch_add(1, Ordering::Relaxed);
+}
+
+/// The number of allocation calls all threads of the process have made so far.
+pub fn allocations_all_threads() -> usize {
+    ALL_THREADS.load(Ordering::SeqCst)
 }
 
 /// The number of allocation calls this thread has made so far.
