@@ -236,7 +236,7 @@ impl Controller {
         let dt = dt.map_or(Ok(params.dt), |period| check_period(period, params.dt))?; // the measured period
 
         // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
-        dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
+        dynamics::compute_step_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
         let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
         let start = || ControllerState::started_at(&self.model, data, gains, params, &q);

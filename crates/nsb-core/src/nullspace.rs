@@ -11,6 +11,7 @@
 
 use nalgebra::{Cholesky, Const, SMatrix};
 
+use crate::dynamics;
 use crate::model::{Data, Mat6, Mat6N, Vec6, VecN, DOF};
 use crate::params::Gains;
 
@@ -124,7 +125,9 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
 
 impl NullSpace {
     /// Computes the null-space quantities from `data`'s `M`, `C`, `J`, `dJ` (as filled by
-    /// [`crate::dynamics::compute_all_terms`]) and the Cholesky factor of `M`.
+    /// [`crate::dynamics::compute_all_terms`], or by the step's lean pass, which leaves
+    /// `data.jacobian_dot` unfilled: `dJ` enters only as `dJ Zᵀ`, formed from the velocity pass)
+    /// and the Cholesky factor of `M`.
     ///
     /// `previous_z` is the last good `Z`: it orients the new `Z` (the sign of the cofactor
     /// vector is kept continuous) and replaces it while the pose is singular.
@@ -187,13 +190,14 @@ impl NullSpace {
         // the first, here J^{M+} (−dJ Zᵀ) with J^{M+} = M⁻¹ Jᵀ Λx, plus a multiple of Zᵀ solves
         // it; the projection (1 − ZᵀZ) picks the one with Z dZᵀ = 0. Exact, and it reuses the
         // factor of J M⁻¹ Jᵀ (the same dZ as −Jᵀ (J Jᵀ)⁻¹ dJ Zᵀ, without factoring J Jᵀ).
-        let dj_zt: Vec6 = data.jacobian_dot * z.transpose();
+        let z_col: VecN = z.transpose();
+        let dj_zt: Vec6 = dynamics::jacobian_dot_times(data, &z_col);
         let particular: VecN = minv_jt * lambda_x_times(-dj_zt);
         let z_dot = (particular - z.transpose() * z.dot(&particular.transpose())).transpose();
 
         // N = Z M / Λn and dN, with dM = C + Cᵀ: Z dM = Z C + (C Zᵀ)ᵀ and Z dM Zᵀ = 2 Z C Zᵀ.
         let zc: RowN = z * data.coriolis;
-        let c_zt: VecN = data.coriolis * z.transpose();
+        let c_zt: VecN = data.coriolis * z_col;
         let zm: RowN = z * mass;
         let z_dot_m: RowN = z_dot * mass;
         let lambda_n = zm.dot(&z);

@@ -11,7 +11,7 @@
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 
-use crate::model::{Data, Mat6N, Model, VecN, DOF};
+use crate::model::{Data, Mat6N, Model, Vec6, VecN, DOF};
 
 /// Placements, axes, origins, centres of mass, world inertias and the TCP pose at `q`.
 ///
@@ -109,6 +109,24 @@ pub(crate) fn fill_jacobian_dot(data: &mut Data) {
         col[4] = da.y;
         col[5] = da.z;
     }
+}
+
+/// `dJ x` without forming `dJ` (the step needs only `dJ Zᵀ`), after [`forward_kinematics`]
+/// and [`velocity_kinematics`]. Summing the columns of [`fill_jacobian_dot`] with weights
+/// `x_i` and collecting terms (`ṡ_i = v_{o_i} × a_i + o_i × ȧ_i`, from the velocity pass):
+/// `dJ x = [α × p + β × v_p + Σ x_i ṡ_i; α]` with `α = Σ x_i ȧ_i`, `β = Σ x_i a_i`; two cross
+/// products in all instead of two per joint. Equal to `data.jacobian_dot * x` up to rounding.
+pub(crate) fn jacobian_dot_times(data: &Data, x: &VecN) -> Vec6 {
+    let s = &data.scratch;
+    let (mut alpha, mut beta, mut spatial) =
+        (Vector3::<f64>::zeros(), Vector3::<f64>::zeros(), Vector3::<f64>::zeros());
+    for i in 0..DOF {
+        alpha += s.axis_dots[i] * x[i];
+        beta += data.axes[i] * x[i];
+        spatial += s.spatial_axis_dots[i] * x[i];
+    }
+    let linear = alpha.cross(&data.tcp_position) + beta.cross(&s.tcp_velocity) + spatial;
+    Vec6::new(linear.x, linear.y, linear.z, alpha.x, alpha.y, alpha.z)
 }
 
 /// `J(q)` at the TCP: `[v; ω] = J q̇`, `v` the linear velocity of the TCP point and `ω` the

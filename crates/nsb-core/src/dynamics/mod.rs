@@ -22,6 +22,7 @@ use crate::model::{Data, Model, VecN};
 
 pub use coriolis::coriolis_matrix;
 pub use crba::crba;
+pub(crate) use kinematics::jacobian_dot_times;
 pub use kinematics::{forward_kinematics, tcp_jacobian, tcp_jacobian_dot, velocity_kinematics};
 pub(crate) use rnea::gravitational_potential;
 pub use rnea::{generalized_gravity, potential_energy, rnea};
@@ -43,4 +44,63 @@ pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
     crba::fill_mass_matrix(data);
     rnea::fill_gravity_from_composites(model, data);
     coriolis::fill_coriolis(model, data);
+}
+
+/// What [`compute_all_terms`] fills except `data.jacobian_dot`: the controller's step uses
+/// `dJ` only in the product `dJ Zᵀ`, which it forms with [`jacobian_dot_times`] (from the
+/// velocity pass this leaves in the scratch space) without filling the 6×7 matrix.
+/// Allocation-free.
+pub(crate) fn compute_step_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
+    forward_kinematics(model, data, q);
+    velocity_kinematics(model, data, dq);
+    kinematics::fill_jacobian(data);
+    crba::composite_inertias(model, data);
+    crba::fill_mass_matrix(data);
+    rnea::fill_gravity_from_composites(model, data);
+    coriolis::fill_coriolis(model, data);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Vec6;
+
+    fn panda() -> Model {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
+        crate::urdf::model_from_urdf_file(path, crate::urdf::PANDA_TCP).expect("panda")
+    }
+
+    /// States spread over the Panda's range, with velocities of every sign.
+    fn states() -> impl Iterator<Item = (VecN, VecN, VecN)> {
+        (0..40).map(|k| {
+            let f = |i: usize, a: f64| ((k * 7 + i) as f64 * a).sin();
+            (
+                VecN::from_fn(|i, _| 1.5 * f(i, 0.37)),
+                VecN::from_fn(|i, _| 2.0 * f(i, 1.13)),
+                VecN::from_fn(|i, _| f(i, 2.71)),
+            )
+        })
+    }
+
+    /// The step's lean pass fills what `compute_all_terms` fills (bit for bit; the same code),
+    /// and its products equal the full pass's matrices times the vector (compute_all_terms' `dJ` is
+    /// checked against finite differences, MuJoCo and Pinocchio elsewhere).
+    #[test]
+    fn step_terms_and_products_match_compute_all_terms() {
+        let model = panda();
+        let (mut full, mut lean) = (Data::new(&model), Data::new(&model));
+        for (q, dq, x) in states() {
+            compute_all_terms(&model, &mut full, &q, &dq);
+            compute_step_terms(&model, &mut lean, &q, &dq);
+            assert_eq!(full.mass_matrix, lean.mass_matrix);
+            assert_eq!(full.coriolis, lean.coriolis);
+            assert_eq!(full.gravity, lean.gravity);
+            assert_eq!(full.jacobian, lean.jacobian);
+            assert_eq!((full.tcp_position, full.tcp_rotation), (lean.tcp_position, lean.tcp_rotation));
+            let want: Vec6 = full.jacobian_dot * x;
+            let got = jacobian_dot_times(&lean, &x);
+            let scale = full.jacobian_dot.norm() * x.norm();
+            assert!((got - want).norm() <= 1e-14 * scale, "dJ x: {got} vs {want}");
+        }
+    }
 }
