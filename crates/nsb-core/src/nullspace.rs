@@ -67,21 +67,22 @@ const SINGULAR_DAMPING: f64 = 1e-2;
 /// (for a full-rank `J` partial pivoting never meets a zero column), a non-finite `J` a
 /// non-finite `z`.
 pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
-    // a = Jᵀ, row-major: row i is column i of J.
-    let mut a = [[0.0f64; 6]; DOF];
-    for (i, row) in a.iter_mut().enumerate() {
-        for (r, value) in row.iter_mut().enumerate() {
-            *value = jacobian[(r, i)];
+    // Jᵀ stored by columns: columns[c][i] = (Jᵀ)_ic = J_ci, so that each elimination update
+    // runs down a contiguous column. Rows of Jᵀ are swapped in place (in every column, the
+    // multipliers of L with them); `order[i]` is the original index of row `i`.
+    let mut columns = [[0.0f64; DOF]; 6];
+    for (c, column) in columns.iter_mut().enumerate() {
+        for (i, value) in column.iter_mut().enumerate() {
+            *value = jacobian[(c, i)];
         }
     }
-    // Row `i` of P Jᵀ is a[rows[i]]: the pivoting permutes indices, not the rows themselves.
-    let mut rows: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
+    let mut order: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
     let mut minor = 1.0; // sign(P) ∏ U_ii
     for s in 0..6 {
         let mut pivot_index = s;
-        let mut largest = a[rows[s]][s].abs();
+        let mut largest = columns[s][s].abs();
         for i in s + 1..DOF {
-            let candidate = a[rows[i]][s].abs();
+            let candidate = columns[s][i].abs();
             if candidate > largest {
                 largest = candidate;
                 pivot_index = i;
@@ -93,32 +94,40 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
             return RowN::repeat(fill);
         }
         if pivot_index != s {
-            rows.swap(pivot_index, s);
+            for column in columns.iter_mut() {
+                column.swap(pivot_index, s);
+            }
+            order.swap(pivot_index, s);
             minor = -minor;
         }
-        let pivot = a[rows[s]];
-        minor *= pivot[s];
-        for &row in &rows[s + 1..] {
-            let multiplier = a[row][s] / pivot[s];
-            a[row][s] = multiplier; // L, below the diagonal
-            for c in s + 1..6 {
-                a[row][c] -= multiplier * pivot[c];
+        let pivot = columns[s][s];
+        minor *= pivot;
+        let (done, rest) = columns.split_at_mut(s + 1);
+        let multipliers = &mut done[s];
+        for value in &mut multipliers[s + 1..] {
+            *value /= pivot; // L, below the diagonal
+        }
+        for column in rest.iter_mut() {
+            let factor = column[s];
+            for i in s + 1..DOF {
+                column[i] -= multipliers[i] * factor;
             }
         }
     }
     // [w, 1] L = 0: w_j = −l₇_j − Σ_{i>j} L_ij w_i.
     let mut w = [0.0f64; 6];
     for j in (0..6).rev() {
-        let mut sum = a[rows[6]][j];
+        let column = &columns[j];
+        let mut sum = column[6];
         for i in j + 1..6 {
-            sum += a[rows[i]][j] * w[i];
+            sum += column[i] * w[i];
         }
         w[j] = -sum;
     }
     let mut z = RowN::zeros();
-    z[rows[6]] = minor;
+    z[order[6]] = minor;
     for j in 0..6 {
-        z[rows[j]] = minor * w[j];
+        z[order[j]] = minor * w[j];
     }
     z
 }
