@@ -9,7 +9,7 @@
 //! and Control*, 2009, §3.1); its time derivative follows by differentiating each column
 //! (`ȧ_i = ω_i × a_i`, `d(p − o_i)/dt = v_p − v_{o_i}`).
 
-use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Quaternion, Unit, UnitQuaternion, Vector3};
 
 use crate::model::{Data, Mat6N, Model, Vec6, VecN, DOF};
 
@@ -25,24 +25,63 @@ pub fn forward_kinematics(model: &Model, data: &mut Data, q: &VecN) {
         let joint = &model.joints[i];
         let body = &model.bodies[i];
         let fixed = parent * joint.placement;
-        let pose = Isometry3::from_parts(
-            fixed.translation,
-            fixed.rotation * UnitQuaternion::from_axis_angle(&joint.axis, q[i]),
-        );
+        let along_z = joint.axis.into_inner() == Vector3::z();
+        let pose =
+            Isometry3::from_parts(fixed.translation, joint_rotation(&fixed.rotation, &joint.axis, along_z, q[i]));
         let r = pose.rotation.to_rotation_matrix().into_inner();
         let origin = pose.translation.vector;
-        let axis = r * joint.axis.into_inner();
+        // R e_z is R's last column exactly (the product's other terms are zeros).
+        let axis = if along_z { r.column(2).into_owned() } else { r * joint.axis.into_inner() };
         data.joint_placements[i] = pose;
         data.axes[i] = axis;
         data.origins[i] = origin;
         data.coms[i] = origin + r * body.com;
-        data.inertias[i] = r * body.rotational * r.transpose();
+        data.inertias[i] = rotated_inertia(&r, &body.rotational);
         data.scratch.spatial_axes[i] = origin.cross(&axis);
         parent = pose;
     }
     let tcp = parent * model.tcp_placement;
     data.tcp_position = tcp.translation.vector;
     data.tcp_rotation = tcp.rotation.to_rotation_matrix().into_inner();
+}
+
+/// `fixed · Rot(axis, q)`. A joint about its frame's z axis (the usual URDF case: every Panda
+/// joint) skips the zero terms of the quaternion product with `(cos q/2, 0, 0, sin q/2)`, which
+/// leaves each component's value unchanged.
+#[inline(always)]
+fn joint_rotation(
+    fixed: &UnitQuaternion<f64>,
+    axis: &Unit<Vector3<f64>>,
+    along_z: bool,
+    q: f64,
+) -> UnitQuaternion<f64> {
+    if !along_z {
+        return fixed * UnitQuaternion::from_axis_angle(axis, q);
+    }
+    let (sin, cos) = (q * 0.5).sin_cos();
+    let f = fixed.quaternion();
+    UnitQuaternion::new_unchecked(Quaternion::new(
+        f.w * cos - f.k * sin,
+        f.i * cos + f.j * sin,
+        f.j * cos - f.i * sin,
+        f.w * sin + f.k * cos,
+    ))
+}
+
+/// `R I Rᵀ` for a symmetric `I`: `T = R I`, then the upper triangle of `T Rᵀ`, mirrored (the
+/// lower triangle is the same value by symmetry, so it is not computed twice).
+#[inline(always)]
+fn rotated_inertia(r: &Matrix3<f64>, inertia: &Matrix3<f64>) -> Matrix3<f64> {
+    let t = r * inertia;
+    let mut out = Matrix3::zeros();
+    for c in 0..3 {
+        for row in 0..=c {
+            let value = t[(row, 0)] * r[(c, 0)] + t[(row, 1)] * r[(c, 1)] + t[(row, 2)] * r[(c, 2)];
+            out[(row, c)] = value;
+            out[(c, row)] = value;
+        }
+    }
+    out
 }
 
 /// The velocity pass at `dq`; [`forward_kinematics`] must have run at the same `q`.
