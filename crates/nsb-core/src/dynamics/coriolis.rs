@@ -30,7 +30,7 @@
 //! so `C` needs the suffix sums of two 3×3 matrices per body on top of the CRBA's composites.
 //! For `i > j`, `C_ij = F_i · Ṡ_j + (Ψ̄_iᵀ S_i) · S_j` reuses the CRBA momenta `F_i = Φ̄_i S_i`.
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, Vector3};
 
 use crate::model::{Data, MatN, Model, VecN, DOF};
 use crate::so3::skew;
@@ -42,18 +42,25 @@ use super::kinematics::{forward_kinematics, velocity_kinematics};
 /// [`composite_inertias`] at the same state.
 pub(crate) fn fill_coriolis(model: &Model, data: &mut Data) {
     let s = &mut data.scratch;
-    // Suffix sums Ψ̄_k (angular-row block `pa`, linear-row block `pl`), then
-    // r_k = Ψ̄_kᵀ S_k (angular part; the linear part is 0) and w_k = Φ̄_k Ṡ_k + Ψ̄_k S_k.
+    // Suffix sums Ψ̄_k (angular-row block `pa`; the linear-row block is −Σ m_b [ċ_b]× =
+    // −[u]× with u = Σ_{b≥k} m_b ċ_b, kept as the vector `u`), then r_k = Ψ̄_kᵀ S_k (angular
+    // part; the linear part is 0) and w_k = Φ̄_k Ṡ_k + Ψ̄_k S_k. The products with [·]× are
+    // written as cross products: the matrix products' other terms are zeros, so the values
+    // are the same.
     let mut pa = Matrix3::<f64>::zeros();
-    let mut pl = Matrix3::<f64>::zeros();
+    let mut u = Vector3::<f64>::zeros();
     for b in (0..DOF).rev() {
         let m = model.bodies[b].mass;
         let inertia = &data.inertias[b];
         let omega = &data.angular_velocities[b];
         let c = &data.coms[b];
         let cd = &s.com_velocities[b];
-        // [ω]× I − I [ω]× = X + Xᵀ with X = [ω]× I (I symmetric).
-        let x = skew(omega) * inertia;
+        // [ω]× I − I [ω]× = X + Xᵀ with X = [ω]× I (I symmetric), column by column ω × I_:j.
+        let x = Matrix3::from_columns(&[
+            omega.cross(&inertia.column(0).into_owned()),
+            omega.cross(&inertia.column(1).into_owned()),
+            omega.cross(&inertia.column(2).into_owned()),
+        ]);
         let iw = inertia * omega;
         let bb = (x + x.transpose() - skew(&iw)) * 0.5;
         // [c]×[ċ]× = ċ cᵀ − (c·ċ) 1.
@@ -63,18 +70,19 @@ pub(crate) fn fill_coriolis(model: &Model, data: &mut Data) {
         pa[(0, 0)] += cdot;
         pa[(1, 1)] += cdot;
         pa[(2, 2)] += cdot;
-        pl -= skew(&mcd);
+        u += mcd;
 
         let a = data.axes[b];
         let sa = s.spatial_axes[b];
         let da = s.axis_dots[b];
         let ds = s.spatial_axis_dots[b];
-        s.coriolis_r[b] = pa.tr_mul(&a) + pl.tr_mul(&sa);
+        // (−[u]×)ᵀ s = u × s, (−[u]×) a = a × u.
+        s.coriolis_r[b] = pa.tr_mul(&a) + u.cross(&sa);
         let mass = s.composite_mass[b];
         let first = s.composite_first_moment[b];
         let rot = s.composite_rotational[b];
         s.coriolis_w_angular[b] = rot * da + first.cross(&ds) + pa * a;
-        s.coriolis_w_linear[b] = ds * mass - first.cross(&da) + pl * a;
+        s.coriolis_w_linear[b] = ds * mass - first.cross(&da) + a.cross(&u);
     }
     for j in 0..DOF {
         let wa = s.coriolis_w_angular[j];
