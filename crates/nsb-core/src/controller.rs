@@ -238,15 +238,21 @@ impl Controller {
         // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
         dynamics::compute_step_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
-        let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
+        // let-else, not ok_or(..)?: the factor is not moved through an Option and a Result.
+        let Some(mass_cholesky) = Cholesky::new(data.mass_matrix) else {
+            return Err(Error::Numerical { quantity: "mass_matrix" });
+        };
         let start = || ControllerState::started_at(&self.model, data, gains, params, &q);
         let mut state = if self.state.started { self.state } else { start() };
         let sampled = params.books == BookKeeping::Sampled;
         let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
 
         // 2. Momentum observer (eq. 25), null space (eq. 3–6), the external wrench.
-        let (external_torque, nullspace, external_wrench) =
-            state.sense(data, gains, &mass_cholesky, params.manipulability_min, &dq, dt, measured_wrench);
+        // (Three calls here rather than one returning a tuple: the null space is not copied out.)
+        let external_torque = state.observe(data, gains, &dq, dt);
+        let nullspace = state.null_space(data, &mass_cholesky, params.manipulability_min);
+        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
+        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
 
         // 3. Tank valve (eq. 16; the sampled books judge `E_t(k−1) − e_{k−1}`); 4. admittance model
         // (eq. 8); 5. task errors.
@@ -435,28 +441,21 @@ impl ControllerState {
         (potential, if first { 0.0 } else { self.ledger.delivered(&self.previous_torque, q, potential) })
     }
 
-    /// Step 2: the observer's `τ̂_h` ([`ControllerState::observe`]), the null space (eq. 3–6; the
-    /// last good `Z` kept) and `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when
-    /// `τ_h = Jᵀ F`), unless a measured wrench replaces it.
-    #[allow(clippy::too_many_arguments)] // step 2's inputs
-    fn sense(
+    /// Step 2's null space (eq. 3–6), the last good `Z` kept (and updated when the pose is not
+    /// singular). With the observer's `τ̂_h` ([`ControllerState::observe`]) it gives
+    /// `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when `τ_h = Jᵀ F`), unless a
+    /// measured wrench replaces it.
+    fn null_space(
         &mut self,
         data: &Data,
-        gains: &Gains,
         mass_cholesky: &Cholesky<f64, nalgebra::Const<DOF>>,
         manipulability_min: f64,
-        dq: &VecN,
-        dt: f64,
-        measured_wrench: Option<Vec6>,
-    ) -> (VecN, NullSpace, Vec6) {
-        let external_torque = self.observe(data, gains, dq, dt);
+    ) -> NullSpace {
         let nullspace = NullSpace::compute(data, mass_cholesky, &self.last_z, manipulability_min);
         if !nullspace.singular {
             self.last_z = nullspace.z;
         }
-        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
-        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
-        (external_torque, nullspace, external_wrench)
+        nullspace
     }
 
     /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first

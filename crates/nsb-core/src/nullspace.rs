@@ -81,11 +81,11 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
     for s in 0..6 {
         let mut pivot_index = s;
         let mut largest = columns[s][s].abs();
-        for i in s + 1..DOF {
-            let candidate = columns[s][i].abs();
+        for (offset, value) in columns[s][s + 1..].iter().enumerate() {
+            let candidate = value.abs();
             if candidate > largest {
                 largest = candidate;
-                pivot_index = i;
+                pivot_index = s + 1 + offset;
             }
         }
         if largest == 0.0 || largest.is_nan() {
