@@ -207,8 +207,9 @@ impl NullSpace {
         // N = Z M / Λn and dN, with dM = C + Cᵀ: Z dM = Z C + (C Zᵀ)ᵀ and Z dM Zᵀ = 2 Z C Zᵀ.
         let zc: RowN = z * data.coriolis;
         let c_zt: VecN = data.coriolis * z_col;
-        let zm: RowN = z * mass;
-        let z_dot_m: RowN = z_dot * mass;
+        // Z M = (M Zᵀ)ᵀ and dZ M = (M dZᵀ)ᵀ (M symmetric: crba fills it mirrored).
+        let zm: RowN = (mass * z_col).transpose();
+        let z_dot_m: RowN = (mass * z_dot.transpose()).transpose();
         let lambda_n = zm.dot(&z);
         // Z dM Zᵀ; 2 dZ M Zᵀ = 2 (dZ M)·Z (M symmetric).
         let lambda_n_dot = 2.0 * z_dot_m.dot(&z) + 2.0 * zc.dot(&z);
