@@ -2,8 +2,8 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use crate::model::{Data, Mat6, Vec6, VecN};
-use crate::params::Gains;
+use crate::model::{Data, Vec6, VecN};
+use crate::params::{GainMatrix, Gains};
 use crate::so3;
 
 /// The virtual model's state: desired pose `p_d, R_d` and twist `v_d` (world axes).
@@ -26,8 +26,8 @@ impl Admittance {
 
     /// One semi-implicit Euler step of `Λ̄ dv_d + μ̄ v_d = F'_e` (eq. 8):
     /// `v_d ← v_d + dt Λ̄⁻¹(F'_e − μ̄ v_d)`, `p_d ← p_d + dt v_d[0:3]`, `R_d ← Exp(dt v_d[3:6]) R_d`.
-    pub fn update(&mut self, mass_inverse: &Mat6, damping: &Mat6, force: &Vec6, dt: f64) {
-        self.twist += mass_inverse * (force - damping * self.twist) * dt;
+    pub fn update(&mut self, mass_inverse: &GainMatrix<6>, damping: &GainMatrix<6>, force: &Vec6, dt: f64) {
+        self.twist += mass_inverse.times(&(force - damping.times(&self.twist))) * dt;
         self.position += self.twist.fixed_rows::<3>(0) * dt;
         let rotation_step = so3::exp(&(self.twist.fixed_rows::<3>(3) * dt));
         self.rotation = rotation_step * self.rotation;
@@ -41,8 +41,8 @@ impl Admittance {
     }
 
     /// `T_adm = ½ v_dᵀ Λ̄ v_d`, the admittance model's kinetic energy.
-    pub fn kinetic_energy(&self, mass: &Mat6) -> f64 {
-        0.5 * self.twist.dot(&(mass * self.twist))
+    pub fn kinetic_energy(&self, mass: &GainMatrix<6>) -> f64 {
+        0.5 * self.twist.dot(&mass.times(&self.twist))
     }
 
     /// The task errors of this step (spec §4.5) against the robot's TCP in `data`.
@@ -79,8 +79,8 @@ pub struct TaskForce {
 impl TaskForce {
     /// `F_a` from the task errors and the flow valve `ψ` (eq. 9, 21).
     pub fn compute(gains: &Gains, errors: &TaskErrors, psi: f64) -> TaskForce {
-        let stiffness = gains.task_position_gain * errors.pose_error;
-        let damping = gains.task_velocity_gain * errors.twist_error;
+        let stiffness = gains.task_position_gain.times(&errors.pose_error);
+        let damping = gains.task_velocity_gain.times(&errors.twist_error);
         TaskForce { stiffness, damping, force: stiffness + damping * psi }
     }
 }

@@ -325,7 +325,7 @@ impl Books {
 #[inline]
 pub fn joint_error_energy(gains: &Gains, q: &VecN) -> (VecN, f64) {
     let joint_error = gains.q_desired - q;
-    (joint_error, 0.5 * joint_error.dot(&(gains.nullspace_stiffness * joint_error)))
+    (joint_error, 0.5 * joint_error.dot(&gains.nullspace_stiffness.times(&joint_error)))
 }
 
 /// The null-space gain of one step (spec §4.6, eq. 19–21).
@@ -395,7 +395,7 @@ impl Powers {
             nullspace: dq.dot(&torques.nullspace),
             external: desired_twist.dot(&forces.valved_wrench),
             bypass: pi_spring + pi_dissipation,
-            admittance_dissipation: desired_twist.dot(&(gains.virtual_damping * desired_twist)),
+            admittance_dissipation: desired_twist.dot(&gains.virtual_damping.times(desired_twist)),
             pi_dissipation,
             pi_spring,
             nullspace_spring: gain.update.beta * dq.dot(&forces.nullspace.stiffness),

@@ -278,7 +278,7 @@ pub struct NullspaceForce {
 impl NullspaceForce {
     /// `F_n` from the modulated errors `q̃ = β q̄`, `dq̃ = −β dq` and the flow valve `ψ` (eq. 10, 21).
     pub fn compute(gains: &Gains, modulated_error: &VecN, modulated_error_rate: &VecN, psi: f64) -> NullspaceForce {
-        let stiffness = gains.nullspace_stiffness * modulated_error;
-        NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping * modulated_error_rate * psi }
+        let stiffness = gains.nullspace_stiffness.times(modulated_error);
+        NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping.times(modulated_error_rate) * psi }
     }
 }

@@ -4,7 +4,8 @@
 //! `r = K_O (p − ∫(τ + Cᵀdq − g + r) dt)` follows `τ_h` through the first-order filter
 //! `r(s)/τ_h(s) = K_O/(s + K_O)` of eq. 25.
 
-use crate::model::{MatN, VecN};
+use crate::model::{MatN, VecN, DOF};
+use crate::params::GainMatrix;
 
 /// The observer's state: the integral `I` and residual `r`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,7 +34,7 @@ impl MomentumObserver {
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
-        gain: &MatN,
+        gain: &GainMatrix<DOF>,
         mass: &MatN,
         coriolis: &MatN,
         gravity: &VecN,
@@ -42,7 +43,7 @@ impl MomentumObserver {
         dt: f64,
     ) -> VecN {
         self.integral += (previous_torque + coriolis.transpose() * dq - gravity + self.residual) * dt;
-        self.residual = gain * (mass * dq - self.integral);
+        self.residual = gain.times(&(mass * dq - self.integral));
         self.residual
     }
 }

@@ -8,7 +8,7 @@ use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::books::BookKeeping;
 use crate::error::Error;
-use crate::model::{Mat6, MatN, VecN, DOF};
+use crate::model::{VecN, DOF};
 
 /// A gain as the user gives it: a scalar (`k·I`), a diagonal, or a full symmetric
 /// positive-definite matrix. In TOML: a number, an array, or an array of arrays.
@@ -174,25 +174,58 @@ impl Default for Params {
     }
 }
 
+/// A validated `N×N` gain, with whether it is diagonal noted once (by [`Params::resolve`]):
+/// [`GainMatrix::times`] then multiplies by the diagonal only, skipping the zero terms of the
+/// full product (the same values for a finite vector; the gains are scalars or diagonals by
+/// default, and a gain product costs the step 7× less so).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GainMatrix<const N: usize> {
+    matrix: SMatrix<f64, N, N>,
+    diagonal: bool,
+}
+
+impl<const N: usize> GainMatrix<N> {
+    /// The gain `matrix`, its shape noted.
+    pub fn new(matrix: SMatrix<f64, N, N>) -> Self {
+        let diagonal = (0..N).all(|c| (0..N).all(|r| r == c || matrix[(r, c)] == 0.0));
+        GainMatrix { matrix, diagonal }
+    }
+
+    /// The matrix.
+    pub fn matrix(&self) -> &SMatrix<f64, N, N> {
+        &self.matrix
+    }
+
+    /// `K x`.
+    #[inline]
+    pub fn times(&self, x: &SVector<f64, N>) -> SVector<f64, N> {
+        if self.diagonal {
+            SVector::<f64, N>::from_fn(|i, _| self.matrix[(i, i)] * x[i])
+        } else {
+            self.matrix * x
+        }
+    }
+}
+
 /// Validated, fixed-size parameters: what the step uses.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Gains {
     /// `Λ̄⁻¹`.
-    pub virtual_mass_inverse: Mat6,
+    pub virtual_mass_inverse: GainMatrix<6>,
     /// `Λ̄`.
-    pub virtual_mass: Mat6,
+    pub virtual_mass: GainMatrix<6>,
     /// `μ̄`.
-    pub virtual_damping: Mat6,
+    pub virtual_damping: GainMatrix<6>,
     /// `K_O`.
-    pub observer_gain: MatN,
+    pub observer_gain: GainMatrix<DOF>,
     /// `K_a,p`.
-    pub task_velocity_gain: Mat6,
+    pub task_velocity_gain: GainMatrix<6>,
     /// `K_a,i`.
-    pub task_position_gain: Mat6,
+    pub task_position_gain: GainMatrix<6>,
     /// `K_n,p`.
-    pub nullspace_stiffness: MatN,
+    pub nullspace_stiffness: GainMatrix<DOF>,
     /// `K_n,d`.
-    pub nullspace_damping: MatN,
+    pub nullspace_damping: GainMatrix<DOF>,
     /// `q_d`.
     pub q_desired: VecN,
 }
@@ -330,14 +363,14 @@ impl Params {
             ));
         }
         Ok(Gains {
-            virtual_mass_inverse,
-            virtual_mass,
-            virtual_damping,
-            observer_gain,
-            task_velocity_gain: self.task_velocity_gain.to_matrix::<6>("task_velocity_gain")?,
-            task_position_gain: self.task_position_gain.to_matrix::<6>("task_position_gain")?,
-            nullspace_stiffness: self.nullspace_stiffness.to_matrix::<DOF>("nullspace_stiffness")?,
-            nullspace_damping: self.nullspace_damping.to_matrix::<DOF>("nullspace_damping")?,
+            virtual_mass_inverse: GainMatrix::new(virtual_mass_inverse),
+            virtual_mass: GainMatrix::new(virtual_mass),
+            virtual_damping: GainMatrix::new(virtual_damping),
+            observer_gain: GainMatrix::new(observer_gain),
+            task_velocity_gain: GainMatrix::new(self.task_velocity_gain.to_matrix::<6>("task_velocity_gain")?),
+            task_position_gain: GainMatrix::new(self.task_position_gain.to_matrix::<6>("task_position_gain")?),
+            nullspace_stiffness: GainMatrix::new(self.nullspace_stiffness.to_matrix::<DOF>("nullspace_stiffness")?),
+            nullspace_damping: GainMatrix::new(self.nullspace_damping.to_matrix::<DOF>("nullspace_damping")?),
             q_desired: VecN::from_column_slice(&self.q_desired),
         })
     }
@@ -378,4 +411,27 @@ fn struct_fields<T: serde::de::DeserializeOwned>() -> &'static [&'static str] {
     let mut fields: &'static [&'static str] = &[];
     let _ = T::deserialize(Fields(&mut fields));
     fields
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `GainMatrix::times` against the plain matrix product: bit-identical for a diagonal gain
+    /// (the dropped terms are zeros), the product itself for a full one.
+    #[test]
+    fn gain_times_is_the_matrix_product() {
+        let x = SVector::<f64, 6>::from_fn(|i, _| (1.3 * i as f64 + 0.2).sin() * 10f64.powi(i as i32 - 3));
+        let diagonal = SMatrix::<f64, 6, 6>::from_diagonal(&SVector::<f64, 6>::from_fn(|i, _| 0.5 + i as f64));
+        let gain = GainMatrix::new(diagonal);
+        assert!(gain.diagonal);
+        assert_eq!(gain.times(&x), diagonal * x);
+        let mut full = diagonal;
+        full[(1, 4)] = 0.25;
+        full[(4, 1)] = 0.25;
+        let gain = GainMatrix::new(full);
+        assert!(!gain.diagonal);
+        assert_eq!(gain.times(&x), full * x);
+        assert_eq!(gain.matrix(), &full);
+    }
 }

@@ -427,13 +427,14 @@ fn check_invariants(case: &Case, variant: Variant, steps: &[Step], reports: &[Re
             // motion: derived once, in docs/testing.md ("The tolerance tol(k)"); the Python suite
             // (tests/test_properties.py::epsilons) uses the same derivation.
             let dv = report.desired_twist - previous.desired_twist;
-            let mut epsilon = 0.5 * quad6(&gains.virtual_mass, &dv, &dv)
-                + dt * quad6(&gains.virtual_damping, &dv, &report.desired_twist).abs();
+            let mut epsilon = 0.5 * quad6(gains.virtual_mass.matrix(), &dv, &dv)
+                + dt * quad6(gains.virtual_damping.matrix(), &dv, &report.desired_twist).abs();
             let dx = report.pose_error - previous.pose_error;
-            epsilon += quad6(&gains.task_position_gain, &report.pose_error, &(dx - report.twist_error * dt)).abs()
-                + 0.5 * quad6(&gains.task_position_gain, &dx, &dx);
+            epsilon += quad6(gains.task_position_gain.matrix(), &report.pose_error, &(dx - report.twist_error * dt))
+                .abs()
+                + 0.5 * quad6(gains.task_position_gain.matrix(), &dx, &dx);
             if variant == Variant::ConstantGain {
-                let kn = &gains.nullspace_stiffness;
+                let kn = gains.nullspace_stiffness.matrix();
                 let dqbar = report.joint_error - previous.joint_error;
                 epsilon += report.joint_error.dot(&(kn * (dqbar + dq * dt))).abs() + 0.5 * dqbar.dot(&(kn * dqbar));
             }
