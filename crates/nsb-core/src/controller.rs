@@ -305,7 +305,7 @@ impl Controller {
             rules,
             storages: &storages,
         });
-        self.commit(state, report)
+        self.commit(&mut state, &report)
     }
 
     /// The velocity policy ([`Params::velocity_limit_factor`]): a sample far above what the
@@ -340,7 +340,7 @@ impl Controller {
 
     /// Commits a step's new state and report, only if fully finite (spec §7: never a NaN
     /// torque, state untouched on error).
-    fn commit(&mut self, mut state: ControllerState, report: Report) -> Result<&Report, Error> {
+    fn commit(&mut self, state: &mut ControllerState, report: &Report) -> Result<&Report, Error> {
         // Wrapping: a restored state may carry any index, and the step must not panic (overflow
         // checks in debug builds).
         state.step_index = state.step_index.wrapping_add(1);
@@ -350,8 +350,8 @@ impl Controller {
         if !state.is_finite() || !report.is_finite() {
             return Err(Error::Numerical { quantity: "controller state" });
         }
-        self.state = state;
-        self.report = report;
+        self.state = *state;
+        self.report = *report;
         Ok(&self.report)
     }
 }
