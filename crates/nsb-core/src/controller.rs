@@ -269,7 +269,7 @@ impl Controller {
 
         // 7. Forces (eq. 9, 10); 8. torque (eq. 7); 9. limits.
         let forces = Forces::compute(gains, &errors, &gain, sigma, valved_wrench);
-        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, sampled);
+        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, &errors.tcp_twist, sampled);
         let mut torque = torques.unclipped;
         let rate_reference = self.rate_reference(&state, data);
         let clipped =

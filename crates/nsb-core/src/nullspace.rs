@@ -250,9 +250,9 @@ impl NullSpace {
     }
 
     /// The decoupling torque `τμ = Jeᵀ [[0, μxn], [μnx, 0]] Je dq` (eq. 6), whose power
-    /// `dqᵀ τμ` is zero since `μnx = −μxnᵀ`. Zero while singular.
-    pub fn decoupling_torque(&self, jacobian: &Mat6N, dq: &VecN) -> VecN {
-        let task_velocity: Vec6 = jacobian * dq;
+    /// `dqᵀ τμ` is zero since `μnx = −μxnᵀ`. Zero while singular. `task_velocity` is
+    /// `J dq` (the step has it already, as the TCP twist).
+    pub fn decoupling_torque(&self, jacobian: &Mat6N, task_velocity: &Vec6, dq: &VecN) -> VecN {
         let nullspace_velocity = (self.n * dq)[0];
         jacobian.transpose() * (self.mu_xn * nullspace_velocity) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
     }

@@ -51,6 +51,7 @@ impl Torques {
     /// singular pose the null-space torque and `τμ` are dropped (spec §7); with the `sampled`
     /// books so is `τμ` while `σ = 0`: held over a period it does work `τμᵀΔq ≠ 0` (its power
     /// `dqᵀτμ` is zero only in continuous time), which an empty tank cannot pay for.
+    /// `tcp_twist` is `J dq` ([`TaskErrors::tcp_twist`]).
     #[inline]
     pub fn assemble(
         data: &Data,
@@ -58,6 +59,7 @@ impl Torques {
         forces: &Forces,
         sigma: f64,
         dq: &VecN,
+        tcp_twist: &Vec6,
         sampled: bool,
     ) -> Torques {
         let task_torque = data.jacobian.transpose() * forces.valved_task;
@@ -65,8 +67,12 @@ impl Torques {
             (VecN::zeros(), VecN::zeros())
         } else {
             let projected = (nullspace.z * forces.nullspace.force)[0] * sigma; // Z σF_n
-            let decoupling = nullspace.decoupling_torque(&data.jacobian, dq);
-            (nullspace.n.transpose() * projected, if sampled && sigma == 0.0 { VecN::zeros() } else { decoupling })
+            let decoupling = if sampled && sigma == 0.0 {
+                VecN::zeros()
+            } else {
+                nullspace.decoupling_torque(&data.jacobian, tcp_twist, dq)
+            };
+            (nullspace.n.transpose() * projected, decoupling)
         };
         Torques {
             nullspace: nullspace_torque,

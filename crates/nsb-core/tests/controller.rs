@@ -98,7 +98,7 @@ fn nullspace_identities_on_random_states() {
             assert!((ns.mu_xn[r] + ns.mu_nx[r]).abs() <= 1e-9 * mu_scale, "μxn = −μnxᵀ at {r}");
         }
         // dqᵀ τμ = 0.
-        let tau_mu = ns.decoupling_torque(&j, &dq);
+        let tau_mu = ns.decoupling_torque(&j, &(j * dq), &dq);
         assert!(dq.dot(&tau_mu).abs() <= 1e-10 * tau_mu.norm().max(1.0) * dq.norm());
 
         // Decoupling: the null-space torque Nᵀ Z F causes no TCP acceleration, the task torque no
