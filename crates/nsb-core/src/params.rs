@@ -176,8 +176,8 @@ impl Default for Params {
 
 /// A validated `N×N` gain, with whether it is diagonal noted once (by [`Params::resolve`]):
 /// [`GainMatrix::times`] then multiplies by the diagonal only, skipping the zero terms of the
-/// full product (the same values for a finite vector; the gains are scalars or diagonals by
-/// default, and a gain product costs the step 7× less so).
+/// full product (the same values for a finite vector). The gains are scalars or diagonals by
+/// default; the ten gain products of a step cost ~0.7k instructions fewer so.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GainMatrix<const N: usize> {
     matrix: SMatrix<f64, N, N>,
