@@ -238,8 +238,7 @@ impl Controller {
         // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
         dynamics::compute_step_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
-        // let-else, not ok_or(..)?: the factor is not moved through an Option and a Result.
-        let Some(mass_cholesky) = Cholesky::new(data.mass_matrix) else {
+        let Some(mass_cholesky) = crate::model::cholesky(data.mass_matrix) else {
             return Err(Error::Numerical { quantity: "mass_matrix" });
         };
         let start = || ControllerState::started_at(&self.model, data, gains, params, &q);

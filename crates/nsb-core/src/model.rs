@@ -10,7 +10,7 @@
 //! [`crate::urdf::ModelBuilder::base`]). The joint rotates about `Joint::axis`, a unit vector in
 //! its own frame.
 
-use nalgebra::{Isometry3, Matrix3, SMatrix, SVector, Unit, Vector3};
+use nalgebra::{Cholesky, Const, Isometry3, Matrix3, SMatrix, SVector, Unit, Vector3};
 
 /// Number of joints the controller is written for: 7 (one-dimensional null space of the 6-D
 /// task). A URDF whose chain has another count is rejected at load time.
@@ -247,4 +247,61 @@ pub(crate) struct Scratch {
     pub(crate) rnea_force: [Vector3<f64>; DOF],
     /// RNEA: the body's own moment about its joint origin.
     pub(crate) rnea_moment: [Vector3<f64>; DOF],
+}
+
+/// The Cholesky factor of a symmetric `matrix`, `None` if it is not positive definite: the
+/// same factor and the same verdict as `Cholesky::new`, cheaper. `Cholesky::new_unchecked`
+/// runs `Cholesky::new`'s operations without its per-pivot checks; `Cholesky::new` fails exactly
+/// when a pivot is not > 0 (zero, negative or NaN), and then that pivot's square root, the
+/// factor's diagonal entry, is not > 0 either (0, or NaN); otherwise the factors are the same.
+#[inline]
+pub(crate) fn cholesky<const N: usize>(matrix: SMatrix<f64, N, N>) -> Option<Cholesky<f64, Const<N>>> {
+    let factor = Cholesky::new_unchecked(matrix);
+    factor.l_dirty().diagonal().iter().all(|&v| v > 0.0).then_some(factor)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `cholesky` against `Cholesky::new` (the oracle it replaces): the same verdict and, when
+    /// positive definite, the same factor bit for bit; on SPD matrices, indefinite ones, a zero
+    /// pivot, a negative zero, NaN and infinite entries.
+    #[test]
+    fn cholesky_is_nalgebras_with_its_verdict() {
+        let mut cases: Vec<SMatrix<f64, 7, 7>> = Vec::new();
+        for k in 0..50 {
+            let a = SMatrix::<f64, 7, 7>::from_fn(|i, j| ((k * 49 + i * 7 + j) as f64 * 0.731).sin());
+            let spd = a * a.transpose() + SMatrix::<f64, 7, 7>::identity() * (1e-3 * k as f64);
+            cases.push(spd);
+            cases.push(spd - SMatrix::<f64, 7, 7>::identity() * (0.5 * k as f64));
+            // indefinite for larger k
+        }
+        let mut zero_pivot = SMatrix::<f64, 7, 7>::identity();
+        zero_pivot[(3, 3)] = 0.0;
+        cases.push(zero_pivot);
+        zero_pivot[(3, 3)] = -0.0;
+        cases.push(zero_pivot);
+        let mut nan = SMatrix::<f64, 7, 7>::identity();
+        nan[(5, 2)] = f64::NAN;
+        cases.push(nan);
+        let mut inf = SMatrix::<f64, 7, 7>::identity();
+        inf[(6, 6)] = f64::INFINITY;
+        cases.push(inf);
+        inf[(4, 1)] = f64::INFINITY;
+        cases.push(inf);
+        let (mut accepted, mut refused) = (0, 0);
+        for m in cases {
+            let (ours, theirs) = (cholesky(m), Cholesky::new(m));
+            assert_eq!(ours.is_some(), theirs.is_some(), "verdict on {m}");
+            if let (Some(ours), Some(theirs)) = (ours, theirs) {
+                let same = ours.l_dirty().iter().zip(theirs.l_dirty().iter()).all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "factor of {m}");
+                accepted += 1;
+            } else {
+                refused += 1;
+            }
+        }
+        assert!(accepted > 10 && refused > 10, "{accepted} accepted, {refused} refused");
+    }
 }

@@ -165,7 +165,7 @@ impl NullSpace {
 
         let z_raw = generalized_cross_product(jacobian);
         let manipulability = z_raw.norm();
-        let task_cholesky = Cholesky::new(task_mobility);
+        let task_cholesky = crate::model::cholesky(task_mobility);
         let singular = manipulability.is_nan() || manipulability <= manipulability_min || task_cholesky.is_none();
 
         if singular {
@@ -262,7 +262,7 @@ impl NullSpace {
 /// positive semi-definite `A`; `None` only if `A` is not finite (then `Λx = 0`).
 fn damped_factor(a: &Mat6) -> Option<Cholesky<f64, Const<6>>> {
     let scale = a.trace().abs().max(1.0);
-    Cholesky::new(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
+    crate::model::cholesky(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
 }
 
 /// The null-space force (eq. 10) with its stiffness product, formed once per step (the books
