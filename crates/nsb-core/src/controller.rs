@@ -236,17 +236,22 @@ impl Controller {
         let dt = dt.map_or(Ok(params.dt), |period| check_period(period, params.dt))?; // the measured period
 
         // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
-        dynamics::compute_all_terms(&self.model, &mut self.data, &q, &dq);
+        dynamics::compute_step_terms(&self.model, &mut self.data, &q, &dq);
         let data = &self.data;
-        let mass_cholesky = Cholesky::new(data.mass_matrix).ok_or(Error::Numerical { quantity: "mass_matrix" })?;
+        let Some(mass_cholesky) = crate::model::cholesky(data.mass_matrix) else {
+            return Err(Error::Numerical { quantity: "mass_matrix" });
+        };
         let start = || ControllerState::started_at(&self.model, data, gains, params, &q);
         let mut state = if self.state.started { self.state } else { start() };
         let sampled = params.books == BookKeeping::Sampled;
         let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
 
         // 2. Momentum observer (eq. 25), null space (eq. 3–6), the external wrench.
-        let (external_torque, nullspace, external_wrench) =
-            state.sense(data, gains, &mass_cholesky, params.manipulability_min, &dq, dt, measured_wrench);
+        // (Three calls here rather than one returning a tuple: the null space is not copied out.)
+        let external_torque = state.observe(data, gains, &dq, dt);
+        let nullspace = state.null_space(data, &mass_cholesky, params.manipulability_min);
+        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
+        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
 
         // 3. Tank valve (eq. 16; the sampled books judge `E_t(k−1) − e_{k−1}`); 4. admittance model
         // (eq. 8); 5. task errors.
@@ -263,7 +268,7 @@ impl Controller {
 
         // 7. Forces (eq. 9, 10); 8. torque (eq. 7); 9. limits.
         let forces = Forces::compute(gains, &errors, &gain, sigma, valved_wrench);
-        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, sampled);
+        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, &errors.tcp_twist, sampled);
         let mut torque = torques.unclipped;
         let rate_reference = self.rate_reference(&state, data);
         let clipped =
@@ -299,7 +304,7 @@ impl Controller {
             rules,
             storages: &storages,
         });
-        self.commit(state, report)
+        self.commit(&mut state, &report)
     }
 
     /// The velocity policy ([`Params::velocity_limit_factor`]): a sample far above what the
@@ -334,7 +339,7 @@ impl Controller {
 
     /// Commits a step's new state and report, only if fully finite (spec §7: never a NaN
     /// torque, state untouched on error).
-    fn commit(&mut self, mut state: ControllerState, report: Report) -> Result<&Report, Error> {
+    fn commit(&mut self, state: &mut ControllerState, report: &Report) -> Result<&Report, Error> {
         // Wrapping: a restored state may carry any index, and the step must not panic (overflow
         // checks in debug builds).
         state.step_index = state.step_index.wrapping_add(1);
@@ -344,8 +349,8 @@ impl Controller {
         if !state.is_finite() || !report.is_finite() {
             return Err(Error::Numerical { quantity: "controller state" });
         }
-        self.state = state;
-        self.report = report;
+        self.state = *state;
+        self.report = *report;
         Ok(&self.report)
     }
 }
@@ -435,28 +440,21 @@ impl ControllerState {
         (potential, if first { 0.0 } else { self.ledger.delivered(&self.previous_torque, q, potential) })
     }
 
-    /// Step 2: the observer's `τ̂_h` ([`ControllerState::observe`]), the null space (eq. 3–6; the
-    /// last good `Z` kept) and `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when
-    /// `τ_h = Jᵀ F`), unless a measured wrench replaces it.
-    #[allow(clippy::too_many_arguments)] // step 2's inputs
-    fn sense(
+    /// Step 2's null space (eq. 3–6), the last good `Z` kept (and updated when the pose is not
+    /// singular). With the observer's `τ̂_h` ([`ControllerState::observe`]) it gives
+    /// `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when `τ_h = Jᵀ F`), unless a
+    /// measured wrench replaces it.
+    fn null_space(
         &mut self,
         data: &Data,
-        gains: &Gains,
         mass_cholesky: &Cholesky<f64, nalgebra::Const<DOF>>,
         manipulability_min: f64,
-        dq: &VecN,
-        dt: f64,
-        measured_wrench: Option<Vec6>,
-    ) -> (VecN, NullSpace, Vec6) {
-        let external_torque = self.observe(data, gains, dq, dt);
+    ) -> NullSpace {
         let nullspace = NullSpace::compute(data, mass_cholesky, &self.last_z, manipulability_min);
         if !nullspace.singular {
             self.last_z = nullspace.z;
         }
-        // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
-        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
-        (external_torque, nullspace, external_wrench)
+        nullspace
     }
 
     /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first

@@ -11,6 +11,7 @@
 
 use nalgebra::{Cholesky, Const, SMatrix};
 
+use crate::dynamics;
 use crate::model::{Data, Mat6, Mat6N, Vec6, VecN, DOF};
 use crate::params::Gains;
 
@@ -66,24 +67,25 @@ const SINGULAR_DAMPING: f64 = 1e-2;
 /// (for a full-rank `J` partial pivoting never meets a zero column), a non-finite `J` a
 /// non-finite `z`.
 pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
-    // a = Jᵀ, row-major: row i is column i of J.
-    let mut a = [[0.0f64; 6]; DOF];
-    for (i, row) in a.iter_mut().enumerate() {
-        for (r, value) in row.iter_mut().enumerate() {
-            *value = jacobian[(r, i)];
+    // Jᵀ stored by columns: columns[c][i] = (Jᵀ)_ic = J_ci, so that each elimination update
+    // runs down a contiguous column. Rows of Jᵀ are swapped in place (in every column, the
+    // multipliers of L with them); `order[i]` is the original index of row `i`.
+    let mut columns = [[0.0f64; DOF]; 6];
+    for (c, column) in columns.iter_mut().enumerate() {
+        for (i, value) in column.iter_mut().enumerate() {
+            *value = jacobian[(c, i)];
         }
     }
-    // Row `i` of P Jᵀ is a[rows[i]]: the pivoting permutes indices, not the rows themselves.
-    let mut rows: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
+    let mut order: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
     let mut minor = 1.0; // sign(P) ∏ U_ii
     for s in 0..6 {
         let mut pivot_index = s;
-        let mut largest = a[rows[s]][s].abs();
-        for i in s + 1..DOF {
-            let candidate = a[rows[i]][s].abs();
+        let mut largest = columns[s][s].abs();
+        for (offset, value) in columns[s][s + 1..].iter().enumerate() {
+            let candidate = value.abs();
             if candidate > largest {
                 largest = candidate;
-                pivot_index = i;
+                pivot_index = s + 1 + offset;
             }
         }
         if largest == 0.0 || largest.is_nan() {
@@ -92,39 +94,49 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
             return RowN::repeat(fill);
         }
         if pivot_index != s {
-            rows.swap(pivot_index, s);
+            for column in columns.iter_mut() {
+                column.swap(pivot_index, s);
+            }
+            order.swap(pivot_index, s);
             minor = -minor;
         }
-        let pivot = a[rows[s]];
-        minor *= pivot[s];
-        for &row in &rows[s + 1..] {
-            let multiplier = a[row][s] / pivot[s];
-            a[row][s] = multiplier; // L, below the diagonal
-            for c in s + 1..6 {
-                a[row][c] -= multiplier * pivot[c];
+        let pivot = columns[s][s];
+        minor *= pivot;
+        let (done, rest) = columns.split_at_mut(s + 1);
+        let multipliers = &mut done[s];
+        for value in &mut multipliers[s + 1..] {
+            *value /= pivot; // L, below the diagonal
+        }
+        for column in rest.iter_mut() {
+            let factor = column[s];
+            for i in s + 1..DOF {
+                column[i] -= multipliers[i] * factor;
             }
         }
     }
     // [w, 1] L = 0: w_j = −l₇_j − Σ_{i>j} L_ij w_i.
     let mut w = [0.0f64; 6];
     for j in (0..6).rev() {
-        let mut sum = a[rows[6]][j];
+        let column = &columns[j];
+        let mut sum = column[6];
         for i in j + 1..6 {
-            sum += a[rows[i]][j] * w[i];
+            sum += column[i] * w[i];
         }
         w[j] = -sum;
     }
     let mut z = RowN::zeros();
-    z[rows[6]] = minor;
+    z[order[6]] = minor;
     for j in 0..6 {
-        z[rows[j]] = minor * w[j];
+        z[order[j]] = minor * w[j];
     }
     z
 }
 
 impl NullSpace {
     /// Computes the null-space quantities from `data`'s `M`, `C`, `J`, `dJ` (as filled by
-    /// [`crate::dynamics::compute_all_terms`]) and the Cholesky factor of `M`.
+    /// [`crate::dynamics::compute_all_terms`], or by the step's lean pass, which leaves
+    /// `data.jacobian_dot` unfilled: `dJ` enters only as `dJ Zᵀ`, formed from the velocity pass)
+    /// and the Cholesky factor of `M`.
     ///
     /// `previous_z` is the last good `Z`: it orients the new `Z` (the sign of the cofactor
     /// vector is kept continuous) and replaces it while the pose is singular.
@@ -153,7 +165,7 @@ impl NullSpace {
 
         let z_raw = generalized_cross_product(jacobian);
         let manipulability = z_raw.norm();
-        let task_cholesky = Cholesky::new(task_mobility);
+        let task_cholesky = crate::model::cholesky(task_mobility);
         let singular = manipulability.is_nan() || manipulability <= manipulability_min || task_cholesky.is_none();
 
         if singular {
@@ -187,15 +199,17 @@ impl NullSpace {
         // the first, here J^{M+} (−dJ Zᵀ) with J^{M+} = M⁻¹ Jᵀ Λx, plus a multiple of Zᵀ solves
         // it; the projection (1 − ZᵀZ) picks the one with Z dZᵀ = 0. Exact, and it reuses the
         // factor of J M⁻¹ Jᵀ (the same dZ as −Jᵀ (J Jᵀ)⁻¹ dJ Zᵀ, without factoring J Jᵀ).
-        let dj_zt: Vec6 = data.jacobian_dot * z.transpose();
+        let z_col: VecN = z.transpose();
+        let dj_zt: Vec6 = dynamics::jacobian_dot_times(data, &z_col);
         let particular: VecN = minv_jt * lambda_x_times(-dj_zt);
         let z_dot = (particular - z.transpose() * z.dot(&particular.transpose())).transpose();
 
         // N = Z M / Λn and dN, with dM = C + Cᵀ: Z dM = Z C + (C Zᵀ)ᵀ and Z dM Zᵀ = 2 Z C Zᵀ.
         let zc: RowN = z * data.coriolis;
-        let c_zt: VecN = data.coriolis * z.transpose();
-        let zm: RowN = z * mass;
-        let z_dot_m: RowN = z_dot * mass;
+        let c_zt: VecN = data.coriolis * z_col;
+        // Z M = (M Zᵀ)ᵀ and dZ M = (M dZᵀ)ᵀ (M symmetric: crba fills it mirrored).
+        let zm: RowN = (mass * z_col).transpose();
+        let z_dot_m: RowN = (mass * z_dot.transpose()).transpose();
         let lambda_n = zm.dot(&z);
         // Z dM Zᵀ; 2 dZ M Zᵀ = 2 (dZ M)·Z (M symmetric).
         let lambda_n_dot = 2.0 * z_dot_m.dot(&z) + 2.0 * zc.dot(&z);
@@ -236,9 +250,9 @@ impl NullSpace {
     }
 
     /// The decoupling torque `τμ = Jeᵀ [[0, μxn], [μnx, 0]] Je dq` (eq. 6), whose power
-    /// `dqᵀ τμ` is zero since `μnx = −μxnᵀ`. Zero while singular.
-    pub fn decoupling_torque(&self, jacobian: &Mat6N, dq: &VecN) -> VecN {
-        let task_velocity: Vec6 = jacobian * dq;
+    /// `dqᵀ τμ` is zero since `μnx = −μxnᵀ`. Zero while singular. `task_velocity` is
+    /// `J dq` (the step has it already, as the TCP twist).
+    pub fn decoupling_torque(&self, jacobian: &Mat6N, task_velocity: &Vec6, dq: &VecN) -> VecN {
         let nullspace_velocity = (self.n * dq)[0];
         jacobian.transpose() * (self.mu_xn * nullspace_velocity) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
     }
@@ -248,7 +262,7 @@ impl NullSpace {
 /// positive semi-definite `A`; `None` only if `A` is not finite (then `Λx = 0`).
 fn damped_factor(a: &Mat6) -> Option<Cholesky<f64, Const<6>>> {
     let scale = a.trace().abs().max(1.0);
-    Cholesky::new(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
+    crate::model::cholesky(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
 }
 
 /// The null-space force (eq. 10) with its stiffness product, formed once per step (the books
@@ -264,7 +278,7 @@ pub struct NullspaceForce {
 impl NullspaceForce {
     /// `F_n` from the modulated errors `q̃ = β q̄`, `dq̃ = −β dq` and the flow valve `ψ` (eq. 10, 21).
     pub fn compute(gains: &Gains, modulated_error: &VecN, modulated_error_rate: &VecN, psi: f64) -> NullspaceForce {
-        let stiffness = gains.nullspace_stiffness * modulated_error;
-        NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping * modulated_error_rate * psi }
+        let stiffness = gains.nullspace_stiffness.times(modulated_error);
+        NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping.times(modulated_error_rate) * psi }
     }
 }
