@@ -9,15 +9,17 @@
 //!
 //! The thread pool is built once, at construction; the step itself allocates no buffer (the
 //! rollback copies and error slots are preallocated). With one thread the members are stepped in
-//! the caller's thread, without rayon at all, and a step allocates nothing. With a pool, each
-//! step hands one job to rayon's queue from outside the pool, and that queue (crossbeam's
-//! `Injector`) allocates one block per 63 jobs: one allocation every 63 steps
-//! (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
+//! the caller's thread, without rayon at all, and a step allocates nothing. With `threads = T`
+//! the pool has `T − 1` workers: the members are cut into `T` contiguous shares, the calling
+//! thread steps the first while each worker steps one of the others (a rayon scope spawn), and
+//! the caller then waits for them spinning rather than asleep (on a VM, waking a sleeping thread
+//! costs tens of µs, the time of a 32-member share). Rayon boxes each spawned job: `T − 1`
+//! small allocations per step (`tests/alloc_batch.rs`). A hard real-time loop steps a single
+//! [`Controller`].
 
 use std::fmt;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Arc;
-
-use rayon::prelude::*;
 
 use crate::controller::{check_period, Controller, ControllerState, Report, Variant};
 use crate::error::{check_input, Error, InputErrorKind};
@@ -64,8 +66,23 @@ impl fmt::Debug for ControllerBatch {
 }
 
 /// One member's share of a batch step, as the zipped iterators hand it out: the member, its
-/// failure slot, its `q` and its `dq`.
-type MemberStep<'a> = (((&'a mut Controller, &'a mut Option<Error>), &'a [f64]), &'a [f64]);
+/// failure slot, its rollback slot, its `q` and its `dq`.
+type MemberStep<'a> =
+    ((((&'a mut Controller, &'a mut Option<Error>), &'a mut (ControllerState, Report)), &'a [f64]), &'a [f64]);
+
+/// Counts a worker's share as done when dropped (also if its step unwinds, so the caller's
+/// wait always ends).
+struct Done<'a>(&'a AtomicUsize);
+
+impl Drop for Done<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Release);
+    }
+}
+
+/// A thread's share of a batch step: consecutive members with their slots and inputs.
+type Share<'a> =
+    ((((&'a mut [Controller], &'a mut [Option<Error>]), &'a mut [(ControllerState, Report)]), &'a [f64]), &'a [f64]);
 
 impl ControllerBatch {
     /// One member per entry of `params`, all of `variant`, over `model`; `threads` members step
@@ -82,7 +99,7 @@ impl ControllerBatch {
         let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
         let pool = if threads > 1 {
             let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
+                .num_threads(threads - 1) // the calling thread steps a share too
                 .thread_name(|i| format!("nsb-batch-{i}"))
                 .build()
                 .map_err(|e| BatchError { member: None, error: Error::parameter("threads", e.to_string()) })?;
@@ -146,25 +163,69 @@ impl ControllerBatch {
             let kind = InputErrorKind::WrongLength { expected, got: torque.len() };
             return Err(BatchError { member: None, error: Error::Input { argument: "torque", index: None, kind } });
         }
-        self.save();
-        let step_one = |(((member, failure), q), dq): MemberStep<'_>| {
+        // Each member saves its own rollback copy just before it steps, in the member's thread:
+        // a serial pass over every member's state would be an Amdahl term of the parallel step
+        // and load each member's memory twice.
+        let step_one = |((((member, failure), saved), q), dq): MemberStep<'_>| {
+            *saved = (member.state(), *member.report());
             let result = match period {
                 Some(p) => member.step_with_period(q, dq, p),
                 None => member.step(q, dq),
             };
             *failure = result.err();
         };
-        let members = self.members.iter_mut().zip(self.failures.iter_mut());
+        let members = self.members.iter_mut().zip(self.failures.iter_mut()).zip(self.saved.iter_mut());
         match &self.pool {
             None => members.zip(q.chunks_exact(DOF)).zip(dq.chunks_exact(DOF)).for_each(step_one),
-            Some(pool) => pool.install(|| {
-                self.members
-                    .par_iter_mut()
-                    .zip(self.failures.par_iter_mut())
-                    .zip(q.par_chunks_exact(DOF))
-                    .zip(dq.par_chunks_exact(DOF))
-                    .for_each(step_one)
-            }),
+            Some(pool) => {
+                // Contiguous equal shares (the members cost alike): the calling thread steps the
+                // first while the pool's `threads − 1` workers step the others, so a step wakes
+                // `threads − 1` threads, not `threads` (with the caller asleep meanwhile).
+                let share = self.members.len().div_ceil(self.threads).max(1);
+                let mut shares = self
+                    .members
+                    .chunks_mut(share)
+                    .zip(self.failures.chunks_mut(share))
+                    .zip(self.saved.chunks_mut(share))
+                    .zip(q.chunks(share * DOF))
+                    .zip(dq.chunks(share * DOF));
+                let step_share = |((((members, failures), saved), q), dq): Share<'_>| {
+                    members
+                        .iter_mut()
+                        .zip(failures.iter_mut())
+                        .zip(saved.iter_mut())
+                        .zip(q.chunks_exact(DOF))
+                        .zip(dq.chunks_exact(DOF))
+                        .for_each(step_one)
+                };
+                let first = shares.next();
+                let pending = AtomicUsize::new(0);
+                pool.in_place_scope(|scope| {
+                    for other in shares {
+                        pending.fetch_add(1, Ordering::Relaxed);
+                        let pending = &pending;
+                        scope.spawn(move |_| {
+                            let _done = Done(pending);
+                            step_share(other)
+                        });
+                    }
+                    if let Some(first) = first {
+                        step_share(first);
+                    }
+                    // Wait for the workers' shares awake: the scope's own wait puts this thread
+                    // to sleep, and on a VM waking it (and then the worker, asleep by the next
+                    // step) costs tens of µs per step, as much as a 64-member share.
+                    let mut spins = 0u32;
+                    while pending.load(Ordering::Acquire) != 0 {
+                        spins = spins.saturating_add(1);
+                        if spins < 1 << 16 {
+                            std::hint::spin_loop();
+                        } else {
+                            std::thread::yield_now(); // a descheduled worker: give the core back
+                        }
+                    }
+                });
+            }
         }
         if let Some(i) = self.failures.iter().position(Option::is_some) {
             let error = self.failures[i].take().unwrap_or(Error::Numerical { quantity: "torque" });
@@ -219,16 +280,16 @@ mod tests {
 
     const Q0: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
 
-    /// Members with different parameters, stepped by the batch (1 and 2 threads), against the
-    /// same controllers stepped one by one: bit-identical reports.
+    /// Members with different parameters, stepped by the batch (1 to 4 threads: shares of
+    /// unequal size, fewer members than threads), against the same controllers stepped one by
+    /// one: bit-identical reports.
     #[test]
     fn batch_equals_separate_controllers() {
         let model = panda();
-        let n = 5;
-        let params: Vec<Params> = (0..n)
-            .map(|i| Params { beta_max: 1.2 + 0.1 * i as f64, tank_initial: 5.0 + i as f64, ..Params::default() })
-            .collect();
-        for threads in [1, 2] {
+        for (n, threads) in [(5, 1), (5, 2), (5, 3), (1, 2), (3, 4)] {
+            let params: Vec<Params> = (0..n)
+                .map(|i| Params { beta_max: 1.2 + 0.1 * i as f64, tank_initial: 5.0 + i as f64, ..Params::default() })
+                .collect();
             let mut batch = ControllerBatch::new(Arc::clone(&model), params.clone(), Variant::Bypass, threads).unwrap();
             let mut alone: Vec<Controller> =
                 params.iter().map(|p| Controller::new((*model).clone(), p.clone(), Variant::Bypass).unwrap()).collect();

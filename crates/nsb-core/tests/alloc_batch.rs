@@ -1,7 +1,7 @@
 //! `ControllerBatch::step` once built, with and without a measured period: nothing allocated on
-//! one thread (the caller's); on a rayon pool of two, only rayon's job queue (one block per 63
-//! steps; the members' steps allocate nothing, as on one thread); nothing for a step refused
-//! for one member's bad input.
+//! one thread (the caller's); with a rayon pool, only rayon's (the boxed job of each worker's
+//! share, and its queue's blocks; the members' steps allocate nothing, as on one thread);
+//! nothing for a step refused for one member's bad input.
 //! Without libtest (`harness = false`): the process's only threads are this one and the
 //! batch's pool, so the count over all threads is exactly the batch's.
 
@@ -66,10 +66,12 @@ fn main() {
             assert_eq!(common::allocations_all_threads() - before_error, 0, "the refused step allocated");
             assert_eq!(error.member, Some(3));
             q[3 * DOF + 2] = saved;
-            // One thread: the caller's, no rayon, nothing. A pool: rayon's `install` from outside
-            // the pool pushes one job into the pool's injector queue (crossbeam's `Injector`, a
-            // list of 63-slot blocks), which allocates a new block every 63 pushes.
-            let bound = if threads == 1 { 0 } else { STEPS.div_ceil(INJECTOR_BLOCK) };
+            // One thread: the caller's, no rayon, nothing. A pool: each step spawns one job per
+            // worker (rayon boxes a spawned job: one allocation), and the spawns go through the
+            // pool's injector queue (crossbeam's `Injector`, a list of 63-slot blocks, a new block
+            // every 63 pushes).
+            let jobs = STEPS * (threads - 1);
+            let bound = if threads == 1 { 0 } else { jobs + jobs.div_ceil(INJECTOR_BLOCK) };
             assert!(
                 allocated <= bound,
                 "{threads} thread(s), {variant:?}: {allocated} allocations in {STEPS} steps (bound {bound})"
