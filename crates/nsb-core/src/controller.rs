@@ -331,7 +331,7 @@ impl Controller {
     /// ([`Controller::set_torque_rate_without_gravity`]) `τ_prev − g_prev + g`.
     fn rate_reference(&self, state: &ControllerState, data: &Data) -> VecN {
         if self.torque_rate_without_gravity {
-            state.previous_torque - state.previous_gravity + data.gravity
+            state.previous_torque - state.previous_gravity + data.gravity_torque
         } else {
             state.previous_torque
         }
@@ -418,8 +418,8 @@ impl ControllerState {
             books: Books { tank_energy: params.tank_initial, budget: w1 },
             beta: 1.0,
             observer: MomentumObserver::default(),
-            previous_torque: data.gravity,
-            previous_gravity: data.gravity,
+            previous_torque: data.gravity_torque,
+            previous_gravity: data.gravity_torque,
             last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
             period_excess: 0.0,
             // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
@@ -465,7 +465,7 @@ impl ControllerState {
                 &gains.observer_gain,
                 &data.mass_matrix,
                 &data.coriolis,
-                &data.gravity,
+                &data.gravity_torque,
                 dq,
                 &self.previous_torque,
                 dt,
@@ -491,7 +491,7 @@ impl ControllerState {
         period_excess: f64,
     ) {
         self.previous_torque = *torque;
-        self.previous_gravity = data.gravity;
+        self.previous_gravity = data.gravity_torque;
         if sampled {
             self.ledger = Ledger::start(q, potential, controller_energy);
         }

@@ -175,8 +175,8 @@ pub struct Data {
     pub mass_matrix: MatN,
     /// `C(q, dq)` (Christoffel-consistent).
     pub coriolis: MatN,
-    /// `g(q)`.
-    pub gravity: VecN,
+    /// `g(q)`, the gravity torque, N·m (not [`Model::gravity`], the acceleration).
+    pub gravity_torque: VecN,
     /// `J(q)` at the TCP, `[v; ω]` in world axes.
     pub jacobian: Mat6N,
     /// `dJ(q, dq)`.
@@ -202,7 +202,7 @@ impl Data {
             tcp_rotation: Matrix3::identity(),
             mass_matrix: MatN::zeros(),
             coriolis: MatN::zeros(),
-            gravity: VecN::zeros(),
+            gravity_torque: VecN::zeros(),
             jacobian: Mat6N::zeros(),
             jacobian_dot: Mat6N::zeros(),
             tau: VecN::zeros(),

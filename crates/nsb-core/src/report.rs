@@ -179,7 +179,7 @@ impl Report {
             power_bypass: powers.bypass,
             power_dissipation: powers.dissipation(),
             power_clipping: powers.clipping,
-            power_out: parts.dq.dot(&(parts.torque - parts.data.gravity)),
+            power_out: parts.dq.dot(&(parts.torque - parts.data.gravity_torque)),
             admittance_energy: storages.admittance_energy,
             task_potential: storages.task_potential,
             nullspace_potential: storages.nullspace_potential,

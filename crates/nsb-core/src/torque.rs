@@ -76,7 +76,7 @@ impl Torques {
         };
         Torques {
             nullspace: nullspace_torque,
-            unclipped: data.gravity + task_torque + nullspace_torque + decoupling_torque,
+            unclipped: data.gravity_torque + task_torque + nullspace_torque + decoupling_torque,
         }
     }
 }

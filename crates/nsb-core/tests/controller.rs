@@ -445,7 +445,7 @@ fn empty_tank_stops_the_admittance_and_the_torques() {
     let model = panda();
     let mut data = Data::new(&model);
     compute_all_terms(&model, &mut data, &VecN::from_column_slice(&Q0), &VecN::zeros());
-    assert!((report.torque - data.gravity).norm() < 1e-12);
+    assert!((report.torque - data.gravity_torque).norm() < 1e-12);
 }
 
 #[test]

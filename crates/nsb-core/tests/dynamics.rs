@@ -472,7 +472,7 @@ fn compute_all_terms_matches_the_individual_functions() {
         compute_all_terms(model, &mut all, q, dq);
         assert_eq!(all.mass_matrix, m);
         assert_eq!(all.coriolis, c);
-        assert_eq!(all.gravity, g);
+        assert_eq!(all.gravity_torque, g);
         assert_eq!(all.jacobian, j);
         assert_eq!(all.jacobian_dot, dj);
         assert_eq!(all.tcp_position, data.tcp_position);
@@ -494,7 +494,7 @@ fn urdf_panda_matches_the_hand_built_panda() {
         compute_all_terms(&urdf, &mut b, &q, &dq);
         assert_close("M", &urdf, &b.mass_matrix, &a.mass_matrix, 1e-9, 1e-2);
         assert_close("C", &urdf, &b.coriolis, &a.coriolis, 1e-9, 1e-2);
-        assert_close("g", &urdf, &b.gravity, &a.gravity, 1e-9, 1.0);
+        assert_close("g", &urdf, &b.gravity_torque, &a.gravity_torque, 1e-9, 1.0);
         assert_close("J", &urdf, &b.jacobian, &a.jacobian, 1e-9, 1.0);
         assert_close("dJ", &urdf, &b.jacobian_dot, &a.jacobian_dot, 1e-9, 1.0);
         assert_close("p", &urdf, &b.tcp_position, &a.tcp_position, 1e-9, 1.0);

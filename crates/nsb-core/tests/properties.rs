@@ -350,7 +350,7 @@ fn check_invariants(case: &Case, variant: Variant, steps: &[Step], reports: &[Re
     // τ_prev of the first step is g(q_0) (spec §3).
     let mut data = Data::new(model);
     compute_all_terms(model, &mut data, &steps[0].0, &VecN::zeros());
-    let mut previous_torque = data.gravity;
+    let mut previous_torque = data.gravity_torque;
 
     let h0 = reports[0].controller_energy;
     let mut work = 0.0; // Σ_{j=1..k} P_out(j) dt

@@ -363,14 +363,14 @@ impl Robot {
         let d = &self.data;
         finite("mass_matrix", &d.mass_matrix)?;
         finite("coriolis", &d.coriolis)?;
-        finite("gravity", &d.gravity)?;
+        finite("gravity", &d.gravity_torque)?;
         finite("jacobian", &d.jacobian)?;
         finite("jacobian_dot", &d.jacobian_dot)?;
         Ok(match (out, outs) {
             (Some(out), Some([mass, coriolis, gravity, jacobian, jacobian_dot])) => {
                 mass.write(&d.mass_matrix);
                 coriolis.write(&d.coriolis);
-                gravity.write(&d.gravity);
+                gravity.write(&d.gravity_torque);
                 jacobian.write(&d.jacobian);
                 jacobian_dot.write(&d.jacobian_dot);
                 out.clone()
@@ -378,7 +378,7 @@ impl Robot {
             _ => (
                 to_array2(py, &d.mass_matrix),
                 to_array2(py, &d.coriolis),
-                to_array1(py, &d.gravity),
+                to_array1(py, &d.gravity_torque),
                 to_array2(py, &d.jacobian),
                 to_array2(py, &d.jacobian_dot),
             )

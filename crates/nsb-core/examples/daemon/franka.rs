@@ -127,7 +127,7 @@ impl FrankaArm {
             return Err(RobotError("non-finite torque".into()));
         }
         dynamics::generalized_gravity(&self.model, &mut self.data, &self.q);
-        let command = tau - self.data.gravity;
+        let command = tau - self.data.gravity_torque;
         let mut tau_j = [0.0; DOF];
         tau_j.copy_from_slice(command.as_slice());
         self.last_command = command;

@@ -157,7 +157,7 @@ impl RobotInterface for SimulatedPanda {
         for _ in 0..self.substeps {
             dynamics::compute_all_terms(&self.model, &mut self.data, &self.q, &self.dq);
             let external = self.data.jacobian.transpose() * self.wrench_at(self.time);
-            let rhs = tau + external - self.data.coriolis * self.dq - self.data.gravity - self.dq * self.damping;
+            let rhs = tau + external - self.data.coriolis * self.dq - self.data.gravity_torque - self.dq * self.damping;
             match Cholesky::new(self.data.mass_matrix) {
                 Some(chol) => {
                     let ddq = chol.solve(&rhs);

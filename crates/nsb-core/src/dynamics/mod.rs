@@ -31,7 +31,7 @@ pub use rnea::{generalized_gravity, potential_energy, rnea};
 /// calls every step).
 ///
 /// Fills everything [`forward_kinematics`] and [`velocity_kinematics`] fill, and
-/// `data.mass_matrix` ([`crba`]), `data.coriolis` ([`coriolis_matrix`]), `data.gravity`
+/// `data.mass_matrix` ([`crba`]), `data.coriolis` ([`coriolis_matrix`]), `data.gravity_torque`
 /// ([`generalized_gravity`]), `data.jacobian` ([`tcp_jacobian`]) and `data.jacobian_dot`
 /// ([`tcp_jacobian_dot`]); each with the same values as the individual function. Not
 /// `data.tau`. Allocation-free.
@@ -94,7 +94,7 @@ mod tests {
             compute_step_terms(&model, &mut lean, &q, &dq);
             assert_eq!(full.mass_matrix, lean.mass_matrix);
             assert_eq!(full.coriolis, lean.coriolis);
-            assert_eq!(full.gravity, lean.gravity);
+            assert_eq!(full.gravity_torque, lean.gravity_torque);
             assert_eq!(full.jacobian, lean.jacobian);
             assert_eq!((full.tcp_position, full.tcp_rotation), (lean.tcp_position, lean.tcp_rotation));
             let want: Vec6 = full.jacobian_dot * x;

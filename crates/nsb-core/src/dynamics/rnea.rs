@@ -17,7 +17,7 @@ use crate::model::{Data, Model, VecN, DOF};
 
 use super::kinematics::forward_kinematics;
 
-/// Fills `data.gravity` from the current positions (after [`forward_kinematics`]).
+/// Fills `data.gravity_torque` from the current positions (after [`forward_kinematics`]).
 pub(crate) fn fill_gravity(model: &Model, data: &mut Data) {
     // Suffix sums of the mass m̄_i and first moment Σ_{b≥i} m_b c_b of the bodies joint i moves
     // (the same sums, in the same order, as the CRBA's composites).
@@ -27,17 +27,17 @@ pub(crate) fn fill_gravity(model: &Model, data: &mut Data) {
         let body = &model.bodies[i];
         mass += body.mass;
         first += data.coms[i] * body.mass;
-        data.gravity[i] = gravity_torque(model, data, i, mass, &first);
+        data.gravity_torque[i] = gravity_torque(model, data, i, mass, &first);
     }
 }
 
-/// Fills `data.gravity` from the CRBA's composite masses and first moments (after
+/// Fills `data.gravity_torque` from the CRBA's composite masses and first moments (after
 /// [`super::crba::composite_inertias`]), which are the suffix sums [`fill_gravity`] forms:
 /// bit-identical to it, without summing again.
 pub(crate) fn fill_gravity_from_composites(model: &Model, data: &mut Data) {
     for i in 0..DOF {
         let (mass, first) = (data.scratch.composite_mass[i], data.scratch.composite_first_moment[i]);
-        data.gravity[i] = gravity_torque(model, data, i, mass, &first);
+        data.gravity_torque[i] = gravity_torque(model, data, i, mass, &first);
     }
 }
 
@@ -52,12 +52,12 @@ fn gravity_torque(model: &Model, data: &Data, i: usize, mass: f64, first: &Vecto
 /// `g_i = −a_i · (Σ_{b≥i} m_b (c_b − o_i) × gravity)`, the static case of the Newton–Euler
 /// inward pass (Luh, Walker & Paul 1980).
 ///
-/// Runs [`forward_kinematics`] (so fills what it fills) and fills `data.gravity`.
+/// Runs [`forward_kinematics`] (so fills what it fills) and fills `data.gravity_torque`.
 /// Allocation-free.
 pub fn generalized_gravity<'a>(model: &Model, data: &'a mut Data, q: &VecN) -> &'a VecN {
     forward_kinematics(model, data, q);
     fill_gravity(model, data);
-    &data.gravity
+    &data.gravity_torque
 }
 
 /// `U = −Σ_b m_b gravityᵀ c_b` from the current centres of mass (after [`forward_kinematics`]).
