@@ -80,7 +80,8 @@ impl Drop for Done<'_> {
     }
 }
 
-/// A thread's share of a batch step: consecutive members with their slots and inputs.
+/// A thread's share of a batch step (all of it on one thread): consecutive members with their
+/// slots and inputs.
 type Share<'a> =
     ((((&'a mut [Controller], &'a mut [Option<Error>]), &'a mut [(ControllerState, Report)]), &'a [f64]), &'a [f64]);
 
@@ -174,9 +175,17 @@ impl ControllerBatch {
             };
             *failure = result.err();
         };
-        let members = self.members.iter_mut().zip(self.failures.iter_mut()).zip(self.saved.iter_mut());
+        let step_share = |((((members, failures), saved), q), dq): Share<'_>| {
+            members
+                .iter_mut()
+                .zip(failures.iter_mut())
+                .zip(saved.iter_mut())
+                .zip(q.chunks_exact(DOF))
+                .zip(dq.chunks_exact(DOF))
+                .for_each(step_one)
+        };
         match &self.pool {
-            None => members.zip(q.chunks_exact(DOF)).zip(dq.chunks_exact(DOF)).for_each(step_one),
+            None => step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq)),
             Some(pool) => {
                 // Contiguous equal shares (the members cost alike): the calling thread steps the
                 // first while the pool's `threads − 1` workers step the others, so a step wakes
@@ -189,15 +198,6 @@ impl ControllerBatch {
                     .zip(self.saved.chunks_mut(share))
                     .zip(q.chunks(share * DOF))
                     .zip(dq.chunks(share * DOF));
-                let step_share = |((((members, failures), saved), q), dq): Share<'_>| {
-                    members
-                        .iter_mut()
-                        .zip(failures.iter_mut())
-                        .zip(saved.iter_mut())
-                        .zip(q.chunks_exact(DOF))
-                        .zip(dq.chunks_exact(DOF))
-                        .for_each(step_one)
-                };
                 let first = shares.next();
                 let pending = AtomicUsize::new(0);
                 pool.in_place_scope(|scope| {

@@ -27,8 +27,8 @@ pub use kinematics::{forward_kinematics, tcp_jacobian, tcp_jacobian_dot, velocit
 pub(crate) use rnea::gravitational_potential;
 pub use rnea::{generalized_gravity, potential_energy, rnea};
 
-/// `M, C, g, J, dJ` and the TCP pose at `(q, dq)` with one kinematics pass (what the controller
-/// calls every step).
+/// `M, C, g, J, dJ` and the TCP pose at `(q, dq)` with one kinematics pass (the controller's
+/// step calls [`compute_step_terms`], the same without `dJ`).
 ///
 /// Fills everything [`forward_kinematics`] and [`velocity_kinematics`] fill, and
 /// `data.mass_matrix` ([`crba`]), `data.coriolis` ([`coriolis_matrix`]), `data.gravity_torque`
@@ -36,14 +36,8 @@ pub use rnea::{generalized_gravity, potential_energy, rnea};
 /// ([`tcp_jacobian_dot`]); each with the same values as the individual function. Not
 /// `data.tau`. Allocation-free.
 pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
-    forward_kinematics(model, data, q);
-    velocity_kinematics(model, data, dq);
-    kinematics::fill_jacobian(data);
-    kinematics::fill_jacobian_dot(data);
-    crba::composite_inertias(model, data);
-    crba::fill_mass_matrix(data);
-    rnea::fill_gravity_from_composites(model, data);
-    coriolis::fill_coriolis(model, data);
+    compute_step_terms(model, data, q, dq);
+    kinematics::fill_jacobian_dot(data); // reads the kinematics only, writes only `dJ`
 }
 
 /// What [`compute_all_terms`] fills except `data.jacobian_dot`: the controller's step uses
