@@ -37,7 +37,7 @@ from nsb.sim import (
     Recording,
     compile_urdf,
     simulate,
-)  # fmt: skip
+)
 from test_properties import Run, check_invariants, epsilons
 
 Array = npt.NDArray[np.float64]

@@ -37,8 +37,9 @@ class DivergenceError(nsb.NsbError, ArithmeticError):
     the controller accepts (its velocity policy). The message says when and why.
 
     Raised by :func:`nsb.sim.simulate`, it carries the run up to the divergence as
-    ``recording`` (the steps that completed; ``q_end``/``dq_end`` the last state the controller
-    accepted or the plant reached), so the lead-up can be plotted and checked."""
+    ``recording`` (the steps that completed; ``q_end``/``dq_end`` the state the controller
+    refused or, after a MuJoCo reset, the state the failed step started from), so the lead-up
+    can be plotted and checked."""
 
     recording: Recording | None = None
 
