@@ -15,11 +15,11 @@ import mujoco
 import numpy as np
 import pinocchio as pin  # in the test extra
 import pytest
-from hypothesis import given, settings
+from hypothesis import event, given, settings
 from hypothesis import strategies as st
 
 import nsb
-from nsb.sim import TCP_SITE, Plant, compile_urdf
+from nsb.sim import TCP_SITE, DivergenceError, Plant, compile_urdf
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
 
@@ -339,10 +339,21 @@ def run_closed(case: AdversaryCase, variant: str, books: str = "sampled") -> dic
             w = a.force * rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.01, 0.01, 0.01]) * (rng.uniform() < 0.05)
         else:
             w = -a.force * twist * np.array([1, 1, 1, 0.01, 0.01, 0.01])
-        loop.step(w, period, k == 0)
+        try:
+            loop.step(w, period, k == 0)
+        except (nsb.InputError, DivergenceError):
+            # The loop is unstable as a sampled system (passive is not stable, spec §5): the
+            # controller refused the plant's velocity, or MuJoCo reset the plant. The books are
+            # checked over the steps before (the last row's q is the state that step started from).
+            diverged = True
+            break
         t += period
         k += 1
-    return loop.arrays()
+    else:
+        diverged = False
+    arrays = loop.arrays()
+    arrays["diverged"] = np.array(diverged)
+    return arrays
 
 
 @settings(max_examples=8, deadline=None)
@@ -350,7 +361,28 @@ def run_closed(case: AdversaryCase, variant: str, books: str = "sampled") -> dic
 def test_closed_loop_sampled_books_are_exact(case: AdversaryCase) -> None:
     for variant in VARIANTS:
         rec = run_closed(case, variant)
+        event(f"{variant}: {'diverged' if rec['diverged'] else 'stable'}")
         check_sampled(rec["q"], rec["tau"], rec["h"], rec["sigma"], rec["u"], variant)
+
+
+def test_regression_sampled_books_hold_up_to_a_divergence() -> None:
+    """Found by the property in CI: K_a,p = 63 with periods jittering up to 3 ms is an unstable
+    sampled loop (joint 1 passes 10× its velocity limit within 0.5 s). The run stops where the
+    controller refuses the state, and the sampled books are exact over the steps before."""
+    params = {
+        "virtual_mass": 1.0, "virtual_damping": 10.0, "observer_gain": 10.0,
+        "task_velocity_gain": 63.095734448019336, "task_position_gain": 10.0,
+        "nullspace_stiffness": 5.762354670738739, "nullspace_damping": 2.0, "tank_max": 10.0,
+        "tank_initial": 10.0, "beta_max": 1.0,
+    }  # fmt: skip
+    case = AdversaryCase(params, Adversary("sines", 1.0, 0), 0.5, True)
+    diverged = []
+    for variant in VARIANTS:
+        rec = run_closed(case, variant)
+        diverged.append(bool(rec["diverged"]))
+        assert len(rec["q"]) > 10
+        check_sampled(rec["q"], rec["tau"], rec["h"], rec["sigma"], rec["u"], variant)
+    assert any(diverged)
 
 
 SHOVES = AdversaryCase(dict(TABLE_I, tank_max=20.0, tank_initial=10.0), Adversary("shoves", 40.0, 3), 1.0, False)
