@@ -28,7 +28,7 @@ pub(crate) use rnea::gravitational_potential;
 pub use rnea::{generalized_gravity, potential_energy, rnea};
 
 /// `M, C, g, J, dJ` and the TCP pose at `(q, dq)` with one kinematics pass (the controller's
-/// step calls [`compute_step_terms`], the same without `dJ`).
+/// step calls a crate-internal pass that is the same without `dJ`).
 ///
 /// Fills everything [`forward_kinematics`] and [`velocity_kinematics`] fill, and
 /// `data.mass_matrix` ([`crba`]), `data.coriolis` ([`coriolis_matrix`]), `data.gravity_torque`
