@@ -78,41 +78,20 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
     }
     let mut order: [usize; DOF] = [0, 1, 2, 3, 4, 5, 6];
     let mut minor = 1.0; // sign(P) ∏ U_ii
-    for s in 0..6 {
-        let mut pivot_index = s;
-        let mut largest = columns[s][s].abs();
-        for (offset, value) in columns[s][s + 1..].iter().enumerate() {
-            let candidate = value.abs();
-            if candidate > largest {
-                largest = candidate;
-                pivot_index = s + 1 + offset;
-            }
-        }
-        if largest == 0.0 || largest.is_nan() {
-            // Rank < 6: every 6×6 minor is zero. (NaN entries never win the search above.)
-            let fill = if jacobian.iter().all(|v| v.is_finite()) { 0.0 } else { f64::NAN };
-            return RowN::repeat(fill);
-        }
-        if pivot_index != s {
-            for column in columns.iter_mut() {
-                column.swap(pivot_index, s);
-            }
-            order.swap(pivot_index, s);
-            minor = -minor;
-        }
-        let pivot = columns[s][s];
-        minor *= pivot;
-        let (done, rest) = columns.split_at_mut(s + 1);
-        let multipliers = &mut done[s];
-        for value in &mut multipliers[s + 1..] {
-            *value /= pivot; // L, below the diagonal
-        }
-        for column in rest.iter_mut() {
-            let factor = column[s];
-            for i in s + 1..DOF {
-                column[i] -= multipliers[i] * factor;
-            }
-        }
+
+    // The six elimination steps, each with its step number as a constant: every loop bound is
+    // then fixed and the compiler unrolls them (the same operations in the same order as a
+    // loop over the steps).
+    let full_rank = eliminate::<0>(&mut columns, &mut order, &mut minor)
+        && eliminate::<1>(&mut columns, &mut order, &mut minor)
+        && eliminate::<2>(&mut columns, &mut order, &mut minor)
+        && eliminate::<3>(&mut columns, &mut order, &mut minor)
+        && eliminate::<4>(&mut columns, &mut order, &mut minor)
+        && eliminate::<5>(&mut columns, &mut order, &mut minor);
+    if !full_rank {
+        // Rank < 6: every 6×6 minor is zero.
+        let fill = if jacobian.iter().all(|v| v.is_finite()) { 0.0 } else { f64::NAN };
+        return RowN::repeat(fill);
     }
     // [w, 1] L = 0: w_j = −l₇_j − Σ_{i>j} L_ij w_i.
     let mut w = [0.0f64; 6];
@@ -130,6 +109,48 @@ pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
         z[order[j]] = minor * w[j];
     }
     z
+}
+
+/// Step `S` of [`generalized_cross_product`]'s LU factorisation of `Jᵀ` (stored by columns):
+/// the pivot of column `S` by partial pivoting (the first largest `|·|`), its row swapped into
+/// row `S` in every column (and in `order`, the sign of `P` in `minor`), `minor *= U_SS`, the
+/// multipliers of `L` below it and the update of the later columns. `false` (nothing changed
+/// but the pivot search) when the column has no nonzero candidate: `Jᵀ` has rank < 6.
+#[inline(always)]
+fn eliminate<const S: usize>(columns: &mut [[f64; DOF]; 6], order: &mut [usize; DOF], minor: &mut f64) -> bool {
+    let mut pivot_index = S;
+    let mut largest = columns[S][S].abs();
+    for (i, value) in columns[S].iter().enumerate().skip(S + 1) {
+        let candidate = value.abs();
+        if candidate > largest {
+            largest = candidate;
+            pivot_index = i;
+        }
+    }
+    if largest == 0.0 || largest.is_nan() {
+        return false; // (NaN entries never win the search above.)
+    }
+    if pivot_index != S {
+        for column in columns.iter_mut() {
+            column.swap(pivot_index, S);
+        }
+        order.swap(pivot_index, S);
+        *minor = -*minor;
+    }
+    let pivot = columns[S][S];
+    *minor *= pivot;
+    let (done, rest) = columns.split_at_mut(S + 1);
+    let multipliers = &mut done[S];
+    for value in &mut multipliers[S + 1..] {
+        *value /= pivot; // L, below the diagonal
+    }
+    for column in rest.iter_mut() {
+        let factor = column[S];
+        for i in S + 1..DOF {
+            column[i] -= multipliers[i] * factor;
+        }
+    }
+    true
 }
 
 impl NullSpace {
