@@ -20,6 +20,13 @@ use crate::model::{Data, Mat6N, Model, Vec6, VecN, DOF};
 /// (and the spatial axes `o_i × a_i` in the scratch space, used by
 /// the other algorithms). Allocation-free.
 pub fn forward_kinematics(model: &Model, data: &mut Data, q: &VecN) {
+    forward_kinematics_into::<true>(model, data, q);
+}
+
+/// [`forward_kinematics`], filling `data.joint_placements` only with `PLACEMENTS` (the
+/// controller's step reads none of them; every other output is the same).
+#[inline(always)]
+pub(crate) fn forward_kinematics_into<const PLACEMENTS: bool>(model: &Model, data: &mut Data, q: &VecN) {
     let mut parent = Isometry3::<f64>::identity();
     for i in 0..DOF {
         let joint = &model.joints[i];
@@ -32,7 +39,9 @@ pub fn forward_kinematics(model: &Model, data: &mut Data, q: &VecN) {
         let origin = pose.translation.vector;
         // R e_z is R's last column exactly (the product's other terms are zeros).
         let axis = if along_z { r.column(2).into_owned() } else { r * joint.axis.into_inner() };
-        data.joint_placements[i] = pose;
+        if PLACEMENTS {
+            data.joint_placements[i] = pose;
+        }
         data.axes[i] = axis;
         data.origins[i] = origin;
         data.coms[i] = origin + r * body.com;

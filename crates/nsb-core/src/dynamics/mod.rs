@@ -28,7 +28,7 @@ pub(crate) use rnea::gravitational_potential;
 pub use rnea::{generalized_gravity, potential_energy, rnea};
 
 /// `M, C, g, J, dJ` and the TCP pose at `(q, dq)` with one kinematics pass (the controller's
-/// step calls a crate-internal pass that is the same without `dJ`).
+/// step calls a crate-internal pass that is the same without `dJ` and the joint placements).
 ///
 /// Fills everything [`forward_kinematics`] and [`velocity_kinematics`] fill, and
 /// `data.mass_matrix` ([`crba`]), `data.coriolis` ([`coriolis_matrix`]), `data.gravity_torque`
@@ -36,16 +36,22 @@ pub use rnea::{generalized_gravity, potential_energy, rnea};
 /// ([`tcp_jacobian_dot`]); each with the same values as the individual function. Not
 /// `data.tau`. Allocation-free.
 pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
-    compute_step_terms(model, data, q, dq);
+    fill_terms::<true>(model, data, q, dq);
     kinematics::fill_jacobian_dot(data); // reads the kinematics only, writes only `dJ`
 }
 
-/// What [`compute_all_terms`] fills except `data.jacobian_dot`: the controller's step uses
-/// `dJ` only in the product `dJ Zᵀ`, which it forms with [`jacobian_dot_times`] (from the
-/// velocity pass this leaves in the scratch space) without filling the 6×7 matrix.
-/// Allocation-free.
+/// What [`compute_all_terms`] fills except `data.jacobian_dot` and `data.joint_placements`: the
+/// controller's step reads no placement, and uses `dJ` only in the product `dJ Zᵀ`, which it
+/// forms with [`jacobian_dot_times`] (from the velocity pass this leaves in the scratch space)
+/// without filling the 6×7 matrix. Allocation-free.
 pub(crate) fn compute_step_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
-    forward_kinematics(model, data, q);
+    fill_terms::<false>(model, data, q, dq);
+}
+
+/// The passes both of the above run; `data.joint_placements` only with `PLACEMENTS`.
+#[inline(always)]
+fn fill_terms<const PLACEMENTS: bool>(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
+    kinematics::forward_kinematics_into::<PLACEMENTS>(model, data, q);
     velocity_kinematics(model, data, dq);
     kinematics::fill_jacobian(data);
     crba::composite_inertias(model, data);
