@@ -70,6 +70,9 @@ pub struct Controller {
     effort_limits: VecN,
     /// `velocity_limit_factor ×` the model's velocity limits: the largest `|dq_i|` accepted.
     velocity_bound: VecN,
+    /// [`Model::all_joints_about_z`], read once here: the step's kinematics loop is compiled for
+    /// that case.
+    z_axes: bool,
     /// The model's joint position limits, for [`Report::beyond_joint_limits`].
     lower_limits: VecN,
     /// See `lower_limits`.
@@ -98,10 +101,12 @@ impl Controller {
         let effort_limits = model.effort_limits();
         let velocity_bound = model.velocity_limits() * params.velocity_limit_factor;
         let (lower_limits, upper_limits) = (model.lower_limits(), model.upper_limits());
+        let z_axes = model.all_joints_about_z();
         Ok(Controller {
             model,
             effort_limits,
             velocity_bound,
+            z_axes,
             lower_limits,
             upper_limits,
             data,
@@ -236,7 +241,7 @@ impl Controller {
         let dt = dt.map_or(Ok(params.dt), |period| check_period(period, params.dt))?; // the measured period
 
         // 1. Model terms; the sampled books' e_{k−1} (spec §5b).
-        dynamics::compute_step_terms(&self.model, &mut self.data, &q, &dq);
+        dynamics::compute_step_terms(&self.model, &mut self.data, &q, &dq, self.z_axes);
         let data = &self.data;
         let Some(mass_cholesky) = crate::model::cholesky(data.mass_matrix) else {
             return Err(Error::Numerical { quantity: "mass_matrix" });

@@ -141,6 +141,11 @@ impl Model {
     pub fn velocity_limits(&self) -> VecN {
         VecN::from_fn(|i, _| self.joints[i].velocity_limit)
     }
+    /// Every joint turns about its own frame's z axis (the usual URDF case; every Panda joint):
+    /// forward kinematics then skips the zero terms of `Rot(z, q)` (see `dynamics`).
+    pub fn all_joints_about_z(&self) -> bool {
+        self.joints.iter().all(|joint| joint.axis.into_inner() == Vector3::z())
+    }
     /// Total mass of the moving bodies.
     pub fn total_mass(&self) -> f64 {
         self.bodies.iter().map(|b| b.mass).sum()

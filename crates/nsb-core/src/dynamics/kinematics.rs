@@ -20,19 +20,26 @@ use crate::model::{Data, Mat6N, Model, Vec6, VecN, DOF};
 /// (and the spatial axes `o_i × a_i` in the scratch space, used by
 /// the other algorithms). Allocation-free.
 pub fn forward_kinematics(model: &Model, data: &mut Data, q: &VecN) {
-    forward_kinematics_into::<true>(model, data, q);
+    forward_kinematics_into::<true, false>(model, data, q);
 }
 
 /// [`forward_kinematics`], filling `data.joint_placements` only with `PLACEMENTS` (the
-/// controller's step reads none of them; every other output is the same).
+/// controller's step reads none of them; every other output is the same). `Z_AXES` says every
+/// joint of `model` turns about its frame's z axis ([`Model::all_joints_about_z`], which the
+/// caller has checked): the loop is then compiled without the per-joint test and the
+/// general-axis path. The same values either way (the same branch is taken).
 #[inline(always)]
-pub(crate) fn forward_kinematics_into<const PLACEMENTS: bool>(model: &Model, data: &mut Data, q: &VecN) {
+pub(crate) fn forward_kinematics_into<const PLACEMENTS: bool, const Z_AXES: bool>(
+    model: &Model,
+    data: &mut Data,
+    q: &VecN,
+) {
     let mut parent = Isometry3::<f64>::identity();
     for i in 0..DOF {
         let joint = &model.joints[i];
         let body = &model.bodies[i];
         let fixed = parent * joint.placement;
-        let along_z = joint.axis.into_inner() == Vector3::z();
+        let along_z = Z_AXES || joint.axis.into_inner() == Vector3::z();
         let pose =
             Isometry3::from_parts(fixed.translation, joint_rotation(&fixed.rotation, &joint.axis, along_z, q[i]));
         let r = pose.rotation.to_rotation_matrix().into_inner();

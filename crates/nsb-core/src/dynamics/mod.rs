@@ -36,22 +36,28 @@ pub use rnea::{generalized_gravity, potential_energy, rnea};
 /// ([`tcp_jacobian_dot`]); each with the same values as the individual function. Not
 /// `data.tau`. Allocation-free.
 pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
-    fill_terms::<true>(model, data, q, dq);
+    fill_terms::<true, false>(model, data, q, dq);
     kinematics::fill_jacobian_dot(data); // reads the kinematics only, writes only `dJ`
 }
 
 /// What [`compute_all_terms`] fills except `data.jacobian_dot` and `data.joint_placements`: the
 /// controller's step reads no placement, and uses `dJ` only in the product `dJ Zᵀ`, which it
 /// forms with [`jacobian_dot_times`] (from the velocity pass this leaves in the scratch space)
-/// without filling the 6×7 matrix. Allocation-free.
-pub(crate) fn compute_step_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
-    fill_terms::<false>(model, data, q, dq);
+/// without filling the 6×7 matrix. `z_axes` is [`Model::all_joints_about_z`] of `model` (the
+/// controller reads it once, at construction). Allocation-free.
+pub(crate) fn compute_step_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN, z_axes: bool) {
+    if z_axes {
+        fill_terms::<false, true>(model, data, q, dq);
+    } else {
+        fill_terms::<false, false>(model, data, q, dq);
+    }
 }
 
-/// The passes both of the above run; `data.joint_placements` only with `PLACEMENTS`.
+/// The passes both of the above run; `data.joint_placements` only with `PLACEMENTS`; `Z_AXES`
+/// as in [`kinematics::forward_kinematics_into`].
 #[inline(always)]
-fn fill_terms<const PLACEMENTS: bool>(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
-    kinematics::forward_kinematics_into::<PLACEMENTS>(model, data, q);
+fn fill_terms<const PLACEMENTS: bool, const Z_AXES: bool>(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
+    kinematics::forward_kinematics_into::<PLACEMENTS, Z_AXES>(model, data, q);
     velocity_kinematics(model, data, dq);
     kinematics::fill_jacobian(data);
     crba::composite_inertias(model, data);
@@ -91,7 +97,7 @@ mod tests {
         let (mut full, mut lean) = (Data::new(&model), Data::new(&model));
         for (q, dq, x) in states() {
             compute_all_terms(&model, &mut full, &q, &dq);
-            compute_step_terms(&model, &mut lean, &q, &dq);
+            compute_step_terms(&model, &mut lean, &q, &dq, model.all_joints_about_z());
             assert_eq!(full.mass_matrix, lean.mass_matrix);
             assert_eq!(full.coriolis, lean.coriolis);
             assert_eq!(full.gravity_torque, lean.gravity_torque);
