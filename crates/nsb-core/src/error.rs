@@ -196,6 +196,28 @@ pub fn check_finite(argument: &'static str, values: &[f64]) -> Result<(), Error>
     }
 }
 
+/// Whether every element of `values` is finite, with one addition per element and no branch
+/// (for long outputs, e.g. the 189 values of `M, C, g, J, dJ`; [`check_finite`] finds the
+/// index). A NaN or ±inf makes every later partial sum non-finite, so a finite sum proves every
+/// element finite; only a non-finite sum (a bad element, or finite ones that overflow) is
+/// checked element by element. Four running sums let LLVM vectorise the loop (it does not
+/// reassociate a float sum itself).
+#[inline]
+pub fn all_finite(values: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 4];
+    let chunks = values.chunks_exact(4);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (lane, v) in lanes.iter_mut().zip(chunk) {
+            *lane += v;
+        }
+    }
+    for (lane, v) in lanes.iter_mut().zip(rest) {
+        *lane += v;
+    }
+    ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3])).is_finite() || values.iter().all(|v| v.is_finite())
+}
+
 /// Checks that `values` has `expected` elements, all finite.
 pub fn check_input(argument: &'static str, values: &[f64], expected: usize) -> Result<(), Error> {
     if values.len() != expected {
@@ -206,4 +228,28 @@ pub fn check_input(argument: &'static str, values: &[f64], expected: usize) -> R
         });
     }
     check_finite(argument, values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `all_finite` against the element-wise `f64::is_finite`, for every length up to 200 (all
+    /// remainders of the four lanes) and one bad value at every index, among extreme finite ones.
+    #[test]
+    fn all_finite_agrees_with_is_finite() {
+        let finite = [f64::MAX, -f64::MAX, f64::MIN_POSITIVE, 5e-324, -0.0, 0.0, 1.5, -2.0e300];
+        for len in 0..=200 {
+            let values: Vec<f64> = (0..len).map(|i| finite[i % finite.len()]).collect();
+            assert!(all_finite(&values), "len {len}");
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -f64::NAN] {
+                for index in 0..len {
+                    let mut with_bad = values.clone();
+                    with_bad[index] = bad;
+                    assert_eq!(all_finite(&with_bad), with_bad.iter().all(|v| v.is_finite()));
+                    assert!(!all_finite(&with_bad), "len {len}, {bad} at {index}");
+                }
+            }
+        }
+    }
 }

@@ -5,11 +5,13 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use nalgebra::SMatrix;
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 
 use nsb_core::dynamics;
+use nsb_core::error::all_finite;
 use nsb_core::model::VecN;
 use nsb_core::urdf::ModelBuilder;
 use nsb_core::{Data, Model, DOF};
@@ -84,11 +86,12 @@ fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
 
 /// `values` if every element is finite, else a :class:`NumericalError` naming `quantity`: no
 /// dynamics call returns NaN or inf (finite but extreme inputs, e.g. `ddq = 1e308`, overflow).
-fn finite<'a, T: ?Sized>(quantity: &'static str, values: &'a T) -> NsbResult<&'a T>
-where
-    &'a T: IntoIterator<Item = &'a f64>,
-{
-    if values.into_iter().all(|v| v.is_finite()) {
+/// Over the contiguous slice: nalgebra's element iterator cost ~15 instructions a value.
+fn finite<'a, const R: usize, const C: usize>(
+    quantity: &'static str,
+    values: &'a SMatrix<f64, R, C>,
+) -> NsbResult<&'a SMatrix<f64, R, C>> {
+    if all_finite(values.as_slice()) {
         Ok(values)
     } else {
         Err(nsb_core::Error::Numerical { quantity }.into())
