@@ -11,9 +11,18 @@
 //! and [`OutArray::write`] fills it, without allocating.
 
 use nalgebra::{SMatrix, SVector};
-use numpy::npyffi::NPY_ARRAY_WRITEABLE;
-use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
+use std::os::raw::c_int;
+
+use numpy::npyffi::{
+    get_type_object, npy_intp, NpyTypes, PyArrayObject, PyArrayObject_fields, NPY_ARRAY_ALIGNED,
+    NPY_ARRAY_C_CONTIGUOUS, NPY_ARRAY_WRITEABLE,
+};
+use numpy::{
+    PyArray1, PyArray2, PyArrayDescr, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::ffi;
 use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
 use pyo3::types::PyTuple;
 
 use crate::errors::{NsbPyError, NsbResult};
@@ -22,6 +31,18 @@ use nsb_core::{Error, InputErrorKind};
 
 /// Reads a length-`N` vector argument named `argument`.
 pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbResult<SVector<f64, N>> {
+    if let Some(fields) = plain_f64_array(obj) {
+        // SAFETY: `fields` is the live array `obj`; `nd == 1`, so `dimensions` holds one length,
+        // and a C-contiguous, aligned array of that length holds that many float64 values.
+        // Copied out at once, with the GIL held (as below).
+        unsafe {
+            const CONTIGUOUS: c_int = NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED;
+            if fields.nd == 1 && *fields.dimensions == N as npy_intp && fields.flags & CONTIGUOUS == CONTIGUOUS {
+                let slice = std::slice::from_raw_parts(fields.data.cast::<f64>(), N);
+                return from_view::<N>(slice.iter().copied(), N, argument);
+            }
+        }
+    }
     // Fast path: an aligned float64 ndarray (any strides), read without numpy's dynamic borrow
     // tracking (which costs more than the read): the GIL is held and the values are copied out
     // here, before any other code runs, so nothing can write to the array or hold a Rust
@@ -81,6 +102,25 @@ fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
     NsbPyError::Type { argument, got }
 }
 
+/// The fields of `obj` if it is exactly a `numpy.ndarray` (not a subclass) whose dtype is
+/// numpy's own float64 descriptor, as nearly every argument is: the converters' fast path, two
+/// pointer comparisons instead of rust-numpy's type, dimension and dtype checks. Anything else
+/// (`None`) takes the checked path, which accepts or refuses it as before and names the error.
+fn plain_f64_array<'a>(obj: &'a Bound<'_, PyAny>) -> Option<&'a PyArrayObject_fields> {
+    static FLOAT64: PyOnceLock<Py<PyArrayDescr>> = PyOnceLock::new();
+    let py = obj.py();
+    let float64 = FLOAT64.get_or_init(py, || numpy::dtype::<f64>(py).unbind()).as_ptr();
+    // SAFETY: `obj` is a live object; its fields are read only once its type is numpy's array
+    // type, whose instances are `PyArrayObject`s.
+    unsafe {
+        if ffi::Py_TYPE(obj.as_ptr()) != get_type_object(py, NpyTypes::PyArray_Type) {
+            return None;
+        }
+        let fields = &(*obj.as_ptr().cast::<PyArrayObject>()).fields;
+        (fields.descr.cast::<ffi::PyObject>() == float64).then_some(fields)
+    }
+}
+
 /// A new `(N,)` float64 array.
 pub fn to_array1<'py, const N: usize>(py: Python<'py>, v: &SVector<f64, N>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_slice(py, v.as_slice())
@@ -126,6 +166,21 @@ pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[
             "argument `{argument}`: expected a writable float64 numpy array of shape ({dims}{comma}), got {got}"
         )))
     };
+    if let Some(fields) = plain_f64_array(obj) {
+        const WRITABLE: c_int = NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED | NPY_ARRAY_WRITEABLE;
+        // SAFETY: `fields` is the live array `obj`, whose `dimensions` holds `nd` lengths.
+        let matches = fields.flags & WRITABLE == WRITABLE
+            && fields.nd as usize == shape.len()
+            && unsafe { std::slice::from_raw_parts(fields.dimensions, shape.len()) }
+                .iter()
+                .zip(shape)
+                .all(|(&n, &expected)| n as usize == expected);
+        if matches {
+            // SAFETY: `plain_f64_array` checked that `obj` is an ndarray.
+            let array = unsafe { obj.cast_unchecked::<PyUntypedArray>() }.clone();
+            return Ok(OutArray { array, data: fields.data.cast::<f64>(), len: shape.iter().product() });
+        }
+    }
     let array = match obj.cast::<PyUntypedArray>() {
         Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array.clone(),
         Ok(array) => return Err(type_error(format!("an array of dtype {}", array.dtype()))),
