@@ -146,10 +146,11 @@ pub fn to_array2<'py, const R: usize, const C: usize>(
 }
 
 /// A caller's float64 array that a result is written into (an `out=` argument), checked by
-/// [`out_array`].
-#[derive(Clone)]
-pub struct OutArray<'py> {
-    array: Bound<'py, PyUntypedArray>,
+/// [`out_array`]. Borrowed from the argument (no reference count taken; the caller's arguments
+/// outlive the call).
+#[derive(Clone, Copy)]
+pub struct OutArray<'a, 'py> {
+    array: Borrowed<'a, 'py, PyAny>,
     data: *mut f64,
     len: usize,
 }
@@ -158,7 +159,11 @@ pub struct OutArray<'py> {
 /// NumPy array of exactly `shape`: a `TypeError` for another type or dtype, an
 /// :class:`InputError` for another shape or a strided view, a `ValueError` if read-only.
 /// Checks only flags and shape: no allocation, no borrow bookkeeping.
-pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[usize]) -> NsbResult<OutArray<'py>> {
+pub fn out_array<'a, 'py>(
+    obj: Borrowed<'a, 'py, PyAny>,
+    argument: &'static str,
+    shape: &[usize],
+) -> NsbResult<OutArray<'a, 'py>> {
     let type_error = |got: String| {
         let dims = shape.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ");
         let comma = if shape.len() == 1 { "," } else { "" };
@@ -166,7 +171,7 @@ pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[
             "argument `{argument}`: expected a writable float64 numpy array of shape ({dims}{comma}), got {got}"
         )))
     };
-    if let Some(fields) = plain_f64_array(obj) {
+    if let Some(fields) = plain_f64_array(&obj) {
         const WRITABLE: c_int = NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED | NPY_ARRAY_WRITEABLE;
         // SAFETY: `fields` is the live array `obj`, whose `dimensions` holds `nd` lengths.
         let matches = fields.flags & WRITABLE == WRITABLE
@@ -176,13 +181,11 @@ pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[
                 .zip(shape)
                 .all(|(&n, &expected)| n as usize == expected);
         if matches {
-            // SAFETY: `plain_f64_array` checked that `obj` is an ndarray.
-            let array = unsafe { obj.cast_unchecked::<PyUntypedArray>() }.clone();
-            return Ok(OutArray { array, data: fields.data.cast::<f64>(), len: shape.iter().product() });
+            return Ok(OutArray { array: obj, data: fields.data.cast::<f64>(), len: shape.iter().product() });
         }
     }
     let array = match obj.cast::<PyUntypedArray>() {
-        Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array.clone(),
+        Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array,
         Ok(array) => return Err(type_error(format!("an array of dtype {}", array.dtype()))),
         Err(_) => return Err(type_error(obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())),
     };
@@ -204,10 +207,10 @@ pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[
     // SAFETY: as above; `data` points at `len` aligned, contiguous float64 values.
     let data = unsafe { (*array.as_array_ptr()).fields.data.cast::<f64>() };
     let len = shape.iter().product();
-    Ok(OutArray { array, data, len })
+    Ok(OutArray { array: obj, data, len })
 }
 
-impl<'py> OutArray<'py> {
+impl<'py> OutArray<'_, 'py> {
     /// Writes `m` in row-major (C) order; `m` has the shape the array was checked for.
     pub fn write<const R: usize, const C: usize>(&self, m: &SMatrix<f64, R, C>) {
         debug_assert_eq!(R * C, self.len);
@@ -227,7 +230,7 @@ impl<'py> OutArray<'py> {
 
     /// The array, to return to the caller.
     pub fn into_any(self) -> Bound<'py, PyAny> {
-        self.array.into_any()
+        self.array.to_owned()
     }
 }
 
@@ -236,7 +239,7 @@ impl<'py> OutArray<'py> {
 pub fn matrix_result<'py, const R: usize, const C: usize>(
     py: Python<'py>,
     m: &SMatrix<f64, R, C>,
-    out: Option<OutArray<'py>>,
+    out: Option<OutArray<'_, 'py>>,
 ) -> Bound<'py, PyAny> {
     match out {
         Some(out) => {
@@ -250,11 +253,11 @@ pub fn matrix_result<'py, const R: usize, const C: usize>(
 
 /// An `out=` tuple of `K` arrays (as a NumPy ufunc's `out`), each checked by [`out_array`] with
 /// its name and shape; a `TypeError` naming `out` if it is not a tuple of `K`.
-pub fn out_tuple<'py, const K: usize>(
-    obj: &Bound<'py, PyAny>,
+pub fn out_tuple<'a, 'py, const K: usize>(
+    obj: &'a Bound<'py, PyAny>,
     names: &[&'static str; K],
     shapes: &[&[usize]; K],
-) -> NsbResult<[OutArray<'py>; K]> {
+) -> NsbResult<[OutArray<'a, 'py>; K]> {
     let tuple = match obj.cast::<PyTuple>() {
         Ok(tuple) if tuple.len() == K => tuple,
         _ => {
@@ -264,10 +267,10 @@ pub fn out_tuple<'py, const K: usize>(
             ))))
         }
     };
-    let first = out_array(&*tuple.get_borrowed_item(0)?, names[0], shapes[0])?;
-    let mut arrays: [OutArray<'py>; K] = std::array::from_fn(|_| first.clone());
+    let first = out_array(tuple.get_borrowed_item(0)?, names[0], shapes[0])?;
+    let mut arrays = [first; K];
     for (k, slot) in arrays.iter_mut().enumerate().skip(1) {
-        *slot = out_array(&*tuple.get_borrowed_item(k)?, names[k], shapes[k])?;
+        *slot = out_array(tuple.get_borrowed_item(k)?, names[k], shapes[k])?;
     }
     Ok(arrays)
 }

@@ -224,7 +224,7 @@ impl Robot {
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF, DOF])).transpose()?;
         Ok(matrix_result(py, finite("mass_matrix", dynamics::crba(&self.model, &mut self.data, &q))?, out))
     }
 
@@ -240,7 +240,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF, DOF])).transpose()?;
         Ok(matrix_result(py, finite("coriolis", dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq))?, out))
     }
 
@@ -253,7 +253,7 @@ impl Robot {
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF])).transpose()?;
         Ok(matrix_result(py, finite("gravity", dynamics::generalized_gravity(&self.model, &mut self.data, &q))?, out))
     }
 
@@ -274,7 +274,7 @@ impl Robot {
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[6, DOF])).transpose()?;
         Ok(matrix_result(py, finite("jacobian", dynamics::tcp_jacobian(&self.model, &mut self.data, &q))?, out))
     }
 
@@ -289,7 +289,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[6, DOF])).transpose()?;
         Ok(matrix_result(
             py,
             finite("jacobian_dot", dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq))?,
@@ -335,7 +335,7 @@ impl Robot {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let ddq = q_arg(ddq, "ddq")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF])).transpose()?;
         Ok(matrix_result(py, finite("rnea", dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq))?, out))
     }
 
