@@ -94,6 +94,10 @@ def test_bad_member_input_leaves_every_member_untouched() -> None:
         batch.step(q, dq, out=np.zeros((4, 6)))
     with pytest.raises(TypeError, match="argument `q`"):
         batch.step("not an array", dq)
+    read_only = np.full((4, 7), -1.0)
+    read_only.flags.writeable = False
+    with pytest.raises(ValueError, match="argument `out` is not writable"):
+        batch.step(q, dq, out=read_only)  # before the step (on main: after it, every member stepped)
     assert np.array_equal(out, np.full((4, 7), -1.0))
     assert np.array_equal(batch.report_rows(), before_rows)
     assert [batch.state(i) for i in range(4)] == before_states

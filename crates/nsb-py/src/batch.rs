@@ -232,22 +232,29 @@ impl ControllerBatch {
         read_matrix(q, "q", n, &mut self.q)?;
         read_matrix(dq, "dq", n, &mut self.dq)?;
         let out = out.map(|o| out_matrix(o, n)).transpose()?;
-        let (inner, q, dq, torque) = (&mut self.inner, &self.q, &self.dq, &mut self.torque);
-        py.detach(|| inner.step(q, dq, dt, torque)).map_err(batch_error)?;
-        match out {
-            Some(array) => {
-                let mut view = array.try_readwrite().map_err(|e| {
+        // Borrowed for writing before the step, as `Controller.step` does: a read-only (or
+        // otherwise borrowed) `out` is refused with every member's state unchanged.
+        let view = out
+            .as_ref()
+            .map(|array| {
+                array.try_readwrite().map_err(|e| {
                     NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
                         "argument `out` is not writable: {e}"
                     )))
-                })?;
+                })
+            })
+            .transpose()?;
+        let (inner, q, dq, torque) = (&mut self.inner, &self.q, &self.dq, &mut self.torque);
+        py.detach(|| inner.step(q, dq, dt, torque)).map_err(batch_error)?;
+        match (out, view) {
+            (Some(array), Some(mut view)) => {
                 view.as_slice_mut()
                     .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?
                     .copy_from_slice(&self.torque);
                 drop(view);
                 Ok(array.into_any())
             }
-            None => Ok(Array2::from_shape_vec((n, DOF), self.torque.clone())
+            _ => Ok(Array2::from_shape_vec((n, DOF), self.torque.clone())
                 .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?
                 .into_pyarray(py)
                 .into_any()),
