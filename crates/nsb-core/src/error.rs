@@ -196,26 +196,14 @@ pub fn check_finite(argument: &'static str, values: &[f64]) -> Result<(), Error>
     }
 }
 
-/// Whether every element of `values` is finite, with one addition per element and no branch
-/// (for long outputs, e.g. the 189 values of `M, C, g, J, dJ`; [`check_finite`] finds the
-/// index). A NaN or ±inf makes every later partial sum non-finite, so a finite sum proves every
-/// element finite; only a non-finite sum (a bad element, or finite ones that overflow) is
-/// checked element by element. Four running sums let LLVM vectorise the loop (it does not
-/// reassociate a float sum itself).
+/// Whether every element of `values` is finite, without a branch per element (for long
+/// outputs, e.g. the 189 values of `M, C, g, J, dJ`; [`check_finite`] finds the index).
+/// `v - v` is exactly `+0.0` (all bits zero) for every finite `v` and NaN for NaN and ±inf, so
+/// the bitwise OR of all of them is zero exactly when every element is finite. An integer OR
+/// is associative, so LLVM vectorises the fold (it may not reorder a float sum).
 #[inline]
 pub fn all_finite(values: &[f64]) -> bool {
-    let mut lanes = [0.0f64; 4];
-    let chunks = values.chunks_exact(4);
-    let rest = chunks.remainder();
-    for chunk in chunks {
-        for (lane, v) in lanes.iter_mut().zip(chunk) {
-            *lane += v;
-        }
-    }
-    for (lane, v) in lanes.iter_mut().zip(rest) {
-        *lane += v;
-    }
-    ((lanes[0] + lanes[1]) + (lanes[2] + lanes[3])).is_finite() || values.iter().all(|v| v.is_finite())
+    values.iter().fold(0u64, |bits, v| bits | (v - v).to_bits()) == 0
 }
 
 /// Checks that `values` has `expected` elements, all finite.
@@ -234,8 +222,9 @@ pub fn check_input(argument: &'static str, values: &[f64], expected: usize) -> R
 mod tests {
     use super::*;
 
-    /// `all_finite` against the element-wise `f64::is_finite`, for every length up to 200 (all
-    /// remainders of the four lanes) and one bad value at every index, among extreme finite ones.
+    /// `all_finite` against the element-wise `f64::is_finite`, for every length up to 200 (every
+    /// remainder of a vectorised loop) and one bad value at every index, among extreme finite
+    /// ones (±MAX, subnormals, −0).
     #[test]
     fn all_finite_agrees_with_is_finite() {
         let finite = [f64::MAX, -f64::MAX, f64::MIN_POSITIVE, 5e-324, -0.0, 0.0, 1.5, -2.0e300];

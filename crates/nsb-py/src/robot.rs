@@ -87,6 +87,7 @@ fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
 /// `values` if every element is finite, else a :class:`NumericalError` naming `quantity`: no
 /// dynamics call returns NaN or inf (finite but extreme inputs, e.g. `ddq = 1e308`, overflow).
 /// Over the contiguous slice: nalgebra's element iterator cost ~15 instructions a value.
+#[inline(always)]
 fn finite<'a, const R: usize, const C: usize>(
     quantity: &'static str,
     values: &'a SMatrix<f64, R, C>,
