@@ -11,7 +11,7 @@ use pyo3::types::{PyDict, PyTuple};
 use nsb_core::params::Params;
 use nsb_core::{Variant, DOF};
 
-use crate::convert::vector;
+use crate::convert::{plain_f64_array, vector};
 use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
@@ -313,7 +313,13 @@ fn writable_out<'py>(
     argument: &'static str,
     len: usize,
 ) -> NsbResult<(Bound<'py, PyArray1<f64>>, PyReadwriteArray1<'py, f64>)> {
-    let array = match obj.cast::<PyArray1<f64>>() {
+    let array = match plain_f64_array(obj) {
+        // SAFETY: a 1-D ndarray of numpy's float64 descriptor is a `PyArray1<f64>` (the checks
+        // `cast` makes, done by `plain_f64_array` in two pointer comparisons).
+        Some(fields) if fields.nd == 1 => Ok(unsafe { obj.cast_unchecked::<PyArray1<f64>>() }),
+        _ => obj.cast::<PyArray1<f64>>(),
+    };
+    let array = match array {
         Ok(a) => a.clone(),
         Err(_) => {
             if let Ok(untyped) = obj.cast::<numpy::PyUntypedArray>() {

@@ -106,7 +106,7 @@ fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
 /// numpy's own float64 descriptor, as nearly every argument is: the converters' fast path, two
 /// pointer comparisons instead of rust-numpy's type, dimension and dtype checks. Anything else
 /// (`None`) takes the checked path, which accepts or refuses it as before and names the error.
-fn plain_f64_array<'a>(obj: &'a Bound<'_, PyAny>) -> Option<&'a PyArrayObject_fields> {
+pub(crate) fn plain_f64_array<'a>(obj: &'a Bound<'_, PyAny>) -> Option<&'a PyArrayObject_fields> {
     static FLOAT64: PyOnceLock<Py<PyArrayDescr>> = PyOnceLock::new();
     let py = obj.py();
     let float64 = FLOAT64.get_or_init(py, || numpy::dtype::<f64>(py).unbind()).as_ptr();
