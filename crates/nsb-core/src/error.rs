@@ -202,6 +202,7 @@ pub fn check_finite(argument: &'static str, values: &[f64]) -> Result<(), Error>
 /// the bitwise OR of all of them is zero exactly when every element is finite. An integer OR
 /// is associative, so LLVM vectorises the fold (it may not reorder a float sum).
 #[inline]
+#[allow(clippy::eq_op)] // `v - v` is the test (NaN for NaN and ±inf), not a zero
 pub fn all_finite(values: &[f64]) -> bool {
     values.iter().fold(0u64, |bits, v| bits | (v - v).to_bits()) == 0
 }
