@@ -116,8 +116,11 @@ PY
 # Slow (each run loads Python, numpy, nsb, Pinocchio and MuJoCo under valgrind).
 PY="${PY:-$PWD/.venv/bin/python}"
 if [ "${PY_CG:-1}" != 0 ] && "$PY" -c 'import pinocchio, mujoco, nsb' 2>/dev/null; then
+    # A fixed hash seed and no BLAS/OpenMP worker threads (numpy's OpenBLAS starts spinning
+    # workers): with the seed alone, two identical runs differed by 4.6M instructions (4.6k per
+    # call at K = 1000); with one thread too, by 2.8k (3 per call).
     py_ir() {  # py_ir <loop> <calls> <pool>
-        valgrind --tool=callgrind --callgrind-out-file="$WORK/py.out" \
+        PYTHONHASHSEED=0 OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 valgrind --tool=callgrind --callgrind-out-file="$WORK/py.out" \
             "$PY" bench/pinocchio_bench.py --count-loop "$1" --calls "$2" --states "$3" \
             > "$WORK/py.log" 2>&1
         awk '/^(summary|totals):/ { print $2; exit }' "$WORK/py.out"
