@@ -43,7 +43,7 @@ pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) ->
             }
         }
     }
-    // Fast path: an aligned float64 ndarray (any strides), read without numpy's dynamic borrow
+    // Next: any aligned float64 ndarray (strided views, subclasses), read without numpy's dynamic borrow
     // tracking (which costs more than the read): the GIL is held and the values are copied out
     // here, before any other code runs, so nothing can write to the array or hold a Rust
     // reference to it meanwhile.
