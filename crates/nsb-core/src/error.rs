@@ -196,6 +196,17 @@ pub fn check_finite(argument: &'static str, values: &[f64]) -> Result<(), Error>
     }
 }
 
+/// Whether every element of `values` is finite, without a branch per element (for long
+/// outputs, e.g. the 189 values of `M, C, g, J, dJ`; [`check_finite`] finds the index).
+/// `v - v` is exactly `+0.0` (all bits zero) for every finite `v` and NaN for NaN and ±inf, so
+/// the bitwise OR of all of them is zero exactly when every element is finite. An integer OR
+/// is associative, so LLVM vectorises the fold (it may not reorder a float sum).
+#[inline]
+#[allow(clippy::eq_op)] // `v - v` is the test (NaN for NaN and ±inf), not a zero
+pub fn all_finite(values: &[f64]) -> bool {
+    values.iter().fold(0u64, |bits, v| bits | (v - v).to_bits()) == 0
+}
+
 /// Checks that `values` has `expected` elements, all finite.
 pub fn check_input(argument: &'static str, values: &[f64], expected: usize) -> Result<(), Error> {
     if values.len() != expected {
@@ -206,4 +217,29 @@ pub fn check_input(argument: &'static str, values: &[f64], expected: usize) -> R
         });
     }
     check_finite(argument, values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `all_finite` against the element-wise `f64::is_finite`, for every length up to 200 (every
+    /// remainder of a vectorised loop) and one bad value at every index, among extreme finite
+    /// ones (±MAX, subnormals, −0).
+    #[test]
+    fn all_finite_agrees_with_is_finite() {
+        let finite = [f64::MAX, -f64::MAX, f64::MIN_POSITIVE, 5e-324, -0.0, 0.0, 1.5, -2.0e300];
+        for len in 0..=200 {
+            let values: Vec<f64> = (0..len).map(|i| finite[i % finite.len()]).collect();
+            assert!(all_finite(&values), "len {len}");
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -f64::NAN] {
+                for index in 0..len {
+                    let mut with_bad = values.clone();
+                    with_bad[index] = bad;
+                    assert_eq!(all_finite(&with_bad), with_bad.iter().all(|v| v.is_finite()));
+                    assert!(!all_finite(&with_bad), "len {len}, {bad} at {index}");
+                }
+            }
+        }
+    }
 }

@@ -11,9 +11,18 @@
 //! and [`OutArray::write`] fills it, without allocating.
 
 use nalgebra::{SMatrix, SVector};
-use numpy::npyffi::NPY_ARRAY_WRITEABLE;
-use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
+use std::os::raw::c_int;
+
+use numpy::npyffi::{
+    get_type_object, npy_intp, NpyTypes, PyArrayObject, PyArrayObject_fields, NPY_ARRAY_ALIGNED,
+    NPY_ARRAY_C_CONTIGUOUS, NPY_ARRAY_WRITEABLE,
+};
+use numpy::{
+    PyArray1, PyArray2, PyArrayDescr, PyArrayDescrMethods, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::ffi;
 use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
 use pyo3::types::PyTuple;
 
 use crate::errors::{NsbPyError, NsbResult};
@@ -22,7 +31,19 @@ use nsb_core::{Error, InputErrorKind};
 
 /// Reads a length-`N` vector argument named `argument`.
 pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbResult<SVector<f64, N>> {
-    // Fast path: an aligned float64 ndarray (any strides), read without numpy's dynamic borrow
+    if let Some(fields) = plain_f64_array(obj) {
+        // SAFETY: `fields` is the live array `obj`; `nd == 1`, so `dimensions` holds one length,
+        // and a C-contiguous, aligned array of that length holds that many float64 values.
+        // Copied out at once, with the GIL held (as below).
+        unsafe {
+            const CONTIGUOUS: c_int = NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED;
+            if fields.nd == 1 && *fields.dimensions == N as npy_intp && fields.flags & CONTIGUOUS == CONTIGUOUS {
+                let slice = std::slice::from_raw_parts(fields.data.cast::<f64>(), N);
+                return from_view::<N>(slice.iter().copied(), N, argument);
+            }
+        }
+    }
+    // Next: any aligned float64 ndarray (strided views, subclasses), read without numpy's dynamic borrow
     // tracking (which costs more than the read): the GIL is held and the values are copied out
     // here, before any other code runs, so nothing can write to the array or hold a Rust
     // reference to it meanwhile.
@@ -81,6 +102,25 @@ fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
     NsbPyError::Type { argument, got }
 }
 
+/// The fields of `obj` if it is exactly a `numpy.ndarray` (not a subclass) whose dtype is
+/// numpy's own float64 descriptor, as nearly every argument is: the converters' fast path, two
+/// pointer comparisons instead of rust-numpy's type, dimension and dtype checks. Anything else
+/// (`None`) takes the checked path, which accepts or refuses it as before and names the error.
+pub(crate) fn plain_f64_array<'a>(obj: &'a Bound<'_, PyAny>) -> Option<&'a PyArrayObject_fields> {
+    static FLOAT64: PyOnceLock<Py<PyArrayDescr>> = PyOnceLock::new();
+    let py = obj.py();
+    let float64 = FLOAT64.get_or_init(py, || numpy::dtype::<f64>(py).unbind()).as_ptr();
+    // SAFETY: `obj` is a live object; its fields are read only once its type is numpy's array
+    // type, whose instances are `PyArrayObject`s.
+    unsafe {
+        if ffi::Py_TYPE(obj.as_ptr()) != get_type_object(py, NpyTypes::PyArray_Type) {
+            return None;
+        }
+        let fields = &(*obj.as_ptr().cast::<PyArrayObject>()).fields;
+        (fields.descr.cast::<ffi::PyObject>() == float64).then_some(fields)
+    }
+}
+
 /// A new `(N,)` float64 array.
 pub fn to_array1<'py, const N: usize>(py: Python<'py>, v: &SVector<f64, N>) -> Bound<'py, PyArray1<f64>> {
     PyArray1::from_slice(py, v.as_slice())
@@ -106,10 +146,11 @@ pub fn to_array2<'py, const R: usize, const C: usize>(
 }
 
 /// A caller's float64 array that a result is written into (an `out=` argument), checked by
-/// [`out_array`].
-#[derive(Clone)]
-pub struct OutArray<'py> {
-    array: Bound<'py, PyUntypedArray>,
+/// [`out_array`]. Borrowed from the argument (no reference count taken; the caller's arguments
+/// outlive the call).
+#[derive(Clone, Copy)]
+pub struct OutArray<'a, 'py> {
+    array: Borrowed<'a, 'py, PyAny>,
     data: *mut f64,
     len: usize,
 }
@@ -118,7 +159,11 @@ pub struct OutArray<'py> {
 /// NumPy array of exactly `shape`: a `TypeError` for another type or dtype, an
 /// :class:`InputError` for another shape or a strided view, a `ValueError` if read-only.
 /// Checks only flags and shape: no allocation, no borrow bookkeeping.
-pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[usize]) -> NsbResult<OutArray<'py>> {
+pub fn out_array<'a, 'py>(
+    obj: Borrowed<'a, 'py, PyAny>,
+    argument: &'static str,
+    shape: &[usize],
+) -> NsbResult<OutArray<'a, 'py>> {
     let type_error = |got: String| {
         let dims = shape.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(", ");
         let comma = if shape.len() == 1 { "," } else { "" };
@@ -126,8 +171,21 @@ pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[
             "argument `{argument}`: expected a writable float64 numpy array of shape ({dims}{comma}), got {got}"
         )))
     };
+    if let Some(fields) = plain_f64_array(&obj) {
+        const WRITABLE: c_int = NPY_ARRAY_C_CONTIGUOUS | NPY_ARRAY_ALIGNED | NPY_ARRAY_WRITEABLE;
+        // SAFETY: `fields` is the live array `obj`, whose `dimensions` holds `nd` lengths.
+        let matches = fields.flags & WRITABLE == WRITABLE
+            && fields.nd as usize == shape.len()
+            && unsafe { std::slice::from_raw_parts(fields.dimensions, shape.len()) }
+                .iter()
+                .zip(shape)
+                .all(|(&n, &expected)| n as usize == expected);
+        if matches {
+            return Ok(OutArray { array: obj, data: fields.data.cast::<f64>(), len: shape.iter().product() });
+        }
+    }
     let array = match obj.cast::<PyUntypedArray>() {
-        Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array.clone(),
+        Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array,
         Ok(array) => return Err(type_error(format!("an array of dtype {}", array.dtype()))),
         Err(_) => return Err(type_error(obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())),
     };
@@ -149,10 +207,10 @@ pub fn out_array<'py>(obj: &Bound<'py, PyAny>, argument: &'static str, shape: &[
     // SAFETY: as above; `data` points at `len` aligned, contiguous float64 values.
     let data = unsafe { (*array.as_array_ptr()).fields.data.cast::<f64>() };
     let len = shape.iter().product();
-    Ok(OutArray { array, data, len })
+    Ok(OutArray { array: obj, data, len })
 }
 
-impl<'py> OutArray<'py> {
+impl<'py> OutArray<'_, 'py> {
     /// Writes `m` in row-major (C) order; `m` has the shape the array was checked for.
     pub fn write<const R: usize, const C: usize>(&self, m: &SMatrix<f64, R, C>) {
         debug_assert_eq!(R * C, self.len);
@@ -172,7 +230,7 @@ impl<'py> OutArray<'py> {
 
     /// The array, to return to the caller.
     pub fn into_any(self) -> Bound<'py, PyAny> {
-        self.array.into_any()
+        self.array.to_owned()
     }
 }
 
@@ -181,7 +239,7 @@ impl<'py> OutArray<'py> {
 pub fn matrix_result<'py, const R: usize, const C: usize>(
     py: Python<'py>,
     m: &SMatrix<f64, R, C>,
-    out: Option<OutArray<'py>>,
+    out: Option<OutArray<'_, 'py>>,
 ) -> Bound<'py, PyAny> {
     match out {
         Some(out) => {
@@ -195,11 +253,11 @@ pub fn matrix_result<'py, const R: usize, const C: usize>(
 
 /// An `out=` tuple of `K` arrays (as a NumPy ufunc's `out`), each checked by [`out_array`] with
 /// its name and shape; a `TypeError` naming `out` if it is not a tuple of `K`.
-pub fn out_tuple<'py, const K: usize>(
-    obj: &Bound<'py, PyAny>,
+pub fn out_tuple<'a, 'py, const K: usize>(
+    obj: &'a Bound<'py, PyAny>,
     names: &[&'static str; K],
     shapes: &[&[usize]; K],
-) -> NsbResult<[OutArray<'py>; K]> {
+) -> NsbResult<[OutArray<'a, 'py>; K]> {
     let tuple = match obj.cast::<PyTuple>() {
         Ok(tuple) if tuple.len() == K => tuple,
         _ => {
@@ -209,10 +267,10 @@ pub fn out_tuple<'py, const K: usize>(
             ))))
         }
     };
-    let first = out_array(&*tuple.get_borrowed_item(0)?, names[0], shapes[0])?;
-    let mut arrays: [OutArray<'py>; K] = std::array::from_fn(|_| first.clone());
+    let first = out_array(tuple.get_borrowed_item(0)?, names[0], shapes[0])?;
+    let mut arrays = [first; K];
     for (k, slot) in arrays.iter_mut().enumerate().skip(1) {
-        *slot = out_array(&*tuple.get_borrowed_item(k)?, names[k], shapes[k])?;
+        *slot = out_array(tuple.get_borrowed_item(k)?, names[k], shapes[k])?;
     }
     Ok(arrays)
 }

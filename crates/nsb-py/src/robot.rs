@@ -5,11 +5,13 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use nalgebra::SMatrix;
 use numpy::PyArray1;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 
 use nsb_core::dynamics;
+use nsb_core::error::all_finite;
 use nsb_core::model::VecN;
 use nsb_core::urdf::ModelBuilder;
 use nsb_core::{Data, Model, DOF};
@@ -84,11 +86,13 @@ fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
 
 /// `values` if every element is finite, else a :class:`NumericalError` naming `quantity`: no
 /// dynamics call returns NaN or inf (finite but extreme inputs, e.g. `ddq = 1e308`, overflow).
-fn finite<'a, T: ?Sized>(quantity: &'static str, values: &'a T) -> NsbResult<&'a T>
-where
-    &'a T: IntoIterator<Item = &'a f64>,
-{
-    if values.into_iter().all(|v| v.is_finite()) {
+/// Over the contiguous slice: nalgebra's element iterator cost ~15 instructions a value.
+#[inline(always)]
+fn finite<'a, const R: usize, const C: usize>(
+    quantity: &'static str,
+    values: &'a SMatrix<f64, R, C>,
+) -> NsbResult<&'a SMatrix<f64, R, C>> {
+    if all_finite(values.as_slice()) {
         Ok(values)
     } else {
         Err(nsb_core::Error::Numerical { quantity }.into())
@@ -221,7 +225,7 @@ impl Robot {
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF, DOF])).transpose()?;
         Ok(matrix_result(py, finite("mass_matrix", dynamics::crba(&self.model, &mut self.data, &q))?, out))
     }
 
@@ -237,7 +241,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF, DOF])).transpose()?;
         Ok(matrix_result(py, finite("coriolis", dynamics::coriolis_matrix(&self.model, &mut self.data, &q, &dq))?, out))
     }
 
@@ -250,7 +254,7 @@ impl Robot {
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF])).transpose()?;
         Ok(matrix_result(py, finite("gravity", dynamics::generalized_gravity(&self.model, &mut self.data, &q))?, out))
     }
 
@@ -271,7 +275,7 @@ impl Robot {
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
-        let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[6, DOF])).transpose()?;
         Ok(matrix_result(py, finite("jacobian", dynamics::tcp_jacobian(&self.model, &mut self.data, &q))?, out))
     }
 
@@ -286,7 +290,7 @@ impl Robot {
     ) -> NsbResult<Bound<'py, PyAny>> {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
-        let out = out.map(|o| out_array(o, "out", &[6, DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[6, DOF])).transpose()?;
         Ok(matrix_result(
             py,
             finite("jacobian_dot", dynamics::tcp_jacobian_dot(&self.model, &mut self.data, &q, &dq))?,
@@ -332,7 +336,7 @@ impl Robot {
         let q = q_arg(q, "q")?;
         let dq = q_arg(dq, "dq")?;
         let ddq = q_arg(ddq, "ddq")?;
-        let out = out.map(|o| out_array(o, "out", &[DOF])).transpose()?;
+        let out = out.map(|o| out_array(o.as_borrowed(), "out", &[DOF])).transpose()?;
         Ok(matrix_result(py, finite("rnea", dynamics::rnea(&self.model, &mut self.data, &q, &dq, &ddq))?, out))
     }
 
