@@ -10,16 +10,16 @@
 //! The thread pool is built once, at construction; the step itself allocates no buffer (the
 //! rollback copies and error slots are preallocated). With one thread the members are stepped in
 //! the caller's thread, without rayon at all, and a step allocates nothing. With `threads = T`
-//! the pool has `T − 1` workers: the members are cut into `T` contiguous shares, the calling
-//! thread steps the first while each worker steps one of the others (a rayon scope spawn), and
-//! the caller then waits for them spinning rather than asleep (on a VM, waking a sleeping thread
-//! costs tens of µs, the time of a 32-member share). Rayon boxes each spawned job: `T − 1`
-//! small allocations per step (`tests/alloc_batch.rs`). A hard real-time loop steps a single
-//! [`Controller`].
+//! the pool has `T − 1` workers: the members are cut into `8 T` contiguous chunks in one queue
+//! (behind a mutex), which the calling thread takes from the front while the workers (rayon
+//! scope spawns) take from the back, so a worker that starts late or runs slow takes fewer; the
+//! caller then waits for the workers' last chunks spinning rather than asleep (on a VM, waking a
+//! sleeping thread costs tens of µs). Rayon boxes each spawned job: `T − 1` small allocations per
+//! step (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
 
 use std::fmt;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, PoisonError};
 
 use crate::controller::{check_period, Controller, ControllerState, Report, Variant};
 use crate::error::{check_input, Error, InputErrorKind};
@@ -80,8 +80,13 @@ impl Drop for Done<'_> {
     }
 }
 
-/// A thread's share of a batch step (all of it on one thread): consecutive members with their
-/// slots and inputs.
+/// Chunks of members per thread in a batch step's queue: enough that a late or slow worker costs
+/// the caller at most a small part of its share, few enough that taking one (a lock, uncontended
+/// but for the last chunks) costs nothing next to stepping it.
+const CHUNKS_PER_THREAD: usize = 8;
+
+/// Consecutive members of a batch step with their slots and inputs: a chunk of the queue, or all
+/// of them on one thread.
 type Share<'a> =
     ((((&'a mut [Controller], &'a mut [Option<Error>]), &'a mut [(ControllerState, Report)]), &'a [f64]), &'a [f64]);
 
@@ -187,34 +192,42 @@ impl ControllerBatch {
         match &self.pool {
             None => step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq)),
             Some(pool) => {
-                // Contiguous equal shares (the members cost alike): the calling thread steps the
-                // first while the pool's `threads − 1` workers step the others, so a step wakes
-                // `threads − 1` threads, not `threads` (with the caller asleep meanwhile).
-                let share = self.members.len().div_ceil(self.threads).max(1);
-                let mut shares = self
+                // One queue of chunks of members, which the calling thread takes from the front
+                // and the pool's `threads − 1` workers from the back until it is empty: a worker
+                // that starts late or runs slower (on a VM the second vCPU's speed varies from
+                // minute to minute) takes fewer chunks, instead of the caller waiting idle for a
+                // fixed share; and from step to step each thread tends to get the same members.
+                let grain = self.members.len().div_ceil(CHUNKS_PER_THREAD * self.threads).max(1);
+                let chunks = self
                     .members
-                    .chunks_mut(share)
-                    .zip(self.failures.chunks_mut(share))
-                    .zip(self.saved.chunks_mut(share))
-                    .zip(q.chunks(share * DOF))
-                    .zip(dq.chunks(share * DOF));
-                let first = shares.next();
-                let pending = AtomicUsize::new(0);
+                    .chunks_mut(grain)
+                    .zip(self.failures.chunks_mut(grain))
+                    .zip(self.saved.chunks_mut(grain))
+                    .zip(q.chunks(grain * DOF))
+                    .zip(dq.chunks(grain * DOF));
+                let queue = Mutex::new(chunks);
+                // Taking a chunk cannot panic, so the lock is never poisoned; if it were, the
+                // queue itself is still consistent.
+                let take_front = || queue.lock().unwrap_or_else(PoisonError::into_inner).next();
+                let take_back = || queue.lock().unwrap_or_else(PoisonError::into_inner).next_back();
+                let workers = self.threads - 1;
+                let pending = AtomicUsize::new(workers);
                 pool.in_place_scope(|scope| {
-                    for other in shares {
-                        pending.fetch_add(1, Ordering::Relaxed);
-                        let pending = &pending;
+                    for _ in 0..workers {
+                        let (pending, take_back) = (&pending, &take_back);
                         scope.spawn(move |_| {
                             let _done = Done(pending);
-                            step_share(other)
+                            while let Some(chunk) = take_back() {
+                                step_share(chunk);
+                            }
                         });
                     }
-                    if let Some(first) = first {
-                        step_share(first);
+                    while let Some(chunk) = take_front() {
+                        step_share(chunk);
                     }
-                    // Wait for the workers' shares awake: the scope's own wait puts this thread
-                    // to sleep, and on a VM waking it (and then the worker, asleep by the next
-                    // step) costs tens of µs per step, as much as a 64-member share.
+                    // Wait for the workers' last chunks awake: the scope's own wait puts this
+                    // thread to sleep, and on a VM waking it (and then the worker, asleep by the
+                    // next step) costs tens of µs per step, as much as a 64-member share.
                     let mut spins = 0u32;
                     while pending.load(Ordering::Acquire) != 0 {
                         spins = spins.saturating_add(1);
@@ -280,15 +293,19 @@ mod tests {
 
     const Q0: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
 
-    /// Members with different parameters, stepped by the batch (1 to 4 threads: shares of
-    /// unequal size, fewer members than threads), against the same controllers stepped one by
-    /// one: bit-identical reports.
+    /// Members with different parameters, stepped by the batch (1 to 4 threads: chunks of
+    /// unequal size, fewer members than threads, 37 members in chunks of 3 or 2), against the
+    /// same controllers stepped one by one: bit-identical reports.
     #[test]
     fn batch_equals_separate_controllers() {
         let model = panda();
-        for (n, threads) in [(5, 1), (5, 2), (5, 3), (1, 2), (3, 4)] {
+        for (n, threads) in [(5, 1), (5, 2), (5, 3), (1, 2), (3, 4), (37, 2), (37, 3)] {
             let params: Vec<Params> = (0..n)
-                .map(|i| Params { beta_max: 1.2 + 0.1 * i as f64, tank_initial: 5.0 + i as f64, ..Params::default() })
+                .map(|i| Params {
+                    beta_max: 1.2 + 0.1 * (i % 5) as f64,
+                    tank_initial: 5.0 + (i % 5) as f64,
+                    ..Params::default()
+                })
                 .collect();
             let mut batch = ControllerBatch::new(Arc::clone(&model), params.clone(), Variant::Bypass, threads).unwrap();
             let mut alone: Vec<Controller> =
