@@ -205,41 +205,53 @@ impl ControllerBatch {
                     .zip(self.saved.chunks_mut(grain))
                     .zip(q.chunks(grain * DOF))
                     .zip(dq.chunks(grain * DOF));
-                let queue = Mutex::new(chunks);
-                // Taking a chunk cannot panic, so the lock is never poisoned; if it were, the
-                // queue itself is still consistent.
-                let take_front = || queue.lock().unwrap_or_else(PoisonError::into_inner).next();
-                let take_back = || queue.lock().unwrap_or_else(PoisonError::into_inner).next_back();
-                let workers = self.threads - 1;
-                let pending = AtomicUsize::new(workers);
-                pool.in_place_scope(|scope| {
-                    for _ in 0..workers {
-                        let (pending, take_back) = (&pending, &take_back);
-                        scope.spawn(move |_| {
-                            let _done = Done(pending);
-                            while let Some(chunk) = take_back() {
-                                step_share(chunk);
-                            }
-                        });
-                    }
-                    while let Some(chunk) = take_front() {
-                        step_share(chunk);
-                    }
-                    // Wait for the workers' last chunks awake: the scope's own wait puts this
-                    // thread to sleep, and on a VM waking it (and then the worker, asleep by the
-                    // next step) costs tens of µs per step, as much as a 64-member share.
-                    let mut spins = 0u32;
-                    while pending.load(Ordering::Acquire) != 0 {
-                        spins = spins.saturating_add(1);
-                        if spins < 1 << 16 {
-                            std::hint::spin_loop();
-                        } else {
-                            std::thread::yield_now(); // a descheduled worker: give the core back
+                // A worker only for a chunk the caller would not start at once: with one chunk
+                // (a batch of one member) no thread is woken.
+                let workers = (self.threads - 1).min(chunks.len().saturating_sub(1));
+                if workers == 0 {
+                    chunks.for_each(step_share);
+                } else {
+                    let queue = Mutex::new(chunks);
+                    // Taking a chunk cannot panic, so the lock is never poisoned; if it were, the
+                    // queue itself is still consistent.
+                    let take_front = || queue.lock().unwrap_or_else(PoisonError::into_inner).next();
+                    let take_back = || queue.lock().unwrap_or_else(PoisonError::into_inner).next_back();
+                    let pending = AtomicUsize::new(workers);
+                    pool.in_place_scope(|scope| {
+                        for _ in 0..workers {
+                            let (pending, take_back) = (&pending, &take_back);
+                            scope.spawn(move |_| {
+                                let _done = Done(pending);
+                                while let Some(chunk) = take_back() {
+                                    step_share(chunk);
+                                }
+                            });
                         }
-                    }
-                });
+                        while let Some(chunk) = take_front() {
+                            step_share(chunk);
+                        }
+                        // Wait for the workers' last chunks awake: the scope's own wait puts this
+                        // thread to sleep, and on a VM waking it (and then the worker, asleep by the
+                        // next step) costs tens of µs per step, as much as a 64-member share.
+                        let mut spins = 0u32;
+                        while pending.load(Ordering::Acquire) != 0 {
+                            spins = spins.saturating_add(1);
+                            if spins < 1 << 16 {
+                                std::hint::spin_loop();
+                            } else {
+                                std::thread::yield_now(); // a descheduled worker: give the core back
+                            }
+                        }
+                    });
+                }
             }
         }
+        self.finish_step(torque)
+    }
+
+    /// The end of a step: a member's failure rolls every member back, else the torques are
+    /// copied out.
+    fn finish_step(&mut self, torque: &mut [f64]) -> Result<(), BatchError> {
         if let Some(i) = self.failures.iter().position(Option::is_some) {
             let error = self.failures[i].take().unwrap_or(Error::Numerical { quantity: "torque" });
             self.failures.iter_mut().for_each(|f| *f = None);
