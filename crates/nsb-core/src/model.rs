@@ -95,6 +95,14 @@ pub struct Joint {
     pub effort_limit: f64,
 }
 
+impl Joint {
+    /// The joint turns about its own frame's z axis exactly (the usual URDF case; every Panda
+    /// joint): forward kinematics then skips the zero terms of `Rot(z, q)`.
+    pub fn turns_about_z(&self) -> bool {
+        self.axis.into_inner() == Vector3::z()
+    }
+}
+
 /// The immutable robot model: a serial chain of [`DOF`] revolute joints from a fixed base to a
 /// tool-centre-point (TCP) frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,10 +149,10 @@ impl Model {
     pub fn velocity_limits(&self) -> VecN {
         VecN::from_fn(|i, _| self.joints[i].velocity_limit)
     }
-    /// Every joint turns about its own frame's z axis (the usual URDF case; every Panda joint):
-    /// forward kinematics then skips the zero terms of `Rot(z, q)` (see `dynamics`).
+    /// Every joint turns about its own frame's z axis ([`Joint::turns_about_z`]): the
+    /// controller's step then runs a kinematics loop compiled for that case (see `dynamics`).
     pub fn all_joints_about_z(&self) -> bool {
-        self.joints.iter().all(|joint| joint.axis.into_inner() == Vector3::z())
+        self.joints.iter().all(Joint::turns_about_z)
     }
     /// Total mass of the moving bodies.
     pub fn total_mass(&self) -> f64 {

@@ -39,7 +39,7 @@ pub(crate) fn forward_kinematics_into<const PLACEMENTS: bool, const Z_AXES: bool
         let joint = &model.joints[i];
         let body = &model.bodies[i];
         let fixed = parent * joint.placement;
-        let along_z = Z_AXES || joint.axis.into_inner() == Vector3::z();
+        let along_z = Z_AXES || joint.turns_about_z();
         let pose =
             Isometry3::from_parts(fixed.translation, joint_rotation(&fixed.rotation, &joint.axis, along_z, q[i]));
         let r = pose.rotation.to_rotation_matrix().into_inner();
