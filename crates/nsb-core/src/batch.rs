@@ -231,8 +231,8 @@ impl ControllerBatch {
                             step_share(chunk);
                         }
                         // Wait for the workers' last chunks awake: the scope's own wait puts this
-                        // thread to sleep, and on a VM waking it (and then the worker, asleep by the
-                        // next step) costs tens of µs per step, as much as a 64-member share.
+                        // thread to sleep, and on a VM waking it (and then the worker, asleep by
+                        // the next step) costs tens of µs per step.
                         let mut spins = 0u32;
                         while pending.load(Ordering::Acquire) != 0 {
                             spins = spins.saturating_add(1);
