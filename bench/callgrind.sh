@@ -9,6 +9,7 @@
 # smooth trajectory (the one of tests/test_reference_controller.py):
 #   whole program   (Ir(N+K) − Ir(N)) / K: one step plus replay's line parsing and printing;
 #   step only       the same difference with --toggle-collect on Controller::step_impl
+#                   (each code path of crates/nsb-core/src/cpu.rs in turn: portable, x86-64-v3)
 #                   (inclusive: dynamics, null space, books, limits, report; `step` and
 #                   `compute_all_terms` are inlined, step_impl is the outermost symbol left).
 # compute_all_terms (M, C, g, J, dJ) is inlined everywhere, so it is counted in the criterion
@@ -50,7 +51,7 @@ ir() {
     local extra=()
     if [ -n "$toggle" ]; then extra=(--toggle-collect="$toggle"); fi
     valgrind --tool=callgrind --callgrind-out-file="$out" "${extra[@]}" \
-        "$BIN" --variant "$variant" < "$input" > "$WORK/torques.txt" 2> "$WORK/vg.log"
+        "$BIN" --variant "$variant" --code-path "$CODE_PATH" < "$input" > "$WORK/torques.txt" 2> "$WORK/vg.log"
     if grep -q '^error' "$WORK/torques.txt"; then
         echo "replay rejected a step" >&2
         exit 1
@@ -73,11 +74,19 @@ per_step() {  # per_step <variant> [toggle]
 STEP='nsb_core::controller::Controller::step_impl'
 
 echo "callgrind, replay example, N=$N K=$K: instructions per step = (Ir(N+K) − Ir(N)) / K"
-printf '%-10s %24s %24s\n' variant "whole program (replay)" "Controller::step_impl"
-for variant in bypass constant; do
-    whole=$(per_step "$variant")
-    step=$(per_step "$variant" "$STEP")
-    printf '%-10s %24s %24s\n' "$variant" "$whole" "$step"
+echo "(code path: the copy of the step that runs, see crates/nsb-core/src/cpu.rs; the fastest one the"
+echo " CPU supports is the default)"
+printf '%-10s %-10s %24s %24s\n' variant "code path" "whole program (replay)" "Controller::step_impl"
+for CODE_PATH in portable x86-64-v3; do
+    if ! "$BIN" --code-path "$CODE_PATH" < /dev/null 2> "$WORK/path.log"; then
+        printf '%-10s %-10s %s\n' - "$CODE_PATH" "not run: $(cat "$WORK/path.log")"
+        continue
+    fi
+    for variant in bypass constant; do
+        whole=$(per_step "$variant")
+        step=$(per_step "$variant" "$STEP")
+        printf '%-10s %-10s %24s %24s\n' "$variant" "$CODE_PATH" "$whole" "$step"
+    done
 done
 
 DYN=$(cargo bench -p nsb-core --bench dynamics --no-run 2>&1 | sed -n 's/.*Executable .*(\(.*\))/\1/p' | tail -n 1)

@@ -3,7 +3,8 @@
 //! re-run a recorded input sequence without Python.
 //!
 //! ```text
-//! cargo run --release --example replay -- [--variant bypass|constant] [--books paper|sampled] < inputs.txt
+//! cargo run --release --example replay -- [--variant bypass|constant] [--books paper|sampled] \
+//!     [--code-path portable|x86-64-v3] < inputs.txt
 //! ```
 //!
 //! Each input line holds 14 or 20 whitespace-separated numbers: `q` (7), `dq` (7) and
@@ -27,6 +28,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         Some(name) => nsb_core::books::BookKeeping::from_name(name).ok_or(format!("unknown books {name:?}"))?,
     };
     let mut controller = Controller::new(model, Params { books, ..Params::default() }, variant)?;
+    // Default: the fastest copy of the step this CPU runs (nsb_core::cpu).
+    if let Some(name) = args.iter().position(|a| a == "--code-path").and_then(|i| args.get(i + 1)) {
+        let path = nsb_core::CodePath::from_name(name).ok_or(format!("unknown code path {name:?}"))?;
+        controller.set_code_path(path)?;
+    }
     let stdout = io::stdout();
     let mut out = stdout.lock();
     for line in io::stdin().lock().lines() {

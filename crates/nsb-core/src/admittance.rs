@@ -26,6 +26,7 @@ impl Admittance {
 
     /// One semi-implicit Euler step of `Λ̄ dv_d + μ̄ v_d = F'_e` (eq. 8):
     /// `v_d ← v_d + dt Λ̄⁻¹(F'_e − μ̄ v_d)`, `p_d ← p_d + dt v_d[0:3]`, `R_d ← Exp(dt v_d[3:6]) R_d`.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn update(&mut self, mass_inverse: &GainMatrix<6>, damping: &GainMatrix<6>, force: &Vec6, dt: f64) {
         self.twist += mass_inverse.times(&(force - damping.times(&self.twist))) * dt;
         self.position += self.twist.fixed_rows::<3>(0) * dt;
@@ -34,6 +35,7 @@ impl Admittance {
     }
 
     /// The pose error `x̃ = [p_d − p; Log(R_d Rᵀ)]` (spec §4.5).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn pose_error(&self, position: &Vector3<f64>, rotation: &Matrix3<f64>) -> Vec6 {
         let linear = self.position - position;
         let angular = so3::log(&(self.rotation * rotation.transpose()));
@@ -41,11 +43,13 @@ impl Admittance {
     }
 
     /// `T_adm = ½ v_dᵀ Λ̄ v_d`, the admittance model's kinetic energy.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn kinetic_energy(&self, mass: &GainMatrix<6>) -> f64 {
         0.5 * self.twist.dot(&mass.times(&self.twist))
     }
 
     /// The task errors of this step (spec §4.5) against the robot's TCP in `data`.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn task_errors(&self, data: &Data, dq: &VecN) -> TaskErrors {
         let pose_error = self.pose_error(&data.tcp_position, &data.tcp_rotation);
         let tcp_twist: Vec6 = data.jacobian * dq;
@@ -78,6 +82,7 @@ pub struct TaskForce {
 
 impl TaskForce {
     /// `F_a` from the task errors and the flow valve `ψ` (eq. 9, 21).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn compute(gains: &Gains, errors: &TaskErrors, psi: f64) -> TaskForce {
         let stiffness = gains.task_position_gain.times(&errors.pose_error);
         let damping = gains.task_velocity_gain.times(&errors.twist_error);

@@ -75,12 +75,13 @@ impl Ledger {
     /// `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`: the energy the torque
     /// `previous_torque`, held from the last step to this one, delivered to the robot. Exact for
     /// any robot and any motion, since a held generalised force does work `τᵀΔq`.
-    #[inline]
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn delivered(&self, previous_torque: &VecN, q: &VecN, potential: f64) -> f64 {
         previous_torque.dot(&(q - self.previous_q)) - (potential - self.previous_potential)
     }
 
     /// Whether every field is finite (a restored state must be).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn is_finite(&self) -> bool {
         self.previous_q.iter().all(|v| v.is_finite())
             && self.previous_potential.is_finite()
@@ -223,6 +224,7 @@ impl Books {
     /// deficit is never lost; the spec's rule "refuse when `E_t ≥ E_t,max`" is the case of no
     /// room at all). Judging the room before the deficit, as a literal reading of the spec's
     /// order would, dropped energy from a tank that was not full (even from a negative one).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn update(&mut self, variant: Variant, powers: &Powers, alpha: f64, tank_max: f64, dt: f64) -> BookRules {
         let mut rules = BookRules::default();
         let (mut tank_delta, budget_delta) = variant.book_deltas(powers, alpha, dt);
@@ -293,6 +295,7 @@ impl Books {
     /// refuses the part of a charge that would leave `E_t` above `max(E_t,max, E_t(k−1))` (the
     /// only energy these books remove); a draw is never refused.
     /// `budget_delta` is the variant's `Δw2` ([`Variant::book_deltas`]).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn update_sampled(
         &mut self,
         variant: Variant,
@@ -322,7 +325,7 @@ impl Books {
 }
 
 /// `q̄ = q_d − q` and `w1 = ½ q̄ᵀ K_np q̄` (eq. 20a) at `q`.
-#[inline]
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub fn joint_error_energy(gains: &Gains, q: &VecN) -> (VecN, f64) {
     let joint_error = gains.q_desired - q;
     (joint_error, 0.5 * joint_error.dot(&gains.nullspace_stiffness.times(&joint_error)))
@@ -347,7 +350,7 @@ pub struct NullspaceGain {
 
 impl NullspaceGain {
     /// β by the variant's rule ([`Variant::beta_rule`]) from the budget `w2` and the last β.
-    #[inline]
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn compute(
         variant: Variant,
         gains: &Gains,
@@ -375,7 +378,7 @@ impl Powers {
     /// This step's powers (spec §5) from the quantities of steps 2–9, each product formed once
     /// (`σF_a` and `σF_e` are the valved forces the step applied).
     #[allow(clippy::too_many_arguments)] // the spec's table names this many inputs
-    #[inline]
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn compute(
         gains: &Gains,
         dq: &VecN,

@@ -13,6 +13,7 @@ use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
 use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages};
+use crate::cpu::{self, CodePath};
 use crate::dynamics;
 use crate::error::{check_input, Error, InputErrorKind};
 use crate::limits;
@@ -73,6 +74,9 @@ pub struct Controller {
     /// [`Model::all_joints_about_z`], read once here: the step's kinematics loop is compiled for
     /// that case.
     z_axes: bool,
+    /// The compiled copy of the step that runs ([`CodePath::fastest`] unless set): always one
+    /// the CPU supports, which is what makes the dispatch in `step_impl` sound.
+    code_path: CodePath,
     /// The model's joint position limits, for [`Report::beyond_joint_limits`].
     lower_limits: VecN,
     /// See `lower_limits`.
@@ -107,6 +111,7 @@ impl Controller {
             effort_limits,
             velocity_bound,
             z_axes,
+            code_path: CodePath::fastest(),
             lower_limits,
             upper_limits,
             data,
@@ -144,6 +149,27 @@ impl Controller {
     /// Which controller this is.
     pub fn variant(&self) -> Variant {
         self.variant
+    }
+
+    /// The compiled copy of the step that runs (see [`crate::cpu`]; bit-identical results on
+    /// every path).
+    pub fn code_path(&self) -> CodePath {
+        self.code_path
+    }
+
+    /// Runs the steps on `code_path` from now on: e.g. [`CodePath::Portable`] to compare with
+    /// the copy [`Controller::new`] chose. A path this CPU cannot run is `Error::Input` naming
+    /// `code_path`, and the controller is unchanged.
+    pub fn set_code_path(&mut self, code_path: CodePath) -> Result<(), Error> {
+        if !code_path.is_supported() {
+            return Err(Error::Input {
+                argument: "code_path",
+                index: None,
+                kind: InputErrorKind::OutOfRange { bound: "must be a code path this CPU supports" },
+            });
+        }
+        self.code_path = code_path;
+        Ok(())
     }
 
     /// Applies the torque-rate limit (spec §4.9) to `τ − g(q)`, around `τ_prev − g(q_prev)`,
@@ -232,9 +258,36 @@ impl Controller {
         self.step_impl(q, dq, Some(wrench), Some(period))
     }
 
-    /// One step of spec §4, as a sequence of calls (one per spec step, each in the file of its
-    /// part: docs/architecture.md has the diagram and the table of equations).
+    /// Every step method's one entry: runs [`Controller::step_body`] compiled for
+    /// `self.code_path`. Never inlined: bench/callgrind.sh counts the step as this symbol.
+    #[inline(never)]
     fn step_impl(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>, dt: Option<f64>) -> Result<&Report, Error> {
+        #[cfg(target_arch = "x86_64")]
+        if self.code_path == CodePath::X86_64V3 {
+            // SAFETY: `code_path` is X86_64V3 only if the CPU supports it (`new`, `set_code_path`).
+            return unsafe { self.step_x86_64_v3(q, dq, wrench, dt) };
+        }
+        self.step_body(q, dq, wrench, dt)
+    }
+
+    cpu::compiled_for_x86_64_v3! {
+        /// [`Controller::step_body`] compiled for x86-64-v3.
+        unsafe fn step_x86_64_v3(
+            &mut self,
+            q: &[f64],
+            dq: &[f64],
+            wrench: Option<&[f64]>,
+            dt: Option<f64>,
+        ) -> Result<&Report, Error> {
+            self.step_body(q, dq, wrench, dt)
+        }
+    }
+
+    /// One step of spec §4, as a sequence of calls (one per spec step, each in the file of its
+    /// part: docs/architecture.md has the diagram and the table of equations). Always inlined,
+    /// into each code path's copy.
+    #[inline(always)]
+    fn step_body(&mut self, q: &[f64], dq: &[f64], wrench: Option<&[f64]>, dt: Option<f64>) -> Result<&Report, Error> {
         let (q, dq, measured_wrench) = step_inputs(q, dq, wrench)?;
         self.check_velocity(&dq)?;
         let (gains, params, variant) = (&self.gains, &self.params, self.variant);
@@ -256,7 +309,11 @@ impl Controller {
         let external_torque = state.observe(data, gains, &dq, dt);
         let nullspace = state.null_space(data, &mass_cholesky, params.manipulability_min);
         // F_e = Λx J M⁻¹ τ̂_h: the dynamically consistent map, exact when τ_h = Jᵀ F.
-        let external_wrench = measured_wrench.unwrap_or_else(|| nullspace.task_wrench(&external_torque));
+        // (A match, not `unwrap_or_else`: LLVM keeps that closure out of line, in baseline code.)
+        let external_wrench = match measured_wrench {
+            Some(wrench) => wrench,
+            None => nullspace.task_wrench(&external_torque),
+        };
 
         // 3. Tank valve (eq. 16; the sampled books judge `E_t(k−1) − e_{k−1}`); 4. admittance model
         // (eq. 8); 5. task errors.
@@ -314,6 +371,7 @@ impl Controller {
 
     /// The velocity policy ([`Params::velocity_limit_factor`]): a sample far above what the
     /// joint can do is a glitch, not a motion; refused before anything changes.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn check_velocity(&self, dq: &VecN) -> Result<(), Error> {
         // Above the bound, or not comparable with it (NaN), is refused.
         match (0..DOF).find(|&i| {
@@ -334,6 +392,7 @@ impl Controller {
 
     /// The torque the rate limit is measured from: `τ_prev`, or with the rate limit on `τ − g`
     /// ([`Controller::set_torque_rate_without_gravity`]) `τ_prev − g_prev + g`.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn rate_reference(&self, state: &ControllerState, data: &Data) -> VecN {
         if self.torque_rate_without_gravity {
             state.previous_torque - state.previous_gravity + data.gravity_torque
@@ -344,6 +403,7 @@ impl Controller {
 
     /// Commits a step's new state and report, only if fully finite (spec §7: never a NaN
     /// torque, state untouched on error).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn commit(&mut self, state: &mut ControllerState, report: &Report) -> Result<&Report, Error> {
         // Wrapping: a restored state may carry any index, and the step must not panic (overflow
         // checks in debug builds).
@@ -384,6 +444,7 @@ pub(crate) fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
 
 /// The step's inputs, checked (length, finite; errors name the argument): `q`, `dq` and the
 /// measured wrench, if any.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 fn step_inputs(q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<(VecN, VecN, Option<Vec6>), Error> {
     check_input("q", q, DOF)?;
     check_input("dq", dq, DOF)?;
@@ -436,6 +497,7 @@ impl ControllerState {
     /// The sampled books' `(U(q), e_{k−1})` (spec §5b): the potential at `q` and the energy
     /// `τ_{k−1}` delivered while it was held from the last step to this one (none before a
     /// run's first step); `(0, 0)` with the paper's books.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn delivered(&self, model: &Model, data: &Data, q: &VecN, sampled: bool) -> (f64, f64) {
         if !sampled {
             return (0.0, 0.0);
@@ -449,6 +511,7 @@ impl ControllerState {
     /// singular). With the observer's `τ̂_h` ([`ControllerState::observe`]) it gives
     /// `F_e = Λx J M⁻¹ τ̂_h` (the dynamically consistent map, exact when `τ_h = Jᵀ F`), unless a
     /// measured wrench replaces it.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn null_space(
         &mut self,
         data: &Data,
@@ -464,6 +527,7 @@ impl ControllerState {
 
     /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first
     /// step, from that step's `dq`.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn observe(&mut self, data: &Data, gains: &Gains, dq: &VecN, dt: f64) -> VecN {
         if self.observer_started {
             self.observer.update(
@@ -533,6 +597,7 @@ impl ControllerState {
         Ok(())
     }
 
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn is_finite(&self) -> bool {
         let a = &self.admittance;
         a.position.iter().chain(a.rotation.iter()).chain(a.twist.iter()).all(|v| v.is_finite())

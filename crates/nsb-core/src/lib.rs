@@ -25,6 +25,7 @@
 //! | [`report`] | §4–§5 the step's report: its one field list |
 //! | [`controller`] | §3–§4 state and one step, which only calls the others |
 //! | [`variant`] | the variants (bypass, constant gain): their list and names |
+//! | [`cpu`] | the compiled copies of the step (portable, x86-64-v3), chosen at run time |
 //! | [`batch`] | many controllers over one shared model, stepped in parallel |
 //! | [`log`] | MCAP logging (feature `mcap`) |
 
@@ -35,6 +36,7 @@ pub mod admittance;
 pub mod batch;
 pub mod books;
 pub mod controller;
+pub mod cpu;
 pub mod dynamics;
 pub mod error;
 pub mod limits;
@@ -53,6 +55,7 @@ pub mod variant;
 
 pub use batch::{BatchError, ControllerBatch};
 pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
+pub use cpu::CodePath;
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};
 pub use params::{Gain, Params};

@@ -263,14 +263,81 @@ pub(crate) struct Scratch {
 }
 
 /// The Cholesky factor of a symmetric `matrix`, `None` if it is not positive definite: the
-/// same factor and the same verdict as `Cholesky::new`, cheaper. `Cholesky::new_unchecked`
-/// runs `Cholesky::new`'s operations without its per-pivot checks; `Cholesky::new` fails exactly
-/// when a pivot is not > 0 (zero, negative or NaN), and then that pivot's square root, the
-/// factor's diagonal entry, is not > 0 either (0, or NaN); otherwise the factors are the same.
-#[inline]
-pub(crate) fn cholesky<const N: usize>(matrix: SMatrix<f64, N, N>) -> Option<Cholesky<f64, Const<N>>> {
-    let factor = Cholesky::new_unchecked(matrix);
-    factor.l_dirty().diagonal().iter().all(|&v| v > 0.0).then_some(factor)
+/// same factor and the same verdict as `Cholesky::new`, cheaper. The factorisation runs
+/// `Cholesky::new_unchecked`'s operations in its order (so the same factor bit for bit; a test
+/// compares) without its per-pivot checks, here rather than in nalgebra so that it is inlined
+/// into each code path of the step (`cpu.rs`); `Cholesky::new` fails exactly when a pivot is
+/// not positive (zero, negative or NaN), and then that pivot's square root, the factor's
+/// diagonal entry, is not positive either (0, or NaN); otherwise the factors are the same.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+pub(crate) fn cholesky<const N: usize>(mut matrix: SMatrix<f64, N, N>) -> Option<Cholesky<f64, Const<N>>> {
+    for j in 0..N {
+        for k in 0..j {
+            // nalgebra: column j (rows j..) axpy'd with −L_jk · column k; `a·x·1 + 1·y` there.
+            let factor = -matrix[(j, k)];
+            for i in j..N {
+                matrix[(i, j)] += factor * matrix[(i, k)]; // (addition commutes bit for bit)
+            }
+        }
+        let denom = matrix[(j, j)].sqrt();
+        matrix[(j, j)] = denom;
+        for i in j + 1..N {
+            matrix[(i, j)] /= denom;
+        }
+    }
+    let positive = (0..N).all(|i| matrix[(i, i)] > 0.0);
+    positive.then(|| Cholesky::pack_dirty(matrix))
+}
+
+/// `b ← L⁻¹ b` for the lower triangle `L` of `factor` (its strict upper part is not read):
+/// nalgebra's `solve_lower_triangular_unchecked_mut`, operation for operation, inlined into each
+/// code path (see [`cholesky`]).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+pub(crate) fn solve_lower_triangular<const N: usize, const C: usize>(
+    factor: &SMatrix<f64, N, N>,
+    b: &mut SMatrix<f64, N, C>,
+) {
+    for c in 0..C {
+        for i in 0..N {
+            let coeff = b[(i, c)] / factor[(i, i)];
+            b[(i, c)] = coeff;
+            for r in i + 1..N {
+                b[(r, c)] += -coeff * factor[(r, i)];
+            }
+        }
+    }
+}
+
+/// `b ← L⁻ᵀ b` for the lower triangle `L` of `factor`: nalgebra's
+/// `tr_solve_lower_triangular_unchecked_mut`, operation for operation (its dot product of the
+/// sub-column starts from +0 and adds in order for these lengths), inlined into each code path.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+pub(crate) fn tr_solve_lower_triangular<const N: usize, const C: usize>(
+    factor: &SMatrix<f64, N, N>,
+    b: &mut SMatrix<f64, N, C>,
+) {
+    for c in 0..C {
+        for i in (0..N).rev() {
+            let mut dot = 0.0;
+            for k in i + 1..N {
+                dot += factor[(k, i)] * b[(k, c)];
+            }
+            b[(i, c)] = (b[(i, c)] - dot) / factor[(i, i)];
+        }
+    }
+}
+
+/// `A⁻¹ b` from the factor of `A`: `Cholesky::solve`'s operations (the two triangular solves
+/// above), inlined into each code path.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+pub(crate) fn cholesky_solve<const N: usize, const C: usize>(
+    factor: &Cholesky<f64, Const<N>>,
+    b: &SMatrix<f64, N, C>,
+) -> SMatrix<f64, N, C> {
+    let mut x = *b;
+    solve_lower_triangular(factor.l_dirty(), &mut x);
+    tr_solve_lower_triangular(factor.l_dirty(), &mut x);
+    x
 }
 
 #[cfg(test)]
@@ -316,5 +383,36 @@ mod tests {
             }
         }
         assert!(accepted > 10 && refused > 10, "{accepted} accepted, {refused} refused");
+    }
+
+    /// The triangular solves and `cholesky_solve` against nalgebra's (their oracle, whose
+    /// operations they copy): bit for bit, for the shapes the step uses (7×7 with 6 columns, 6×6
+    /// with one), on factors of SPD matrices and right-hand sides with signed zeros.
+    #[test]
+    fn solves_are_nalgebras() {
+        fn same<const R: usize, const C: usize>(a: &SMatrix<f64, R, C>, b: &SMatrix<f64, R, C>) -> bool {
+            a.iter().zip(b.iter()).all(|(x, y)| x.to_bits() == y.to_bits())
+        }
+        for k in 0..50 {
+            let a = SMatrix::<f64, 7, 7>::from_fn(|i, j| ((k * 49 + i * 7 + j) as f64 * 0.613).sin());
+            let spd7 = a * a.transpose() + SMatrix::<f64, 7, 7>::identity() * 1e-2;
+            let spd6 = spd7.fixed_view::<6, 6>(1, 1).into_owned();
+            let mut b7 = SMatrix::<f64, 7, 6>::from_fn(|i, j| ((k * 42 + i * 6 + j) as f64 * 1.7).cos());
+            b7[(k % 7, k % 6)] = if k % 2 == 0 { 0.0 } else { -0.0 };
+            let b6 = SMatrix::<f64, 6, 1>::from_fn(|i, _| ((k * 6 + i) as f64 * 2.3).sin());
+
+            let factor7 = cholesky(spd7).expect("SPD");
+            let (mut ours, mut theirs) = (b7, b7);
+            solve_lower_triangular(factor7.l_dirty(), &mut ours);
+            factor7.l_dirty().solve_lower_triangular_unchecked_mut(&mut theirs);
+            assert!(same(&ours, &theirs), "L⁻¹ b, case {k}");
+            tr_solve_lower_triangular(factor7.l_dirty(), &mut ours);
+            factor7.l_dirty().tr_solve_lower_triangular_unchecked_mut(&mut theirs);
+            assert!(same(&ours, &theirs), "L⁻ᵀ b, case {k}");
+            assert!(same(&cholesky_solve(&factor7, &b7), &factor7.solve(&b7)), "A⁻¹ b (7), case {k}");
+
+            let factor6 = cholesky(spd6).expect("SPD");
+            assert!(same(&cholesky_solve(&factor6, &b6), &factor6.solve(&b6)), "A⁻¹ b (6), case {k}");
+        }
     }
 }

@@ -66,6 +66,7 @@ const SINGULAR_DAMPING: f64 = 1e-2;
 /// determinants in exact arithmetic. A rank-deficient `J` (every minor zero) gives `z = 0`
 /// (for a full-rank `J` partial pivoting never meets a zero column), a non-finite `J` a
 /// non-finite `z`.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub fn generalized_cross_product(jacobian: &Mat6N) -> RowN {
     // Jᵀ stored by columns: columns[c][i] = (Jᵀ)_ic = J_ci, so that each elimination update
     // runs down a contiguous column. Rows of Jᵀ are swapped in place (in every column, the
@@ -161,6 +162,7 @@ impl NullSpace {
     ///
     /// `previous_z` is the last good `Z`: it orients the new `Z` (the sign of the cofactor
     /// vector is kept continuous) and replaces it while the pose is singular.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn compute(
         data: &Data,
         mass_cholesky: &Cholesky<f64, Const<DOF>>,
@@ -173,7 +175,7 @@ impl NullSpace {
         // construction) and M⁻¹ Jᵀ = L⁻ᵀ Y (the same operations as the factor's `solve`).
         let mass_factor = mass_cholesky.l_dirty();
         let mut minv_jt: SMatrix<f64, DOF, 6> = jacobian.transpose();
-        mass_factor.solve_lower_triangular_unchecked_mut(&mut minv_jt);
+        crate::model::solve_lower_triangular(mass_factor, &mut minv_jt);
         let mut task_mobility = Mat6::zeros(); // J M⁻¹ Jᵀ
         for c in 0..6 {
             for r in c..6 {
@@ -182,7 +184,7 @@ impl NullSpace {
                 task_mobility[(c, r)] = value;
             }
         }
-        mass_factor.tr_solve_lower_triangular_unchecked_mut(&mut minv_jt);
+        crate::model::tr_solve_lower_triangular(mass_factor, &mut minv_jt);
 
         let z_raw = generalized_cross_product(jacobian);
         let manipulability = z_raw.norm();
@@ -208,7 +210,6 @@ impl NullSpace {
             };
         }
         let task_factor = task_cholesky;
-        let lambda_x_times = |v: Vec6| task_factor.as_ref().map_or(Vec6::zeros(), |chol| chol.solve(&v));
 
         // Keep the orientation of Z continuous (z and −z span the same line).
         let mut z = z_raw / manipulability;
@@ -222,7 +223,7 @@ impl NullSpace {
         // factor of J M⁻¹ Jᵀ (the same dZ as −Jᵀ (J Jᵀ)⁻¹ dJ Zᵀ, without factoring J Jᵀ).
         let z_col: VecN = z.transpose();
         let dj_zt: Vec6 = dynamics::jacobian_dot_times(data, &z_col);
-        let particular: VecN = minv_jt * lambda_x_times(-dj_zt);
+        let particular: VecN = minv_jt * lambda_x_times(&task_factor, &-dj_zt);
         let z_dot = (particular - z.transpose() * z.dot(&particular.transpose())).transpose();
 
         // N = Z M / Λn and dN, with dM = C + Cᵀ: Z dM = Z C + (C Zᵀ)ᵀ and Z dM Zᵀ = 2 Z C Zᵀ.
@@ -240,16 +241,18 @@ impl NullSpace {
         // Off-diagonal blocks of μe = Λe (Je M⁻¹ C − dJe) Je⁻¹ with Je⁻¹ = [J^{M+}, Zᵀ] (eq. 5):
         // μxn = Λx (J M⁻¹ C − dJ) Zᵀ,  μnx = Λn (N M⁻¹ C − dN) J^{M+} = (Z C − Λn dN) J^{M+},
         // each a solve with Λx⁻¹ (J^{M+}ᵀ = Λx J M⁻¹, Λx symmetric).
-        let mu_xn: Vec6 = lambda_x_times(minv_jt.transpose() * c_zt - dj_zt);
-        let mu_nx = lambda_x_times(minv_jt.transpose() * (zc - n_dot * lambda_n).transpose()).transpose();
+        let mu_xn: Vec6 = lambda_x_times(&task_factor, &(minv_jt.transpose() * c_zt - dj_zt));
+        let mu_nx =
+            lambda_x_times(&task_factor, &(minv_jt.transpose() * (zc - n_dot * lambda_n).transpose())).transpose();
 
         NullSpace { manipulability, z, z_dot, n, n_dot, lambda_n, minv_jt, mu_xn, mu_nx, singular, task_factor }
     }
 
     /// `Λx v` with `Λx = (J M⁻¹ Jᵀ)⁻¹` the task-space inertia (damped while singular, see
     /// [`NullSpace::singular`]), by a solve with its Cholesky factor.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn task_inertia_times(&self, v: &Vec6) -> Vec6 {
-        self.task_factor.as_ref().map_or(Vec6::zeros(), |chol| chol.solve(v))
+        lambda_x_times(&self.task_factor, v)
     }
 
     /// `Λx` as a matrix (for tests and inspection; the step only uses
@@ -266,6 +269,7 @@ impl NullSpace {
 
     /// `F = Λx J M⁻¹ τ`: the task wrench the joint torque `τ` stands for, through the
     /// dynamically consistent map (exact when `τ = Jᵀ F`).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn task_wrench(&self, joint_torque: &VecN) -> Vec6 {
         self.task_inertia_times(&(self.minv_jt.transpose() * joint_torque))
     }
@@ -273,14 +277,27 @@ impl NullSpace {
     /// The decoupling torque `τμ = Jeᵀ [[0, μxn], [μnx, 0]] Je dq` (eq. 6), whose power
     /// `dqᵀ τμ` is zero since `μnx = −μxnᵀ`. Zero while singular. `task_velocity` is
     /// `J dq` (the step has it already, as the TCP twist).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn decoupling_torque(&self, jacobian: &Mat6N, task_velocity: &Vec6, dq: &VecN) -> VecN {
         let nullspace_velocity = (self.n * dq)[0];
         jacobian.transpose() * (self.mu_xn * nullspace_velocity) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
     }
 }
 
+/// `Λx v` from the factor of `Λx⁻¹` (`Λx = 0` without one): [`NullSpace::task_inertia_times`],
+/// and the step's products while the null space is built. A function, not a closure: LLVM kept
+/// the closure out of line, in baseline code (`cpu.rs`).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+fn lambda_x_times(task_factor: &Option<Cholesky<f64, Const<6>>>, v: &Vec6) -> Vec6 {
+    match task_factor {
+        Some(chol) => crate::model::cholesky_solve(chol, v),
+        None => Vec6::zeros(),
+    }
+}
+
 /// The Cholesky factor of `A + δ I` with `δ = SINGULAR_DAMPING · max(1, |tr A|)`, for a symmetric
 /// positive semi-definite `A`; `None` only if `A` is not finite (then `Λx = 0`).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 fn damped_factor(a: &Mat6) -> Option<Cholesky<f64, Const<6>>> {
     let scale = a.trace().abs().max(1.0);
     crate::model::cholesky(a + Mat6::identity() * (SINGULAR_DAMPING * scale))
@@ -298,6 +315,7 @@ pub struct NullspaceForce {
 
 impl NullspaceForce {
     /// `F_n` from the modulated errors `q̃ = β q̄`, `dq̃ = −β dq` and the flow valve `ψ` (eq. 10, 21).
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn compute(gains: &Gains, modulated_error: &VecN, modulated_error_rate: &VecN, psi: f64) -> NullspaceForce {
         let stiffness = gains.nullspace_stiffness.times(modulated_error);
         NullspaceForce { stiffness, force: stiffness + gains.nullspace_damping.times(modulated_error_rate) * psi }

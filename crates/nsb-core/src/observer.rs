@@ -32,6 +32,7 @@ impl MomentumObserver {
     /// One observer update (spec §4.2): `I ← I + dt (τ_prev + Cᵀdq − g + r)`, then
     /// `r = K_O (M dq − I)`. Returns the new `r = τ̂_h`.
     #[allow(clippy::too_many_arguments)]
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn update(
         &mut self,
         gain: &GainMatrix<DOF>,

@@ -85,6 +85,7 @@ macro_rules! declare_report {
 
         impl Report {
             /// Every number of the report is finite (spec §7: a step commits only then).
+            #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
             pub(crate) fn is_finite(&self) -> bool {
                 true $( && self.$s.is_finite() )* $( && self.$v.iter().all(|x| x.is_finite()) )*
             }

@@ -12,6 +12,7 @@ pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
 
 /// `Exp(ω)`: the rotation by `‖ω‖` about `ω/‖ω‖` (Rodrigues' formula, with Taylor expansions
 /// of its coefficients near zero so that tiny rotations stay exact to rounding).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub fn exp(omega: &Vector3<f64>) -> Matrix3<f64> {
     let theta_sq = omega.norm_squared();
     let theta = theta_sq.sqrt();
@@ -29,6 +30,7 @@ pub fn exp(omega: &Vector3<f64>) -> Matrix3<f64> {
 ///
 /// `R` is assumed orthonormal; the result is finite for any finite input. Near `θ = π`, where
 /// `sin θ → 0`, the axis is read from the symmetric part of `R` instead of the skew part.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub fn log(rotation: &Matrix3<f64>) -> Vector3<f64> {
     let r = rotation;
     let cos = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);

@@ -23,7 +23,7 @@ pub struct Forces {
 
 impl Forces {
     /// Eq. 9 and 10 with the flow valve `ψ` of `gain`, valved by `σ`.
-    #[inline]
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn compute(
         gains: &Gains,
         errors: &TaskErrors,
@@ -52,7 +52,7 @@ impl Torques {
     /// books so is `τμ` while `σ = 0`: held over a period it does work `τμᵀΔq ≠ 0` (its power
     /// `dqᵀτμ` is zero only in continuous time), which an empty tank cannot pay for.
     /// `tcp_twist` is `J dq` ([`TaskErrors::tcp_twist`]).
-    #[inline]
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn assemble(
         data: &Data,
         nullspace: &NullSpace,

@@ -40,6 +40,7 @@ use super::kinematics::{forward_kinematics, velocity_kinematics};
 
 /// Fills `data.coriolis`; needs [`forward_kinematics`], [`velocity_kinematics`] and
 /// [`composite_inertias`] at the same state.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn fill_coriolis(model: &Model, data: &mut Data) {
     let s = &mut data.scratch;
     // Suffix sums Ψ̄_k (angular-row block `pa`; the linear-row block is −Σ m_b [ċ_b]× =

@@ -23,6 +23,7 @@ use super::kinematics::forward_kinematics;
 /// The composite spatial inertias `Φ̄_i` (stored as mass, first moment `Σ m_b c_b` and
 /// rotational inertia about the world origin) and the composite momenta `F_i = Φ̄_i S_i`, in the
 /// scratch space; [`forward_kinematics`] must have run.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn composite_inertias(model: &Model, data: &mut Data) {
     let s = &mut data.scratch;
     let mut mass = 0.0;
@@ -52,6 +53,7 @@ pub(crate) fn composite_inertias(model: &Model, data: &mut Data) {
 }
 
 /// Fills `data.mass_matrix` from the composite momenta (after [`composite_inertias`]).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn fill_mass_matrix(data: &mut Data) {
     let s = &data.scratch;
     for i in 0..DOF {

@@ -108,6 +108,7 @@ fn rotated_inertia(r: &Matrix3<f64>, inertia: &Matrix3<f64>) -> Matrix3<f64> {
 /// `v_{c_i} = v_{o_i} + ω_i × (c_i − o_i)`, the TCP velocity, the axis derivatives
 /// `ȧ_i = ω_i × a_i` and the derivatives of the spatial axes `d/dt (o_i × a_i)`.
 /// Allocation-free.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub fn velocity_kinematics(_model: &Model, data: &mut Data, dq: &VecN) {
     let mut omega_prev = Vector3::<f64>::zeros();
     let mut v_prev = Vector3::<f64>::zeros();
@@ -132,6 +133,7 @@ pub fn velocity_kinematics(_model: &Model, data: &mut Data, dq: &VecN) {
 }
 
 /// Fills `data.jacobian` from the current kinematics (after [`forward_kinematics`]).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn fill_jacobian(data: &mut Data) {
     let p = data.tcp_position;
     for i in 0..DOF {
@@ -149,6 +151,7 @@ pub(crate) fn fill_jacobian(data: &mut Data) {
 
 /// Fills `data.jacobian_dot` from the current kinematics (after [`forward_kinematics`] and
 /// [`velocity_kinematics`]).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn fill_jacobian_dot(data: &mut Data) {
     let p = data.tcp_position;
     let vp = data.scratch.tcp_velocity;
@@ -171,6 +174,7 @@ pub(crate) fn fill_jacobian_dot(data: &mut Data) {
 /// `x_i` and collecting terms (`ṡ_i = v_{o_i} × a_i + o_i × ȧ_i`, from the velocity pass):
 /// `dJ x = [α × p + β × v_p + Σ x_i ṡ_i; α]` with `α = Σ x_i ȧ_i`, `β = Σ x_i a_i`; two cross
 /// products in all instead of two per joint. Equal to `data.jacobian_dot * x` up to rounding.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn jacobian_dot_times(data: &Data, x: &VecN) -> Vec6 {
     let s = &data.scratch;
     let (mut alpha, mut beta, mut spatial) =

@@ -35,7 +35,34 @@ pub use rnea::{generalized_gravity, potential_energy, rnea};
 /// ([`generalized_gravity`]), `data.jacobian` ([`tcp_jacobian`]) and `data.jacobian_dot`
 /// ([`tcp_jacobian_dot`]); each with the same values as the individual function. Not
 /// `data.tau`. Allocation-free.
+///
+/// Runs the fastest copy this CPU supports ([`crate::cpu::CodePath::fastest`]; bit-identical on
+/// every copy).
 pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::cpu::x86_64_v3_supported() {
+        // SAFETY: the CPU has every feature the copy is compiled for.
+        return unsafe { compute_all_terms_x86_64_v3(model, data, q, dq) };
+    }
+    compute_all_terms_body(model, data, q, dq);
+}
+
+crate::cpu::compiled_for_x86_64_v3! {
+    /// [`compute_all_terms`] compiled for x86-64-v3.
+    unsafe fn compute_all_terms_x86_64_v3(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
+        compute_all_terms_body(model, data, q, dq);
+    }
+}
+
+/// [`compute_all_terms`]' portable copy, for the test that compares the copies (`cpu.rs`).
+#[cfg(test)]
+pub(crate) fn compute_all_terms_portable(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
+    compute_all_terms_body(model, data, q, dq);
+}
+
+/// [`compute_all_terms`]' work, inlined into each code path.
+#[inline(always)]
+fn compute_all_terms_body(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
     fill_terms::<true, false>(model, data, q, dq);
     kinematics::fill_jacobian_dot(data); // reads the kinematics only, writes only `dJ`
 }
@@ -45,6 +72,7 @@ pub fn compute_all_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN) {
 /// forms with [`jacobian_dot_times`] (from the velocity pass this leaves in the scratch space)
 /// without filling the 6×7 matrix. `z_axes` is [`Model::all_joints_about_z`] of `model` (the
 /// controller reads it once, at construction). Allocation-free.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn compute_step_terms(model: &Model, data: &mut Data, q: &VecN, dq: &VecN, z_axes: bool) {
     if z_axes {
         fill_terms::<false, true>(model, data, q, dq);

@@ -34,6 +34,7 @@ pub(crate) fn fill_gravity(model: &Model, data: &mut Data) {
 /// Fills `data.gravity_torque` from the CRBA's composite masses and first moments (after
 /// [`super::crba::composite_inertias`]), which are the suffix sums [`fill_gravity`] forms:
 /// bit-identical to it, without summing again.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn fill_gravity_from_composites(model: &Model, data: &mut Data) {
     for i in 0..DOF {
         let (mass, first) = (data.scratch.composite_mass[i], data.scratch.composite_first_moment[i]);
@@ -43,6 +44,7 @@ pub(crate) fn fill_gravity_from_composites(model: &Model, data: &mut Data) {
 
 /// `g_i = −a_i · ((Σ_{b≥i} m_b c_b − m̄_i o_i) × gravity)`: the weight m̄_i·gravity of the bodies
 /// joint `i` moves acts at their joint centre of mass.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 fn gravity_torque(model: &Model, data: &Data, i: usize, mass: f64, first: &Vector3<f64>) -> f64 {
     let lever = first - data.origins[i] * mass;
     -data.axes[i].dot(&lever.cross(&model.gravity))
@@ -61,6 +63,7 @@ pub fn generalized_gravity<'a>(model: &Model, data: &'a mut Data, q: &VecN) -> &
 }
 
 /// `U = −Σ_b m_b gravityᵀ c_b` from the current centres of mass (after [`forward_kinematics`]).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub(crate) fn gravitational_potential(model: &Model, data: &Data) -> f64 {
     let mut first = Vector3::<f64>::zeros();
     for (body, com) in model.bodies.iter().zip(data.coms.iter()) {
