@@ -15,7 +15,7 @@ use crate::admittance::Admittance;
 use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages};
 use crate::cpu::{self, CodePath};
 use crate::dynamics;
-use crate::error::{check_input, Error, InputErrorKind};
+use crate::error::{all_finite, check_input, Error, InputErrorKind};
 use crate::limits;
 use crate::model::{Data, Model, Vec6, VecN, DOF};
 use crate::nullspace::{NullSpace, RowN};
@@ -599,16 +599,17 @@ impl ControllerState {
 
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn is_finite(&self) -> bool {
+        // One `all_finite` per array (chained iterators stayed out of line, in baseline code).
         let a = &self.admittance;
-        a.position.iter().chain(a.rotation.iter()).chain(a.twist.iter()).all(|v| v.is_finite())
-            && self.books.tank_energy.is_finite()
-            && self.books.budget.is_finite()
-            && self.beta.is_finite()
-            && self.observer.integral.iter().chain(self.observer.residual.iter()).all(|v| v.is_finite())
-            && self.previous_torque.iter().all(|v| v.is_finite())
-            && self.previous_gravity.iter().all(|v| v.is_finite())
-            && self.last_z.iter().all(|v| v.is_finite())
-            && self.period_excess.is_finite()
+        all_finite(a.position.as_slice())
+            && all_finite(a.rotation.as_slice())
+            && all_finite(a.twist.as_slice())
+            && all_finite(&[self.books.tank_energy, self.books.budget, self.beta, self.period_excess])
+            && all_finite(self.observer.integral.as_slice())
+            && all_finite(self.observer.residual.as_slice())
+            && all_finite(self.previous_torque.as_slice())
+            && all_finite(self.previous_gravity.as_slice())
+            && all_finite(self.last_z.as_slice())
             && self.ledger.is_finite()
     }
 }

@@ -289,6 +289,31 @@ pub(crate) fn cholesky<const N: usize>(mut matrix: SMatrix<f64, N, N>) -> Option
     positive.then(|| Cholesky::pack_dirty(matrix))
 }
 
+/// `a b`: nalgebra's fixed-size product (`gemm`, one `gemv` per column of `b`: each column of the
+/// result is `a_0 b_0j`, then `+ a_k b_kj` for k = 1, 2, … in order), operation for operation (a
+/// test compares), for the products LLVM kept out of line in nalgebra, i.e. in baseline code
+/// (`cpu.rs`): this one is inlined into each code path.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+pub(crate) fn product<const R: usize, const K: usize, const C: usize>(
+    a: &SMatrix<f64, R, K>,
+    b: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
+    const { assert!(K > 0) };
+    let mut out = SMatrix::<f64, R, C>::zeros();
+    for j in 0..C {
+        // Column by column, as nalgebra: whole columns of `a` scaled and added (vectorises).
+        let mut column: [f64; R] = std::array::from_fn(|i| a[(i, 0)] * b[(0, j)]);
+        for k in 1..K {
+            let factor = b[(k, j)];
+            for (i, value) in column.iter_mut().enumerate() {
+                *value += a[(i, k)] * factor;
+            }
+        }
+        out.set_column(j, &SMatrix::<f64, R, 1>::from(column));
+    }
+    out
+}
+
 /// `b ← L⁻¹ b` for the lower triangle `L` of `factor` (its strict upper part is not read):
 /// nalgebra's `solve_lower_triangular_unchecked_mut`, operation for operation, inlined into each
 /// code path (see [`cholesky`]).
@@ -413,6 +438,28 @@ mod tests {
 
             let factor6 = cholesky(spd6).expect("SPD");
             assert!(same(&cholesky_solve(&factor6, &b6), &factor6.solve(&b6)), "A⁻¹ b (6), case {k}");
+        }
+    }
+
+    /// `product` against nalgebra's `*` (its oracle, whose operations it copies), bit for bit,
+    /// for the step's shapes.
+    #[test]
+    fn product_is_nalgebras() {
+        fn check<const R: usize, const K: usize, const C: usize>(seed: usize) {
+            let a = SMatrix::<f64, R, K>::from_fn(|i, j| ((seed * 97 + i * 13 + j) as f64 * 0.77).sin() * 1e3);
+            let mut b = SMatrix::<f64, K, C>::from_fn(|i, j| ((seed * 89 + i * 7 + j) as f64 * 1.31).cos());
+            b[(seed % K, seed % C)] = -0.0;
+            let (ours, theirs) = (product(&a, &b), a * b);
+            assert!(ours.iter().zip(theirs.iter()).all(|(x, y)| x.to_bits() == y.to_bits()), "{R}x{K} · {K}x{C}");
+        }
+        for seed in 0..40 {
+            check::<7, 7, 1>(seed);
+            check::<1, 7, 7>(seed);
+            check::<1, 7, 1>(seed);
+            check::<7, 6, 1>(seed);
+            check::<6, 7, 1>(seed);
+            check::<6, 6, 1>(seed);
+            check::<7, 6, 6>(seed);
         }
     }
 }

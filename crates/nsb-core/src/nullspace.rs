@@ -12,7 +12,7 @@
 use nalgebra::{Cholesky, Const, SMatrix};
 
 use crate::dynamics;
-use crate::model::{Data, Mat6, Mat6N, Vec6, VecN, DOF};
+use crate::model::{product, Data, Mat6, Mat6N, Vec6, VecN, DOF};
 use crate::params::Gains;
 
 /// A 1×7 row vector.
@@ -193,8 +193,9 @@ impl NullSpace {
 
         if singular {
             let z = *previous_z;
-            let lambda_n = (z * mass * z.transpose())[0];
-            let n = if lambda_n > 0.0 { z * mass / lambda_n } else { RowN::zeros() };
+            let zm = product(&z, mass);
+            let lambda_n = product(&zm, &z.transpose())[0];
+            let n = if lambda_n > 0.0 { zm / lambda_n } else { RowN::zeros() };
             return NullSpace {
                 manipulability,
                 z,
@@ -223,15 +224,15 @@ impl NullSpace {
         // factor of J M⁻¹ Jᵀ (the same dZ as −Jᵀ (J Jᵀ)⁻¹ dJ Zᵀ, without factoring J Jᵀ).
         let z_col: VecN = z.transpose();
         let dj_zt: Vec6 = dynamics::jacobian_dot_times(data, &z_col);
-        let particular: VecN = minv_jt * lambda_x_times(&task_factor, &-dj_zt);
+        let particular: VecN = product(&minv_jt, &lambda_x_times(&task_factor, &-dj_zt));
         let z_dot = (particular - z.transpose() * z.dot(&particular.transpose())).transpose();
 
         // N = Z M / Λn and dN, with dM = C + Cᵀ: Z dM = Z C + (C Zᵀ)ᵀ and Z dM Zᵀ = 2 Z C Zᵀ.
-        let zc: RowN = z * data.coriolis;
-        let c_zt: VecN = data.coriolis * z_col;
+        let zc: RowN = product(&z, &data.coriolis);
+        let c_zt: VecN = product(&data.coriolis, &z_col);
         // Z M = (M Zᵀ)ᵀ and dZ M = (M dZᵀ)ᵀ (M symmetric: crba fills it mirrored).
-        let zm: RowN = (mass * z_col).transpose();
-        let z_dot_m: RowN = (mass * z_dot.transpose()).transpose();
+        let zm: RowN = product(mass, &z_col).transpose();
+        let z_dot_m: RowN = product(mass, &z_dot.transpose()).transpose();
         let lambda_n = zm.dot(&z);
         // Z dM Zᵀ; 2 dZ M Zᵀ = 2 (dZ M)·Z (M symmetric).
         let lambda_n_dot = 2.0 * z_dot_m.dot(&z) + 2.0 * zc.dot(&z);
@@ -241,9 +242,9 @@ impl NullSpace {
         // Off-diagonal blocks of μe = Λe (Je M⁻¹ C − dJe) Je⁻¹ with Je⁻¹ = [J^{M+}, Zᵀ] (eq. 5):
         // μxn = Λx (J M⁻¹ C − dJ) Zᵀ,  μnx = Λn (N M⁻¹ C − dN) J^{M+} = (Z C − Λn dN) J^{M+},
         // each a solve with Λx⁻¹ (J^{M+}ᵀ = Λx J M⁻¹, Λx symmetric).
-        let mu_xn: Vec6 = lambda_x_times(&task_factor, &(minv_jt.transpose() * c_zt - dj_zt));
+        let mu_xn: Vec6 = lambda_x_times(&task_factor, &(product(&minv_jt.transpose(), &c_zt) - dj_zt));
         let mu_nx =
-            lambda_x_times(&task_factor, &(minv_jt.transpose() * (zc - n_dot * lambda_n).transpose())).transpose();
+            lambda_x_times(&task_factor, &product(&minv_jt.transpose(), &(zc - n_dot * lambda_n).transpose())).transpose();
 
         NullSpace { manipulability, z, z_dot, n, n_dot, lambda_n, minv_jt, mu_xn, mu_nx, singular, task_factor }
     }
@@ -280,7 +281,7 @@ impl NullSpace {
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn decoupling_torque(&self, jacobian: &Mat6N, task_velocity: &Vec6, dq: &VecN) -> VecN {
         let nullspace_velocity = (self.n * dq)[0];
-        jacobian.transpose() * (self.mu_xn * nullspace_velocity) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
+        product(&jacobian.transpose(), &(self.mu_xn * nullspace_velocity)) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
     }
 }
 

@@ -4,7 +4,7 @@
 //! `r = K_O (p − ∫(τ + Cᵀdq − g + r) dt)` follows `τ_h` through the first-order filter
 //! `r(s)/τ_h(s) = K_O/(s + K_O)` of eq. 25.
 
-use crate::model::{MatN, VecN, DOF};
+use crate::model::{product, MatN, VecN, DOF};
 use crate::params::GainMatrix;
 
 /// The observer's state: the integral `I` and residual `r`.
@@ -43,8 +43,8 @@ impl MomentumObserver {
         previous_torque: &VecN,
         dt: f64,
     ) -> VecN {
-        self.integral += (previous_torque + coriolis.transpose() * dq - gravity + self.residual) * dt;
-        self.residual = gain.times(&(mass * dq - self.integral));
+        self.integral += (previous_torque + product(&coriolis.transpose(), dq) - gravity + self.residual) * dt;
+        self.residual = gain.times(&(product(mass, dq) - self.integral));
         self.residual
     }
 }

@@ -202,7 +202,7 @@ impl<const N: usize> GainMatrix<N> {
         if self.diagonal {
             SVector::<f64, N>::from_fn(|i, _| self.matrix[(i, i)] * x[i])
         } else {
-            self.matrix * x
+            crate::model::product(&self.matrix, x)
         }
     }
 }
