@@ -28,6 +28,7 @@ __all__ = [
     "VARIANTS",
     "VARIANT_LABELS",
     "BOOKS",
+    "CODE_PATHS",
     "__version__",
 ]
 
@@ -43,6 +44,11 @@ PANDA_URDF: Final[pathlib.Path]
 VARIANTS: Final[tuple[str, ...]]
 """The controller variants' names, from the core (``nsb_core::Variant::ALL``, baseline first):
 ``("constant", "bypass")``; :class:`Controller`'s ``variant`` is one of them."""
+
+CODE_PATHS: Final[tuple[str, ...]]
+"""The compiled copies of the controller's step, from the core (``nsb_core::CodePath::ALL``):
+``("portable", "x86-64-v3")``. Every copy computes bit-identical results; :class:`Controller`
+runs the fastest one the CPU supports (``code_path``)."""
 
 VARIANT_LABELS: Final[dict[str, str]]
 """A human-readable label for each of :data:`VARIANTS` (legends, tables), from the core."""
@@ -415,6 +421,14 @@ class Controller:
     @property
     def variant(self) -> str:
         """The variant's name, one of :data:`VARIANTS`."""
+    @property
+    def code_path(self) -> str:
+        """The compiled copy of the step that runs, one of :data:`CODE_PATHS`: the fastest
+        this CPU supports unless set. Setting an unknown name, or one this CPU cannot run, is an
+        :class:`InputError` naming ``code_path``; results are bit-identical on every path."""
+    @code_path.setter
+    def code_path(self, code_path: str) -> None:
+        """Runs the steps on the copy named ``code_path`` from now on."""
     @property
     def dt(self) -> float:
         """The control period, s."""

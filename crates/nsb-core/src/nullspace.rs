@@ -243,8 +243,8 @@ impl NullSpace {
         // μxn = Λx (J M⁻¹ C − dJ) Zᵀ,  μnx = Λn (N M⁻¹ C − dN) J^{M+} = (Z C − Λn dN) J^{M+},
         // each a solve with Λx⁻¹ (J^{M+}ᵀ = Λx J M⁻¹, Λx symmetric).
         let mu_xn: Vec6 = lambda_x_times(&task_factor, &(product(&minv_jt.transpose(), &c_zt) - dj_zt));
-        let mu_nx =
-            lambda_x_times(&task_factor, &product(&minv_jt.transpose(), &(zc - n_dot * lambda_n).transpose())).transpose();
+        let mu_nx = lambda_x_times(&task_factor, &product(&minv_jt.transpose(), &(zc - n_dot * lambda_n).transpose()))
+            .transpose();
 
         NullSpace { manipulability, z, z_dot, n, n_dot, lambda_n, minv_jt, mu_xn, mu_nx, singular, task_factor }
     }
@@ -281,7 +281,8 @@ impl NullSpace {
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn decoupling_torque(&self, jacobian: &Mat6N, task_velocity: &Vec6, dq: &VecN) -> VecN {
         let nullspace_velocity = (self.n * dq)[0];
-        product(&jacobian.transpose(), &(self.mu_xn * nullspace_velocity)) + self.n.transpose() * (self.mu_nx * task_velocity)[0]
+        product(&jacobian.transpose(), &(self.mu_xn * nullspace_velocity))
+            + self.n.transpose() * (self.mu_nx * task_velocity)[0]
     }
 }
 

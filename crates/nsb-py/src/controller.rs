@@ -23,6 +23,19 @@ pub(crate) fn parse_variant(variant: &str) -> NsbResult<Variant> {
     })
 }
 
+/// The code path called `name` (`nsb_core::CodePath::from_name`); an unknown one is an
+/// `InputError` naming `code_path`.
+pub(crate) fn parse_code_path(name: &str) -> NsbResult<nsb_core::CodePath> {
+    nsb_core::CodePath::from_name(name).ok_or_else(|| {
+        nsb_core::Error::Input {
+            argument: "code_path",
+            index: None,
+            kind: nsb_core::InputErrorKind::OutOfRange { bound: "must be one of nsb.CODE_PATHS" },
+        }
+        .into()
+    })
+}
+
 /// Converts one keyword parameter to the value serde reads into [`Params`] (as from TOML): a
 /// real number, a 1-D sequence (diagonal / vector) or a 2-D sequence (matrix). Anything else is
 /// a `TypeError` naming the parameter.
@@ -262,6 +275,19 @@ impl Controller {
     #[getter]
     fn variant(&self) -> &'static str {
         self.core().variant().name()
+    }
+
+    /// The compiled copy of the step that runs, one of ``CODE_PATHS`` (nsb_core::cpu).
+    #[getter]
+    fn code_path(&self) -> &'static str {
+        self.core().code_path().name()
+    }
+
+    /// Runs the steps on another compiled copy (bit-identical results): an ``InputError``
+    /// naming ``code_path`` for an unknown name or one this CPU cannot run.
+    #[setter]
+    fn set_code_path(&self, code_path: &str) -> NsbResult<()> {
+        Ok(self.core().set_code_path(parse_code_path(code_path)?)?)
     }
 
     /// The control period, s.

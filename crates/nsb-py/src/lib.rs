@@ -41,6 +41,8 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
         labels.set_item(v.name(), v.label())?;
     }
     m.add("VARIANT_LABELS", labels)?;
+    // The compiled copies of the step (Controller.code_path), from the core, portable first.
+    m.add("CODE_PATHS", pyo3::types::PyTuple::new(py, nsb_core::CodePath::ALL.iter().map(|p| p.name()))?)?;
     // The book-keeping modes (the parameter `books`), from the core.
     m.add("BOOKS", pyo3::types::PyTuple::new(py, nsb_core::books::BookKeeping::NAMES)?)?;
     // Private: set as an attribute, so that it stays out of `__all__` (and the stubs).
