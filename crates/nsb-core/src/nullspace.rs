@@ -173,6 +173,10 @@ impl NullSpace {
         let mass = &data.mass_matrix;
         // M = L Lᵀ: Y = L⁻¹ Jᵀ, J M⁻¹ Jᵀ = Yᵀ Y (its lower triangle, mirrored: symmetric by
         // construction) and M⁻¹ Jᵀ = L⁻ᵀ Y (the same operations as the factor's `solve`).
+        // (Ordered so that independent chains of divisions and square roots sit close together
+        // for the CPU to overlap: z's elimination with the triangular solves, the task factor
+        // with the second solve.)
+        let z_raw = generalized_cross_product(jacobian);
         let mass_factor = mass_cholesky.l_dirty();
         let mut minv_jt: SMatrix<f64, DOF, 6> = jacobian.transpose();
         crate::model::solve_lower_triangular(mass_factor, &mut minv_jt);
@@ -184,11 +188,10 @@ impl NullSpace {
                 task_mobility[(c, r)] = value;
             }
         }
+        let task_cholesky = crate::model::cholesky(task_mobility);
         crate::model::tr_solve_lower_triangular(mass_factor, &mut minv_jt);
 
-        let z_raw = generalized_cross_product(jacobian);
         let manipulability = z_raw.norm();
-        let task_cholesky = crate::model::cholesky(task_mobility);
         let singular = manipulability.is_nan() || manipulability <= manipulability_min || task_cholesky.is_none();
 
         if singular {
