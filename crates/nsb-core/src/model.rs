@@ -316,39 +316,67 @@ pub(crate) fn product<const R: usize, const K: usize, const C: usize>(
 
 /// `b ← L⁻¹ b` for the lower triangle `L` of `factor` (its strict upper part is not read):
 /// nalgebra's `solve_lower_triangular_unchecked_mut`, operation for operation, inlined into each
-/// code path (see [`cholesky`]).
+/// code path (see [`cholesky`]). Each element of `b` gets nalgebra's updates in nalgebra's order
+/// (row `i`'s quotient, then the later rows' updates with it, for i = 0, 1, …); the rows are taken
+/// one const-generic step at a time so that every inner loop has fixed bounds (unrolled), and
+/// within a step all columns at once (the order of independent elements does not matter).
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
-pub(crate) fn solve_lower_triangular<const N: usize, const C: usize>(
-    factor: &SMatrix<f64, N, N>,
-    b: &mut SMatrix<f64, N, C>,
-) {
+pub(crate) fn solve_lower_triangular<const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    const { assert!(N <= 8, "the steps below cover up to 8 rows") };
+    forward_step::<0, N, C>(factor, b);
+    forward_step::<1, N, C>(factor, b);
+    forward_step::<2, N, C>(factor, b);
+    forward_step::<3, N, C>(factor, b);
+    forward_step::<4, N, C>(factor, b);
+    forward_step::<5, N, C>(factor, b);
+    forward_step::<6, N, C>(factor, b);
+    forward_step::<7, N, C>(factor, b);
+}
+
+/// Row `I` of [`solve_lower_triangular`] (nothing if `I ≥ N`).
+#[inline(always)]
+fn forward_step<const I: usize, const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    if I >= N {
+        return;
+    }
     for c in 0..C {
-        for i in 0..N {
-            let coeff = b[(i, c)] / factor[(i, i)];
-            b[(i, c)] = coeff;
-            for r in i + 1..N {
-                b[(r, c)] += -coeff * factor[(r, i)];
-            }
+        let coeff = b[(I, c)] / factor[(I, I)];
+        b[(I, c)] = coeff;
+        for r in I + 1..N {
+            b[(r, c)] += -coeff * factor[(r, I)];
         }
     }
 }
 
 /// `b ← L⁻ᵀ b` for the lower triangle `L` of `factor`: nalgebra's
 /// `tr_solve_lower_triangular_unchecked_mut`, operation for operation (its dot product of the
-/// sub-column starts from +0 and adds in order for these lengths), inlined into each code path.
+/// sub-column starts from +0 and adds in order for these lengths), inlined into each code path;
+/// rows last to first, one const-generic step each, as [`solve_lower_triangular`].
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
-pub(crate) fn tr_solve_lower_triangular<const N: usize, const C: usize>(
-    factor: &SMatrix<f64, N, N>,
-    b: &mut SMatrix<f64, N, C>,
-) {
+pub(crate) fn tr_solve_lower_triangular<const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    const { assert!(N <= 8, "the steps below cover up to 8 rows") };
+    backward_step::<7, N, C>(factor, b);
+    backward_step::<6, N, C>(factor, b);
+    backward_step::<5, N, C>(factor, b);
+    backward_step::<4, N, C>(factor, b);
+    backward_step::<3, N, C>(factor, b);
+    backward_step::<2, N, C>(factor, b);
+    backward_step::<1, N, C>(factor, b);
+    backward_step::<0, N, C>(factor, b);
+}
+
+/// Row `I` of [`tr_solve_lower_triangular`] (nothing if `I ≥ N`).
+#[inline(always)]
+fn backward_step<const I: usize, const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    if I >= N {
+        return;
+    }
     for c in 0..C {
-        for i in (0..N).rev() {
-            let mut dot = 0.0;
-            for k in i + 1..N {
-                dot += factor[(k, i)] * b[(k, c)];
-            }
-            b[(i, c)] = (b[(i, c)] - dot) / factor[(i, i)];
+        let mut dot = 0.0;
+        for k in I + 1..N {
+            dot += factor[(k, I)] * b[(k, c)];
         }
+        b[(I, c)] = (b[(I, c)] - dot) / factor[(I, I)];
     }
 }
 
