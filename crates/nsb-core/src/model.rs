@@ -321,7 +321,10 @@ pub(crate) fn product<const R: usize, const K: usize, const C: usize>(
 /// one const-generic step at a time so that every inner loop has fixed bounds (unrolled), and
 /// within a step all columns at once (the order of independent elements does not matter).
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
-pub(crate) fn solve_lower_triangular<const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+pub(crate) fn solve_lower_triangular<const N: usize, const C: usize>(
+    factor: &SMatrix<f64, N, N>,
+    b: &mut SMatrix<f64, N, C>,
+) {
     const { assert!(N <= 8, "the steps below cover up to 8 rows") };
     forward_step::<0, N, C>(factor, b);
     forward_step::<1, N, C>(factor, b);
@@ -335,7 +338,10 @@ pub(crate) fn solve_lower_triangular<const N: usize, const C: usize>(factor: &SM
 
 /// Row `I` of [`solve_lower_triangular`] (nothing if `I ≥ N`).
 #[inline(always)]
-fn forward_step<const I: usize, const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+fn forward_step<const I: usize, const N: usize, const C: usize>(
+    factor: &SMatrix<f64, N, N>,
+    b: &mut SMatrix<f64, N, C>,
+) {
     if I >= N {
         return;
     }
@@ -353,7 +359,10 @@ fn forward_step<const I: usize, const N: usize, const C: usize>(factor: &SMatrix
 /// sub-column starts from +0 and adds in order for these lengths), inlined into each code path;
 /// rows last to first, one const-generic step each, as [`solve_lower_triangular`].
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
-pub(crate) fn tr_solve_lower_triangular<const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+pub(crate) fn tr_solve_lower_triangular<const N: usize, const C: usize>(
+    factor: &SMatrix<f64, N, N>,
+    b: &mut SMatrix<f64, N, C>,
+) {
     const { assert!(N <= 8, "the steps below cover up to 8 rows") };
     backward_step::<7, N, C>(factor, b);
     backward_step::<6, N, C>(factor, b);
@@ -367,7 +376,10 @@ pub(crate) fn tr_solve_lower_triangular<const N: usize, const C: usize>(factor: 
 
 /// Row `I` of [`tr_solve_lower_triangular`] (nothing if `I ≥ N`).
 #[inline(always)]
-fn backward_step<const I: usize, const N: usize, const C: usize>(factor: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+fn backward_step<const I: usize, const N: usize, const C: usize>(
+    factor: &SMatrix<f64, N, N>,
+    b: &mut SMatrix<f64, N, C>,
+) {
     if I >= N {
         return;
     }
