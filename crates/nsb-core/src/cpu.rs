@@ -3,7 +3,7 @@
 //! any CPU of the target and, on x86-64, once more for x86-64-v3 (AVX2, FMA, BMI1/2, LZCNT,
 //! MOVBE, F16C: Intel since Haswell, AMD since Excavator/Zen), and the copy is chosen at run time
 //! from what the CPU reports. So a wheel built for baseline x86-64 still runs on any lab machine,
-//! and a machine that has AVX2 runs the step in ~14 % fewer instructions (4-wide instead of
+//! and a machine that has AVX2 runs the step in ~16 % fewer instructions (4-wide instead of
 //! 2-wide vector arithmetic in the fixed-size matrix products).
 //!
 //! Both copies compute bit-identical results: the same IEEE operations in the same order on
