@@ -504,10 +504,11 @@ fn run_loop<R: RobotInterface>(
     // The controller starts its run at the robot's current pose (as on a real robot).
     controller.reset(q0.as_slice()).map_err(|e| e.to_string())?;
     println!(
-        "daemon: {} ({}), {:?}, period {} µs, {}{}{}",
+        "daemon: {} ({}), {:?}, step code {}, period {} µs, {}{}{}",
         controller.model().name,
         robot.name(),
         daemon.variant,
+        controller.code_path().name(), // which compiled copy of the step this CPU runs (nsb_core::cpu)
         daemon.period_us,
         if setup.duration > 0.0 { format!("{} s", setup.duration) } else { "until a stop signal".into() },
         setup.log.map(|p| format!(", logging to {}", p.display())).unwrap_or_default(),
