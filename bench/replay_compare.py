@@ -101,9 +101,8 @@ def main() -> None:
     parser.add_argument("--new-args", default="")
     args = parser.parse_args()
     rng = np.random.default_rng(1)
-    print(
-        "| sequence | variant | steps | max diff / max abs tau | steps > 1e-12 | same refusals | old vs old, q nudged 1 ulp |"
-    )
+    header = ["sequence", "variant", "steps", "max diff / max abs tau", "steps > 1e-12", "same refusals"]
+    print("| " + " | ".join([*header, "old vs old, q nudged 1 ulp"]) + " |")
     print("|---|---|---:|---:|---:|---|---:|")
     with tempfile.TemporaryDirectory() as tmp:
         for name, rows in sequences().items():
@@ -123,9 +122,16 @@ def main() -> None:
                 both_n = np.isfinite(old[:, 0]) & np.isfinite(self_nudged[:, 0])
                 nudge = np.max(np.abs(self_nudged[both_n] - old[both_n]), axis=1) / scale
                 same = bool(np.array_equal(np.isnan(old[:, 0]), np.isnan(new[:, 0])))
-                print(
-                    f"| {name} | {variant} | {len(rows)} | {diff.max():.2e} | {(diff > 1e-12).sum()} | {same} | {nudge.max():.2e} |"
-                )
+                cells = [
+                    name,
+                    variant,
+                    len(rows),
+                    f"{diff.max():.2e}",
+                    (diff > 1e-12).sum(),
+                    same,
+                    f"{nudge.max():.2e}",
+                ]
+                print("| " + " | ".join(map(str, cells)) + " |")
 
 
 if __name__ == "__main__":
