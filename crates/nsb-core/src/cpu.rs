@@ -31,7 +31,7 @@ impl CodePath {
 
     /// The fastest copy this CPU can run: what [`Controller::new`](crate::Controller::new)
     /// chooses and what [`compute_all_terms`](crate::dynamics::compute_all_terms) runs.
-    /// The CPU is queried once per process (std caches the answer).
+    /// The CPU is queried once per process (the answer is cached).
     #[inline]
     pub fn fastest() -> CodePath {
         if CodePath::X86_64V3.is_supported() {
@@ -124,10 +124,11 @@ mod tests {
 
     type Input = ([f64; 7], [f64; 7], Option<[f64; 6]>);
 
-    /// Four input sequences that reach every branch the step has: a smooth motion; a motion
-    /// pushed by a measured wrench that grows fourfold halfway (empties the budget and the tank);
-    /// a jerky random walk with a random wrench every third step; a walk through the stretched,
-    /// singular poses (some steps refused).
+    /// Four input sequences that reach the step's edge cases: a smooth motion; a motion pushed by
+    /// a measured wrench that grows fourfold halfway (empties the budget and the tank); a jerky
+    /// random walk with a random wrench every third step; a fast walk through the stretched,
+    /// singular poses (some steps refused by the velocity bound, so the error path is compared
+    /// too).
     fn sequences() -> Vec<(&'static str, Vec<Input>)> {
         const Q0: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
         const A: [f64; 7] = [1.0, 0.8, 0.6, 0.5, 0.7, 0.4, 0.9];
