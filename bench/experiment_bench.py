@@ -1,5 +1,6 @@
-"""Wall time of the whole experiment: both runs (2 × 30 s simulated at 1 kHz), with and without
-the MCAP logs (no other output files), alternating so that machine load hits both alike.
+"""Wall time of the whole experiment: every run (by default both variants with both book-keeping
+modes, 4 × 30 s simulated at 1 kHz), with and without the MCAP logs (no other output files),
+alternating so that machine load hits both alike.
 
 Usage: ``.venv/bin/python bench/experiment_bench.py [--repeat N] [--duration S]``. Prints each
 repetition and the median; the target is < 10 s for the default experiment. Run it from outside
@@ -23,7 +24,10 @@ def main() -> int:
     from nsb import experiment
 
     config = experiment.Config(duration=args.duration)
-    steps = 2 * round(args.duration / 0.001)
+    # Every variant, and with `compare_books` (the default) every variant again with each other
+    # book-keeping mode (experiment.run).
+    runs = len(config.variants) * (len(experiment.BOOKS) if config.compare_books else 1)
+    steps = runs * round(args.duration / 0.001)
     times: dict[bool, list[float]] = {False: [], True: []}
     for i in range(args.repeat):
         for log in (False, True):
@@ -34,10 +38,10 @@ def main() -> int:
     for log in (False, True):
         median = statistics.median(times[log])
         print(
-            f"experiment (2 × {args.duration:g} s simulated, {steps} steps), MCAP logs {'on ' if log else 'off'}: "
+            f"experiment ({runs} × {args.duration:g} s simulated, {steps} steps), MCAP logs {'on ' if log else 'off'}: "
             f"median {median:.3f} s, min {min(times[log]):.3f} s, max {max(times[log]):.3f} s over "
             f"{args.repeat} runs; {1e6 * median / steps:.1f} µs per step; real-time factor "
-            f"{2 * args.duration / median:.1f}×"
+            f"{runs * args.duration / median:.1f}×"
         )
     return 0
 
