@@ -60,8 +60,8 @@ def sequences() -> dict[str, list[np.ndarray]]:
         singular += [np.r_[target, np.zeros(7)]] * 50
         q = target.astype(float)
     out["singular"] = singular
-    # tests/test_reference_controller.py's trajectory, with its wrench scaled.
-    a_ref, w_ref = 0.3 * amp, w
+    # tests/test_reference_controller.py's trajectory (its amplitudes are 0.3 × amp), with its
+    # wrench scaled.
     for scale in (1, 6, 20):
         rows = []
         for t in np.arange(4000) * 1e-3:
@@ -75,7 +75,7 @@ def sequences() -> dict[str, list[np.ndarray]]:
                     0.2 * np.sin(2 * t),
                 ]
             )
-            rows.append(np.r_[Q0 + a_ref * np.sin(w_ref * t), a_ref * w_ref * np.cos(w_ref * t), wrench])
+            rows.append(np.r_[Q0 + 0.3 * amp * np.sin(w * t), 0.3 * amp * w * np.cos(w * t), wrench])
         out[f"wrench x{scale}"] = rows
     return out
 
