@@ -5,10 +5,16 @@ threads on a 2-core machine).
 
     .venv/bin/python bench/batch_bench.py [--repeats 7] [--member-steps 20000] [--sizes 1 8 64 512]
 
-Each repeat runs the three ways interleaved (loop, batch on 1 thread, batch on 2 threads) on the
-same inputs, so machine load hits all alike; the medians over the repeats and their ratios are
-printed. The loop is what a user writes without the batch:
+Each repeat runs the ways interleaved (loop, batch on 1 thread, batch on 2 threads, and two
+1-thread batches of n/2 members each stepped at once in two Python threads) on the same inputs,
+so machine load hits all alike; the medians over the repeats and their ratios are printed. The
+loop is what a user writes without the batch:
 ``for i, c in enumerate(controllers): c.step(q[i], dq[i], out=tau[i])``.
+
+The last way is the 2-thread figure's yardstick: the same work on two threads with nothing shared
+and no synchronisation but the GIL, which ``step`` releases. Its speed-up over one thread is what
+this machine gives two threads at that moment; the batch's own cost of going parallel is the gap
+between the two columns (at small n the halves' GIL hand-offs make the yardstick pessimistic).
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+import threading
 import time
 
 import numpy as np
@@ -23,6 +30,13 @@ import numpy as np
 import nsb
 
 Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+
+
+def step_repeatedly(
+    batch: nsb.ControllerBatch, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, iterations: int
+) -> None:
+    for _ in range(iterations):
+        batch.step(q, dq, out=tau)
 
 
 def main() -> None:
@@ -36,7 +50,7 @@ def main() -> None:
     print(f"cores: {os.cpu_count()}, load average: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(
         f"{'n':>5} {'loop µs':>10} {'batch 1t µs':>12} {'batch 2t µs':>12} "
-        f"{'1t vs loop':>11} {'2t vs 1t':>9}   (µs per member-step, medians)"
+        f"{'halves µs':>10} {'1t vs loop':>11} {'2t vs 1t':>9} {'halves vs 1t':>13}   (µs per member-step, medians)"
     )
     for n in args.sizes:
         rng = np.random.default_rng(n)
@@ -44,11 +58,17 @@ def main() -> None:
         dq = 0.05 * rng.standard_normal((n, 7))
         controllers = [nsb.Controller(robot) for _ in range(n)]
         batches = {threads: nsb.ControllerBatch(robot, n, threads=threads) for threads in (1, 2)}
+        half = n // 2  # the halves: members [0, half) and [half, n), each a 1-thread batch
+        halves = [
+            (nsb.ControllerBatch(robot, len(q_part), threads=1), q_part, dq_part, np.zeros_like(q_part))
+            for q_part, dq_part in ((q[:half], dq[:half]), (q[half:], dq[half:]))
+            if half > 0
+        ]
         tau = np.zeros((n, 7))
         rows = [tau[i] for i in range(n)]
         q_rows, dq_rows = list(q), list(dq)
         iterations = max(1, args.member_steps // n)
-        times: dict[str, list[float]] = {"loop": [], "1": [], "2": []}
+        times: dict[str, list[float]] = {"loop": [], "1": [], "2": [], "halves": []}
         for _ in range(args.repeats):
             start = time.perf_counter_ns()
             for _ in range(iterations):
@@ -60,8 +80,21 @@ def main() -> None:
                 for _ in range(iterations):
                     batch.step(q, dq, out=tau)
                 times[str(threads)].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
+            if half > 0:
+                workers = [threading.Thread(target=step_repeatedly, args=(*way, iterations)) for way in halves]
+                start = time.perf_counter_ns()
+                for worker in workers:
+                    worker.start()
+                for worker in workers:
+                    worker.join()
+                times["halves"].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
         loop, one, two = (statistics.median(times[k]) for k in ("loop", "1", "2"))
-        print(f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {loop / one:10.2f}× {one / two:8.2f}×")
+        if times["halves"]:
+            split = statistics.median(times["halves"])
+            halves_text = f"{split:10.2f} {loop / one:10.2f}× {one / two:8.2f}× {one / split:12.2f}×"
+        else:
+            halves_text = f"{'-':>10} {loop / one:10.2f}× {one / two:8.2f}× {'-':>13}"
+        print(f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {halves_text}")
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
