@@ -53,6 +53,47 @@ impl BookKeeping {
     }
 }
 
+/// How `α`, the tank's share of the dissipated power (eq. 15), is evaluated (the parameter
+/// `tank_share`, spec §5c). Either way `ΔE_t + Δw2` does not depend on `α`, so the choice moves
+/// energy between the tank and the budget and never changes what the books hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum TankShare {
+    /// The paper's: eq. 15 at this step's β, `α = β_k / (β_k + E_t/E_t,max)` (explicit Euler of
+    /// the budget). When the budget is small the recursion `w2 → β → α → w2` is stiff, and at
+    /// 1 kHz it can overshoot into a two-step cycle (β alternating between 0 and ~0.2, ψ switching
+    /// the damping off and on every other step; spec §5c).
+    #[default]
+    Paper,
+    /// Eq. 15 at the β that this step's own budget update gives (backward Euler of the budget):
+    /// the `α ∈ [0, 1]` with `α = share(β(w2 + dt(−B + (1 − α)D)))` ([`implicit_tank_share`]).
+    /// The budget then settles where `Δw2 = 0` without overshooting.
+    Implicit,
+}
+
+impl TankShare {
+    /// The parameter's value names, as in TOML and Python.
+    pub const NAMES: [&'static str; 2] = ["paper", "implicit"];
+
+    /// The value named `name` ([`TankShare::NAMES`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(TankShare::Paper),
+            "implicit" => Some(TankShare::Implicit),
+            _ => None,
+        }
+    }
+
+    /// This value's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            TankShare::Paper => "paper",
+            TankShare::Implicit => "implicit",
+        }
+    }
+}
+
 /// What the sampled books carry from one step to the next: the last step's `q`, `U(q)` and
 /// `H_c` (spec §5b).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -121,6 +162,81 @@ pub fn tank_share(beta: f64, tank_energy: f64, tank_max: f64) -> f64 {
         beta / denominator
     } else {
         0.5
+    }
+}
+
+/// The most Newton steps [`implicit_tank_share`] takes: a bound only, since from its start it
+/// falls monotonically onto the root and stops when a step no longer falls (2–11 steps, 2–5 in
+/// 95 % of 72,000 random cases over the property test's ranges).
+const IMPLICIT_SHARE_MAX_STEPS: usize = 128;
+
+/// `α` of [`TankShare::Implicit`] (spec §5c): the `α ∈ [0, 1]` for which eq. 15 holds at the β
+/// (eq. 19, with `w1 = error_energy` and the cap `beta_max`) of the budget this step's update
+/// leaves, `w2' = budget + dt(−B + (1 − α)D)`, with `B = bypass` and `D = dissipation`.
+///
+/// `h(α) = α − share(β(w2'(α)))` increases with α (a larger α leaves less budget, hence a smaller
+/// β and share), so the root is unique. With `L = E_t/E_t,max > 0` (`tank_energy`, clamped at
+/// 0 like eq. 15) and `c = w2'(0) > 0`, `a = dt D`, it is the positive root of
+/// `p(β) = w1 β³ + w1 L β² + (a − c) β − c L` (from `β² w1 = c − aβ/(β + L)`), which is convex
+/// for β ≥ 0 with `p(0) < 0 ≤ p(√(c/w1))`: Newton from the right end falls monotonically onto
+/// it. The other cases in closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0;
+/// a capped β gives `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for β > 0
+/// and ½ at β = 0 and `h` jumps where the budget runs out (`α = c/a`), gives the sign change of
+/// `h`: `c/a` clamped to `[½, 1]`, or ½ when `c ≤ 0`. With
+/// `w1 = 0` β does not depend on the budget (eq. 19's edge rule keeps the last β), nor does
+/// this α: it is eq. 15 at `beta`. A non-finite or negative input gives eq. 15's α as well.
+#[allow(clippy::too_many_arguments)] // the scalars of eq. 15, 19 and 20b
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+pub fn implicit_tank_share(
+    beta: f64,
+    error_energy: f64,
+    budget: f64,
+    bypass: f64,
+    dissipation: f64,
+    dt: f64,
+    tank_energy: f64,
+    tank_max: f64,
+    beta_max: f64,
+) -> f64 {
+    let paper = tank_share(beta, tank_energy, tank_max);
+    let level = (tank_energy / tank_max).max(0.0);
+    let with_no_share = budget + dt * (dissipation - bypass); // c = w2'(0)
+    let span = dt * dissipation; // a: what α = 1 takes from the budget
+    let w1 = error_energy;
+    let finite = [with_no_share, span, level, w1, beta_max].iter().all(|v| v.is_finite());
+    // `!(x > 0)` is also true for NaN.
+    if !finite || !(w1 > 0.0) || !(span >= 0.0) {
+        return paper;
+    }
+    if level == 0.0 {
+        // share(β) is 1 for β > 0 and ½ at β = 0, so `h` jumps where the budget runs out
+        // (α = c/a) and its sign changes there, at ½ or at 1, whichever comes first.
+        return if with_no_share > 0.0 { (with_no_share / span).clamp(0.5, 1.0) } else { 0.5 };
+    }
+    if with_no_share <= 0.0 {
+        return 0.0;
+    }
+    let capped_share = beta_max / (beta_max + level);
+    if with_no_share - span * capped_share >= beta_max * (beta_max * w1) {
+        return capped_share;
+    }
+    let (c, a, l) = (with_no_share, span, level);
+    let cubic = |b: f64| ((w1 * b + w1 * l) * b + (a - c)) * b - c * l;
+    let slope = |b: f64| (3.0 * w1 * b + 2.0 * w1 * l) * b + (a - c);
+    let mut root = (c / w1).sqrt().min(beta_max);
+    for _ in 0..IMPLICIT_SHARE_MAX_STEPS {
+        let next = root - cubic(root) / slope(root);
+        // Monotone from the right: a step that does not fall (rounding at the root) ends it.
+        if !(next < root) {
+            break;
+        }
+        root = next.max(0.0);
+    }
+    let alpha = root / (root + l);
+    if alpha.is_finite() {
+        alpha.clamp(0.0, 1.0)
+    } else {
+        paper
     }
 }
 

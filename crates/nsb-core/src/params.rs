@@ -6,7 +6,7 @@
 
 use nalgebra::{Cholesky, SMatrix, SVector};
 
-use crate::books::BookKeeping;
+use crate::books::{BookKeeping, TankShare};
 use crate::error::Error;
 use crate::model::{VecN, DOF};
 
@@ -134,6 +134,11 @@ pub struct Params {
     /// `"sampled"` (exact in discrete time: `H_c` changes by the energy the held torque
     /// delivered, spec §5b).
     pub books: BookKeeping,
+    /// How the bypass controller's `α` (eq. 15), the tank's share of the dissipated power, is
+    /// evaluated: `"paper"` (at this step's β; the default) or `"implicit"` (at the β of the
+    /// budget the step leaves, which keeps a small budget from overshooting into a two-step
+    /// cycle of β; spec §5c). Either way the books hold the same total.
+    pub tank_share: TankShare,
 }
 
 /// Sanity bounds (spec §6): a parameter outside them is refused at construction, so that the
@@ -170,6 +175,7 @@ impl Default for Params {
             manipulability_min: 1e-4,
             velocity_limit_factor: 10.0,
             books: BookKeeping::Paper,
+            tank_share: TankShare::Paper,
         }
     }
 }

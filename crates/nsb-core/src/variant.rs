@@ -6,7 +6,7 @@
 //! |---|---|---|
 //! | the name (Python, CLI, TOML, logs), a label | [`Variant::name`], [`Variant::label`] | |
 //! | the β rule | [`Variant::beta_rule`] | §4.6, eq. 19 |
-//! | the tank's share α of the dissipated power | [`Variant::tank_share`] | §5, eq. 15 |
+//! | the tank's share α of the dissipated power | [`Variant::tank_share`] | §5, eq. 15; §5c |
 //! | the book deltas `ΔE_t`, `Δw2` | [`Variant::book_deltas`] | §5, eq. 13, 20b, 24 |
 //! | which storage `V_n` is | [`Variant::nullspace_potential`] | §5 |
 //!
@@ -15,7 +15,7 @@
 //! the experiment, the logs' metadata. Adding a variant: a new enum case and its arm in each
 //! method below, plus its tests (docs/architecture.md has the checklist).
 
-use crate::books::{self, BetaUpdate, Powers};
+use crate::books::{self, BetaUpdate, NullspaceGain, Powers, TankShare};
 
 /// Which controller: the variant's policy (see the module's table).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -71,14 +71,38 @@ impl Variant {
         }
     }
 
-    /// `α`, the share of the dissipated power that charges the tank: eq. 15 for the bypass
-    /// controller ([`books::tank_share`], with `E_t` before this step's update); 1 for the
-    /// baseline, whose tank takes all dissipation.
-    #[inline]
-    pub fn tank_share(self, beta: f64, tank_energy: f64, tank_max: f64) -> f64 {
-        match self {
-            Variant::Bypass => books::tank_share(beta, tank_energy, tank_max),
-            Variant::ConstantGain => 1.0,
+    /// `α`, the share of the dissipated power that charges the tank: for the bypass controller
+    /// eq. 15 with `E_t` before this step's update (`tank_energy`), at this step's β
+    /// ([`books::tank_share`]) or, with [`TankShare::Implicit`], at the β of the budget the step
+    /// leaves ([`books::implicit_tank_share`], from `gain` and `powers`); 1 for the baseline,
+    /// whose tank takes all dissipation.
+    #[allow(clippy::too_many_arguments)] // eq. 15's inputs and the implicit rule's
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+    pub fn tank_share(
+        self,
+        rule: TankShare,
+        gain: &NullspaceGain,
+        powers: &Powers,
+        tank_energy: f64,
+        tank_max: f64,
+        beta_max: f64,
+        dt: f64,
+    ) -> f64 {
+        let beta = gain.update.beta;
+        match (self, rule) {
+            (Variant::Bypass, TankShare::Paper) => books::tank_share(beta, tank_energy, tank_max),
+            (Variant::Bypass, TankShare::Implicit) => books::implicit_tank_share(
+                beta,
+                gain.error_energy,
+                gain.update.budget,
+                powers.bypass,
+                powers.dissipation(),
+                dt,
+                tank_energy,
+                tank_max,
+                beta_max,
+            ),
+            (Variant::ConstantGain, _) => 1.0,
         }
     }
 

@@ -16,10 +16,10 @@ mod common;
 
 use std::sync::OnceLock;
 
-use common::books_oracle::{formed_deltas, EdgeRules, SpecPowers};
+use common::books_oracle::{formed_deltas, implicit_share_by_bisection, EdgeRules, SpecPowers};
 use common::{panda, Rng};
 use nalgebra::SMatrix;
-use nsb_core::books::{self, Books, Variant};
+use nsb_core::books::{self, Books, TankShare, Variant};
 use nsb_core::dynamics::compute_all_terms;
 use nsb_core::model::{Data, Model, Vec6, VecN, DOF};
 use nsb_core::params::{Gain, Params};
@@ -561,6 +561,28 @@ proptest! {
         let expected = d_tank + d_budget - refused;
         prop_assert!((change - expected).abs() <= scale, "Δ(E_t + w2) = {change}, expected {expected}");
     }
+
+    /// Spec §5c: the implicit α is in [0, 1] and is the root of its defining equation, against
+    /// a bisection written from the definition (tests/common/books_oracle.rs).
+    #[test]
+    fn implicit_tank_share_solves_its_equation(
+        tank_max in decades(-2.0, 2.0),
+        fill in -0.5f64..=1.0,
+        budget in prop_oneof![Just(0.0), decades(-6.0, 2.0)],
+        w1 in prop_oneof![1 => Just(0.0), 6 => decades(-4.0, 2.0)],
+        bypass in -1e3f64..1e3,
+        dissipation in prop_oneof![1 => Just(0.0), 6 => decades(-3.0, 3.0)],
+        beta in 0.0f64..10.0,
+        beta_max in 0.5f64..10.0,
+        dt in decades(-3.60206, -2.39794),
+    ) {
+        let tank = fill * tank_max;
+        let beta = beta.min(beta_max);
+        let alpha = books::implicit_tank_share(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+        let oracle = implicit_share_by_bisection(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+        prop_assert!((0.0..=1.0).contains(&alpha), "α = {alpha}");
+        prop_assert!((alpha - oracle).abs() <= 1e-9, "α = {alpha}, bisection {oracle}");
+    }
 }
 
 fn bit_identical(a: &Report, b: &Report) -> bool {
@@ -654,4 +676,49 @@ fn regression_restored_step_index_does_not_overflow() {
     let report = *controller.step(&q, &[0.0; DOF]).unwrap();
     assert_eq!(report.step_index, u64::MAX);
     assert_eq!(controller.state().step_index, 0);
+}
+
+/// Spec §5c's example: with the powers of bench/replay_compare.py's "wrench ×6" bypass run near
+/// step 680 held fixed (`B` = 191.8 W, `D` = 242.6 W, `w1` = 1.366 J, `E_t` = 4.9 J of 20), the
+/// budget's equilibrium `Δw2 = 0` is at `α* = 1 − B/D`, `β* = α* L / (1 − α*)` (eq. 15 solved
+/// for β), where the paper's explicit share has the multiplier `1 − dt D α'(β) β'(w2) ≈ −2.5`:
+/// its recursion leaves the equilibrium for a two-step cycle with β = 0 every other step. The
+/// implicit share settles on it.
+#[test]
+fn implicit_tank_share_settles_where_the_paper_share_cycles() {
+    let (w1, bypass, dissipation, dt, tank, tank_max, beta_max) = (1.366, 191.8, 242.6, 1e-3, 4.9, 20.0, 4.0);
+    let level = tank / tank_max;
+    let equilibrium_alpha = 1.0 - bypass / dissipation;
+    let equilibrium_beta = equilibrium_alpha * level / (1.0 - equilibrium_alpha);
+    for rule in [TankShare::Paper, TankShare::Implicit] {
+        let (mut budget, mut beta) = (0.0142, 0.1); // β ≈ 0.1, where the replay's cycle began
+        let mut betas = Vec::new();
+        for _ in 0..300 {
+            let update = books::adaptive_gain(w1, budget, beta, beta_max);
+            beta = update.beta;
+            betas.push(beta);
+            let alpha = match rule {
+                TankShare::Paper => books::tank_share(beta, tank, tank_max),
+                TankShare::Implicit => books::implicit_tank_share(
+                    beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max,
+                ),
+            };
+            budget = (update.budget + dt * (-bypass + (1.0 - alpha) * dissipation)).max(0.0);
+        }
+        let tail = &betas[200..];
+        match rule {
+            TankShare::Paper => {
+                let zeros = tail.iter().filter(|&&b| b == 0.0).count();
+                assert!(zeros >= 45 && tail.windows(2).all(|w| (w[0] == 0.0) != (w[1] == 0.0)), "no cycle: {tail:?}");
+            }
+            TankShare::Implicit => {
+                assert!(betas.iter().all(|&b| b > 0.0), "β reached 0: {betas:?}");
+                for b in tail {
+                    assert!((b - equilibrium_beta).abs() <= 1e-12, "β = {b}, equilibrium {equilibrium_beta}");
+                }
+                // Monotone: from above the equilibrium, never below it.
+                assert!(betas.windows(2).all(|w| w[1] <= w[0] + 1e-15 && w[1] >= equilibrium_beta - 1e-12), "{betas:?}");
+            }
+        }
+    }
 }

@@ -126,3 +126,45 @@ impl EdgeRules {
         self.excess.max(0.0)
     }
 }
+
+/// Spec §5c's implicit `α`, from its definition and by another method than books.rs (which
+/// solves a cubic by Newton's method): bisection of `h(α) = α − share(β(w2'(α)))` over `[0, 1]`,
+/// with `w2'(α) = budget + dt(−B + (1 − α)D)`, `β(w) = min(√(max(w, 0)/w1), β_max)` (eq. 19) and
+/// `share(β) = β/(β + L)`, `L = max(E_t, 0)/E_t,max`, ½ when both are 0 (eq. 15). `h` rises with
+/// α, so the bisection ends at its one sign change. With `w1 ≤ 0` β is the kept `beta`.
+#[allow(clippy::too_many_arguments)]
+pub fn implicit_share_by_bisection(
+    beta: f64,
+    w1: f64,
+    budget: f64,
+    bypass: f64,
+    dissipation: f64,
+    dt: f64,
+    tank: f64,
+    tank_max: f64,
+    beta_max: f64,
+) -> f64 {
+    let level = tank.max(0.0) / tank_max;
+    let share = |b: f64| if b == 0.0 && level == 0.0 { 0.5 } else { b / (b + level) };
+    if w1 <= 0.0 {
+        return share(beta);
+    }
+    let beta_at = |w: f64| (w.max(0.0) / w1).sqrt().min(beta_max);
+    let h = |alpha: f64| alpha - share(beta_at(budget + dt * (-bypass + (1.0 - alpha) * dissipation)));
+    if h(0.0) >= 0.0 {
+        return 0.0;
+    }
+    let (mut low, mut high) = (0.0f64, 1.0f64);
+    for _ in 0..200 {
+        let middle = 0.5 * (low + high);
+        if middle <= low || middle >= high {
+            break;
+        }
+        if h(middle) < 0.0 {
+            low = middle;
+        } else {
+            high = middle;
+        }
+    }
+    0.5 * (low + high)
+}
