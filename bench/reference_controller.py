@@ -13,6 +13,9 @@ Where the spec leaves a choice, this follows the choice that nsb's documentation
 * A full tank refuses the part of a charge that would leave ``E_t`` above ``E_t,max`` at the
   end of the step, the budget deficit included; a draw is never refused.
 * β capped: ``β = β_max``, ``w2 = β_max (β_max w1)``.
+* ``tank_share="implicit"`` (§5c): ``α`` solves ``α = share(β(w2 + dt(−B + (1 − α)D)))``, here
+  by bisection over ``[0, 1]`` (nsb solves a cubic for β by Newton's method); ``w1 = 0`` keeps
+  eq. 15 at the kept β; an empty tank gives 1 while ``w2 + dt(D − B) > 0``, else ½.
 * The sign of the cofactor vector ``z`` is kept continuous with the last good ``Z``.
 * Singular pose (``‖z‖ < manipulability_min`` or ``J M⁻¹ Jᵀ`` not positive definite): ``Z`` is
   the last good one, ``dZ = dN = 0``, ``μ = 0`` (no ``τμ``), the null-space torque is dropped,
@@ -29,6 +32,7 @@ Usage::
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,6 +77,7 @@ class Params:
     dt: float = 0.001
     torque_rate_max: float = 1000.0
     manipulability_min: float = 1e-4
+    tank_share: str = "paper"  # §5c: "paper" (α at this step's β) or "implicit"
 
 
 class PinocchioRobot:
@@ -102,6 +107,29 @@ class PinocchioRobot:
         """TCP ``(p, R)`` at the ``q`` of the last :meth:`terms` call."""
         oMf = pin.updateFramePlacement(self.model, self.data, self.fid)
         return oMf.translation.copy(), oMf.rotation.copy()
+
+
+def implicit_share(
+    share: Callable[[float], float], w1: float, w2: float, B: float, D: float, dt: float, beta_max: float
+) -> float:
+    """§5c: the α ∈ [0, 1] with α = share(β(w2 + dt(−B + (1 − α)D))), β(w) = min(√(max(w, 0)/w1),
+    β_max), by bisection (α − share(β(w2'(α))) rises with α; its one sign change)."""
+
+    def h(a: float) -> float:
+        w = w2 + dt * (-B + (1.0 - a) * D)
+        return a - share(min(np.sqrt(max(w, 0.0) / w1), beta_max))
+
+    if h(0.0) >= 0.0:
+        return 0.0
+    low, high = 0.0, 1.0
+    while True:
+        middle = 0.5 * (low + high)
+        if middle <= low or middle >= high:
+            return middle
+        if h(middle) < 0.0:
+            low = middle
+        else:
+            high = middle
 
 
 def cofactor_z(J: Array, dJ: Array) -> tuple[Array, Array]:
@@ -303,7 +331,16 @@ class ReferenceController:
         E_t, E_max = self.E_t, float(p.tank_max)
         if self.variant == "bypass":
             e = max(E_t, 0.0) / E_max
-            alpha = 0.5 if beta == 0.0 and e == 0.0 else beta / (beta + e)
+
+            def share(b: float) -> float:
+                return 0.5 if b == 0.0 and e == 0.0 else b / (b + e)
+
+            if p.tank_share == "implicit" and w1 > 0.0 and e == 0.0:
+                alpha = 1.0 if self.w2 + dt * (D - B) > 0.0 else 0.5  # §5c, an empty tank
+            elif p.tank_share == "implicit" and w1 > 0.0:
+                alpha = implicit_share(share, w1, self.w2, B, D, dt, p.beta_max)
+            else:
+                alpha = share(beta)
             dE = dt * (-(P_a + P_n + P_e) + alpha * D)
             dw2 = dt * (-B + (1.0 - alpha) * D)
         else:

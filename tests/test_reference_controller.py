@@ -146,11 +146,13 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-@pytest.mark.parametrize("variant", ["bypass", "constant"])
-def test_controller_agrees_with_reference(variant: str, case: str) -> None:
+@pytest.mark.parametrize(
+    ("variant", "tank_share"), [("bypass", "paper"), ("bypass", "implicit"), ("constant", "paper")]
+)
+def test_controller_agrees_with_reference(variant: str, tank_share: str, case: str) -> None:
     measured, scale = CASES[case]
-    ours = nsb.Controller(variant=variant)
-    theirs = ref.ReferenceController(variant=variant)
+    ours = nsb.Controller(variant=variant, tank_share=tank_share)
+    theirs = ref.ReferenceController(variant=variant, tank_share=tank_share)
     fired: set[str] = set()
     max_dtau, tau_scale = 0.0, 0.0
     for k, (q, dq, wrench) in enumerate(trajectory(N_STEPS, scale)):
@@ -160,7 +162,7 @@ def test_controller_agrees_with_reference(variant: str, case: str) -> None:
         max_dtau = max(max_dtau, float(np.max(np.abs(tau - tau_ref))))
         tau_scale = max(tau_scale, float(np.max(np.abs(tau_ref))))
         rep, rr = ours.report, theirs.report
-        where = f"{variant}/{case} step {k}"
+        where = f"{variant}/{tank_share}/{case} step {k}"
         for name in ENERGIES:
             assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"{where}: {name}"
         for name in POWERS:
@@ -176,7 +178,8 @@ def test_controller_agrees_with_reference(variant: str, case: str) -> None:
             fired.add("tank_empty")
     rel = max_dtau / tau_scale
     print(
-        f"{variant}/{case}: max |Δτ| / max |τ| = {rel:.2e} (torque scale {tau_scale:.1f} N·m); fired: {sorted(fired)}"
+        f"{variant}/{tank_share}/{case}: max |Δτ| / max |τ| = {rel:.2e} (torque scale {tau_scale:.1f} N·m); "
+        f"fired: {sorted(fired)}"
     )
     assert rel <= TORQUE_RTOL
     # The sequence exercises the limits and the edge rules, so they are compared too.
@@ -185,6 +188,34 @@ def test_controller_agrees_with_reference(variant: str, case: str) -> None:
         assert "tank_empty" in fired
     else:
         assert "tank_full" in fired
+
+
+def beta_flips_while_valve_open(tank_share: str, books: str) -> int:
+    """Steps where β goes from 0 to > 0 or back while σ = 1, along the reference trajectory
+    with its wrench ×6 (bench/replay_compare.py's "wrench x6": the budget runs low from step
+    ~600, with β ≈ 0.08 and B ≈ 190 W, D ≈ 245 W)."""
+    ours = nsb.Controller(variant="bypass", tank_share=tank_share, books=books)
+    flips, last = 0, None
+    for q, dq, wrench in trajectory(4000, 6.0):
+        ours.step(q, dq, wrench)
+        rep = ours.report
+        zero = rep.beta == 0.0
+        if last is not None and rep.sigma == 1.0 and last[1] == 1.0 and zero != last[0]:
+            flips += 1
+        last = (zero, rep.sigma)
+    return flips
+
+
+@pytest.mark.parametrize("books", ["paper", "sampled"])
+def test_implicit_tank_share_ends_the_two_step_cycle(books: str) -> None:
+    """Spec §5c: with the paper's α the budget overshoots once β is small (the recursion's
+    multiplier 1 − dt D α'(β) β'(w2) passes −1) and β falls into a cycle, 0 every other step,
+    with the valve open; the implicit α follows the budget's equilibrium instead (the equilibrium
+    and the cycle on fixed powers: crates/nsb-core/tests/properties.rs)."""
+    paper, implicit = beta_flips_while_valve_open("paper", books), beta_flips_while_valve_open("implicit", books)
+    print(f"{books} books: β 0 ↔ > 0 flips with σ = 1: paper {paper}, implicit {implicit}")
+    assert paper >= 150
+    assert implicit <= 3
 
 
 STRETCHED = np.zeros(7)  # the arm straight up: J loses rank (‖z‖ = 0)

@@ -183,6 +183,8 @@ struct Input {
     constant_gain: bool,
     /// `books = "sampled"`.
     sampled: bool,
+    /// `tank_share = "implicit"`.
+    implicit_share: bool,
     warm_up: bool,
     state: Option<FuzzState>,
     steps: Vec<FuzzStep>,
@@ -215,6 +217,9 @@ fuzz_target!(|input: Input| {
     let mut params = input.params.build();
     if input.sampled {
         params.books = nsb_core::books::BookKeeping::Sampled;
+    }
+    if input.implicit_share {
+        params.tank_share = nsb_core::books::TankShare::Implicit;
     }
     let variant = if input.constant_gain { Variant::ConstantGain } else { Variant::Bypass };
     let valid = params.resolve().is_ok();

@@ -180,9 +180,9 @@ const IMPLICIT_SHARE_MAX_STEPS: usize = 128;
 /// `p(β) = w1 β³ + w1 L β² + (a − c) β − c L` (from `β² w1 = c − aβ/(β + L)`), which is convex
 /// for β ≥ 0 with `p(0) < 0 ≤ p(√(c/w1))`: Newton from the right end falls monotonically onto
 /// it. The other cases in closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0;
-/// a capped β gives `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for β > 0
-/// and ½ at β = 0 and `h` jumps where the budget runs out (`α = c/a`), gives the sign change of
-/// `h`: `c/a` clamped to `[½, 1]`, or ½ when `c ≤ 0`. With
+/// a capped β gives `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for every
+/// β > 0 and ½ at β = 0, gives 1 while `c > 0` and ½ otherwise (`h` jumps where the budget runs
+/// out, at `α = c/a`, and has no root there; this takes eq. 15's value on either side). With
 /// `w1 = 0` β does not depend on the budget (eq. 19's edge rule keeps the last β), nor does
 /// this α: it is eq. 15 at `beta`. A non-finite or negative input gives eq. 15's α as well.
 #[allow(clippy::too_many_arguments)] // the scalars of eq. 15, 19 and 20b
@@ -209,9 +209,10 @@ pub fn implicit_tank_share(
         return paper;
     }
     if level == 0.0 {
-        // share(β) is 1 for β > 0 and ½ at β = 0, so `h` jumps where the budget runs out
-        // (α = c/a) and its sign changes there, at ½ or at 1, whichever comes first.
-        return if with_no_share > 0.0 { (with_no_share / span).clamp(0.5, 1.0) } else { 0.5 };
+        // share(β) is 1 for every β > 0 and ½ at β = 0: `h` has no root where the budget would
+        // run out exactly (α = c/a), and landing there leaves w2 at ± rounding, whose sign
+        // switches ψ (eq. 21). So: 1 while there is budget to split, else ½.
+        return if with_no_share > 0.0 { 1.0 } else { 0.5 };
     }
     if with_no_share <= 0.0 {
         return 0.0;

@@ -73,8 +73,9 @@ fn params() -> impl Strategy<Value = Params> {
         // E_t,max from 0.01 J to 100 J, E_t,init a fraction (down to 1e-3) of it.
         (decades(-2.0, 2.0), decades(-3.0, 0.0)),
         (0.5f64..=10.0, decades(-3.60206, -2.39794), prop_oneof![3 => Just(1000.0), 1 => decades(2.0, 4.0)]),
+        prop_oneof![Just(TankShare::Paper), Just(TankShare::Implicit)],
     )
-        .prop_map(|((mass, damping, observer, kap, kai, knp, knd), (tank_max, fraction), (beta_max, dt, rate))| {
+        .prop_map(|((mass, damping, observer, kap, kai, knp, knd), (tank_max, fraction), (beta_max, dt, rate), tank_share)| {
             Params {
                 virtual_mass: mass,
                 virtual_damping: damping,
@@ -88,6 +89,7 @@ fn params() -> impl Strategy<Value = Params> {
                 beta_max,
                 dt, // 0.25 ms … 4 ms
                 torque_rate_max: rate,
+                tank_share,
                 ..Params::default()
             }
         })

@@ -131,7 +131,9 @@ impl EdgeRules {
 /// solves a cubic by Newton's method): bisection of `h(α) = α − share(β(w2'(α)))` over `[0, 1]`,
 /// with `w2'(α) = budget + dt(−B + (1 − α)D)`, `β(w) = min(√(max(w, 0)/w1), β_max)` (eq. 19) and
 /// `share(β) = β/(β + L)`, `L = max(E_t, 0)/E_t,max`, ½ when both are 0 (eq. 15). `h` rises with
-/// α, so the bisection ends at its one sign change. With `w1 ≤ 0` β is the kept `beta`.
+/// α, so the bisection ends at its one sign change. With `w1 ≤ 0` β is the kept `beta`. With
+/// `L = 0` (no bisection: share is 1 for every β > 0) α is 1 if the budget before the split,
+/// `w2'(0)`, is positive, else ½.
 #[allow(clippy::too_many_arguments)]
 pub fn implicit_share_by_bisection(
     beta: f64,
@@ -148,6 +150,9 @@ pub fn implicit_share_by_bisection(
     let share = |b: f64| if b == 0.0 && level == 0.0 { 0.5 } else { b / (b + level) };
     if w1 <= 0.0 {
         return share(beta);
+    }
+    if level == 0.0 {
+        return if budget + dt * (dissipation - bypass) > 0.0 { 1.0 } else { 0.5 };
     }
     let beta_at = |w: f64| (w.max(0.0) / w1).sqrt().min(beta_max);
     let h = |alpha: f64| alpha - share(beta_at(budget + dt * (-bypass + (1.0 - alpha) * dissipation)));
