@@ -26,6 +26,7 @@ cd "$(dirname "$0")/.."
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 N="${N:-200}"
 K="${K:-1000}"
+TANK_SHARE="${TANK_SHARE:-paper}"  # the parameter tank_share (paper | implicit, spec §5c)
 
 cargo build --quiet --release -p nsb-core --example replay
 BIN="$CARGO_TARGET_DIR/release/examples/replay"
@@ -51,7 +52,7 @@ ir() {
     local extra=()
     if [ -n "$toggle" ]; then extra=(--toggle-collect="$toggle"); fi
     valgrind --tool=callgrind --callgrind-out-file="$out" "${extra[@]}" \
-        "$BIN" --variant "$variant" --code-path "$CODE_PATH" < "$input" > "$WORK/torques.txt" 2> "$WORK/vg.log"
+        "$BIN" --variant "$variant" --code-path "$CODE_PATH" --tank-share "$TANK_SHARE" < "$input" > "$WORK/torques.txt" 2> "$WORK/vg.log"
     if grep -q '^error' "$WORK/torques.txt"; then
         echo "replay rejected a step" >&2
         exit 1
@@ -73,7 +74,7 @@ per_step() {  # per_step <variant> [toggle]
 # Demangled names as callgrind sees them (legacy Rust mangling keeps the path).
 STEP='nsb_core::controller::Controller::step_impl'
 
-echo "callgrind, replay example, N=$N K=$K: instructions per step = (Ir(N+K) − Ir(N)) / K"
+echo "callgrind, replay example, N=$N K=$K, tank_share=$TANK_SHARE: instructions per step = (Ir(N+K) − Ir(N)) / K"
 echo "(code path: the copy of the step that runs, see crates/nsb-core/src/cpu.rs; the fastest one the"
 echo " CPU supports is the default)"
 printf '%-10s %-10s %24s %24s\n' variant "code path" "whole program (replay)" "Controller::step_impl"

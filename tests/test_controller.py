@@ -107,6 +107,8 @@ def test_params_accept_floats_sequences_and_arrays() -> None:
         ({"dt": 0.0}, "dt"),
         ({"q_desired": [0.0] * 6}, "q_desired"),
         ({"no_such_parameter": 1.0}, "no_such_parameter"),
+        ({"books": "exact"}, "books"),
+        ({"tank_share": "explicit"}, "tank_share"),
     ],
 )
 def test_bad_parameters_raise_parameter_error_naming_it(params: dict, name: str) -> None:
@@ -118,6 +120,15 @@ def test_bad_parameters_raise_parameter_error_naming_it(params: dict, name: str)
 def test_parameters_of_the_wrong_type_raise_type_error(value: object) -> None:
     with pytest.raises(TypeError, match="`beta_max`"):
         nsb.Controller(beta_max=value)
+
+
+def test_tank_share_values_come_from_the_core() -> None:
+    """``nsb.TANK_SHARES`` lists what ``tank_share=`` accepts, the default first, and
+    ``params`` reports the one in use."""
+    assert nsb.TANK_SHARES == ("paper", "implicit")
+    assert nsb.Controller().params["tank_share"] == "paper"
+    for name in nsb.TANK_SHARES:
+        assert nsb.Controller(tank_share=name).params["tank_share"] == name
 
 
 def test_bad_variant_is_named() -> None:

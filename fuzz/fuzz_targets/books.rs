@@ -1,4 +1,4 @@
-//! The energy books alone (spec §5): `adaptive_gain`, `tank_share`, `tank_valve`, `flow_valve`
+//! The energy books alone (spec §5): `adaptive_gain`, `tank_share`, `implicit_tank_share` (§5c), `tank_valve`, `flow_valve`
 //! and `Books::update` on arbitrary scalars, with the invariants as assertions. Inputs outside
 //! the domain the controller can produce (non-finite, β_max ≤ 0, E_t,max ≤ 0, dt ≤ 0, α ∉
 //! [0, 1]) must not panic; the invariants are asserted on the domain.
@@ -11,7 +11,7 @@ mod common;
 mod books_oracle;
 
 use arbitrary::Arbitrary;
-use books_oracle::{formed_deltas, EdgeRules, SpecPowers};
+use books_oracle::{formed_deltas, implicit_share_by_bisection, EdgeRules, SpecPowers};
 use common::Num;
 use libfuzzer_sys::fuzz_target;
 use nsb_core::books::{self, Books, Variant};
@@ -88,6 +88,41 @@ fuzz_target!(|input: Input| {
     // Books::update.
     let p: Vec<f64> = input.powers.iter().map(|n| n.get()).collect();
     let spec = SpecPowers::from_numbers(&p);
+
+    // The implicit α (spec §5c): never panics; on the controller's domain in [0, 1] and the root
+    // of its equation (the bisection oracle), within magnitudes where a bisection of rounded
+    // values can tell.
+    let (bypass, dissipation) = (spec.b, spec.d_adm + spec.d_pi);
+    let implicit = books::implicit_tank_share(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+    let moderate = |v: f64| v.abs() <= 1e6;
+    let implicit_domain = finite(&[w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max])
+        && tank_max > 0.0
+        && dt > 0.0
+        && beta_max > 0.0
+        && beta <= beta_max
+        && w1 >= 0.0
+        && dissipation >= 0.0;
+    if implicit_domain {
+        assert!((0.0..=1.0).contains(&implicit), "implicit α = {implicit}");
+        let scales = [w1, update.budget, bypass, dissipation, tank, tank_max, beta_max].iter().all(|&v| moderate(v));
+        // A tank level near the subnormal range puts β* there too, and α = β*/(β* + L) is then
+        // only as precise as a ratio of subnormals (findings: L = 5e-324 gave 2/3 for 0.718).
+        let level = tank.max(0.0) / tank_max;
+        let resolvable = (w1 == 0.0 || w1 >= 1e-6)
+            && tank_max >= 1e-6
+            && dt <= 1.0
+            && dt >= 1e-6
+            && (level == 0.0 || level >= 1e-250);
+        if scales && resolvable {
+            let oracle = implicit_share_by_bisection(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+            assert!(
+                (implicit - oracle).abs() <= 1e-9,
+                "implicit α = {implicit}, bisection {oracle} at β {beta:e}, w1 {w1:e}, w2 {:e}, B {bypass:e}, D {dissipation:e}, dt {dt:e}, E_t {tank:e} of {tank_max:e}, β_max {beta_max:e}",
+                update.budget
+            );
+        }
+    }
+
     let start_budget = if budget.is_finite() { budget.max(0.0) } else { budget };
     let mut b = Books { tank_energy: tank, budget: start_budget };
     let rules = b.update(variant, &spec.to_powers(), alpha, tank_max, dt);

@@ -28,6 +28,7 @@ __all__ = [
     "VARIANTS",
     "VARIANT_LABELS",
     "BOOKS",
+    "TANK_SHARES",
     "CODE_PATHS",
     "__version__",
 ]
@@ -56,6 +57,10 @@ VARIANT_LABELS: Final[dict[str, str]]
 BOOKS: Final[tuple[str, ...]]
 """The book-keeping modes, the values of the parameter ``books``, from the core
 (``nsb_core::books::BookKeeping::NAMES``): ``("paper", "sampled")``."""
+
+TANK_SHARES: Final[tuple[str, ...]]
+"""How the bypass controller's α (eq. 15) is evaluated, the values of the parameter
+``tank_share``, from the core (``nsb_core::books::TankShare::NAMES``): ``("paper", "implicit")``."""
 
 _Vector = npt.ArrayLike
 """A 1-D sequence or array of 7 real numbers (a joint vector)."""
@@ -379,7 +384,10 @@ class Controller:
     the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
     default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
     diagonal, or a symmetric positive-definite matrix), or a name (``books``: ``"paper"``, the
-    default, or ``"sampled"``, exact discrete-time energy books). ``velocity_limit_factor``
+    default, or ``"sampled"``, exact discrete-time energy books; ``tank_share``: ``"paper"``, the
+    default, or ``"implicit"``, eq. 15's α evaluated at the β of the budget the step leaves, which
+    keeps a small budget from cycling, ``docs/spec/controller.md`` §5c; :data:`TANK_SHARES`).
+    ``velocity_limit_factor``
     (default 10): a step with ``|dq_i|`` above this × the URDF velocity limit is an
     :class:`InputError`. Invalid or absurd values (outside the sanity bounds of
     ``docs/spec/controller.md`` §6) raise :class:`ParameterError` naming the parameter.

@@ -179,12 +179,14 @@ const IMPLICIT_SHARE_MAX_STEPS: usize = 128;
 /// 0 like eq. 15) and `c = w2'(0) > 0`, `a = dt D`, it is the positive root of
 /// `p(β) = w1 β³ + w1 L β² + (a − c) β − c L` (from `β² w1 = c − aβ/(β + L)`), which is convex
 /// for β ≥ 0 with `p(0) < 0 ≤ p(√(c/w1))`: Newton from the right end falls monotonically onto
-/// it. The other cases in closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0;
+/// it (a step that rounding carries past it comes back from the left). The other cases in closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0;
 /// a capped β gives `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for every
 /// β > 0 and ½ at β = 0, gives 1 while `c > 0` and ½ otherwise (`h` jumps where the budget runs
 /// out, at `α = c/a`, and has no root there; this takes eq. 15's value on either side). With
 /// `w1 = 0` β does not depend on the budget (eq. 19's edge rule keeps the last β), nor does
 /// this α: it is eq. 15 at `beta`. A non-finite or negative input gives eq. 15's α as well.
+/// At a tank level near the subnormal range (`L` below ~1e-300) the root is there too, and α,
+/// their ratio, keeps only a few bits (still in `[0, 1]`, and either way the books' total).
 #[allow(clippy::too_many_arguments)] // the scalars of eq. 15, 19 and 20b
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 pub fn implicit_tank_share(
@@ -226,12 +228,16 @@ pub fn implicit_tank_share(
     let slope = |b: f64| (3.0 * w1 * b + 2.0 * w1 * l) * b + (a - c);
     let mut root = (c / w1).sqrt().min(beta_max);
     for _ in 0..IMPLICIT_SHARE_MAX_STEPS {
-        let next = root - cubic(root) / slope(root);
-        // Monotone from the right: a step that does not fall (rounding at the root) ends it.
-        if !(next < root) {
+        let value = cubic(root);
+        let next = (root - value / slope(root)).max(0.0);
+        // From the right (p ≥ 0) each step falls towards the root, and one that does not fall
+        // (rounding at the root) ends it. Rounding can carry a step past the root (to 0 when
+        // the root is below the iterate's ulp: `cL` vanishes beside `(a − c)β`); from there
+        // (p < 0) the next step comes back, to the right of it.
+        if next == root || (value >= 0.0 && !(next < root)) {
             break;
         }
-        root = next.max(0.0);
+        root = next;
     }
     let alpha = root / (root + l);
     if alpha.is_finite() {

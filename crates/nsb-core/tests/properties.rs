@@ -724,3 +724,18 @@ fn implicit_tank_share_settles_where_the_paper_share_cycles() {
         }
     }
 }
+
+/// Found by fuzzing (fuzz/regressions/books-implicit-root-below-ulp): a tank level of 2.9e-144
+/// puts the cubic's root at 9.2e-144, below the ulp of the Newton iterate 7.3e-20, whose step
+/// then rounded to 0 (`cL` vanished beside `(a − c)β`) and the iteration stopped there: α = 0
+/// instead of 0.7597. The step from the left now comes back onto the root.
+#[test]
+fn regression_implicit_tank_share_root_below_the_iterates_ulp() {
+    let (beta, w1, budget, bypass, dissipation, dt) = (1.0, 1.0, 2.9043548937657485e-144, 1.0, 4.16227766016838, 1.0);
+    let (tank, tank_max, beta_max) = (2.904355208843353e-144, 1.0, 1.0);
+    let alpha = books::implicit_tank_share(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+    // Closed form for this case: the cubic is β³ + Lβ² + (a − c)β − cL with a − c = 1 (to
+    // rounding), so β* = cL/(a − c) + O(β*²) and α = β*/(β* + L) = c/(c + a − c) = c/a.
+    let (c, a) = (budget + dt * (dissipation - bypass), dt * dissipation);
+    assert!((alpha - c / a).abs() <= 1e-12, "α = {alpha}, closed form {}", c / a);
+}

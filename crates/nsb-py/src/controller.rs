@@ -103,7 +103,9 @@ fn param_to_py<'py>(py: Python<'py>, value: &toml::Value) -> PyResult<Bound<'py,
 /// the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
 /// default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
 /// diagonal, or a symmetric positive-definite matrix) or a name (``books``: ``"paper"``, the
-/// default, or ``"sampled"``, exact discrete-time energy books), read by serde as from TOML.
+/// default, or ``"sampled"``, exact discrete-time energy books; ``tank_share``: ``"paper"``, the
+/// default, or ``"implicit"``, eq. 15's α at the next budget's β, spec §5c), read by serde as
+/// from TOML.
 /// Invalid values raise :class:`ParameterError` naming the parameter.
 ///
 /// Call :meth:`step` once per control period with the measured joint state; it returns the

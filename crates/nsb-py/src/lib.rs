@@ -45,6 +45,8 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("CODE_PATHS", pyo3::types::PyTuple::new(py, nsb_core::CodePath::ALL.iter().map(|p| p.name()))?)?;
     // The book-keeping modes (the parameter `books`), from the core.
     m.add("BOOKS", pyo3::types::PyTuple::new(py, nsb_core::books::BookKeeping::NAMES)?)?;
+    // How α is evaluated (the parameter `tank_share`), from the core.
+    m.add("TANK_SHARES", pyo3::types::PyTuple::new(py, nsb_core::books::TankShare::NAMES)?)?;
     // Private: set as an attribute, so that it stays out of `__all__` (and the stubs).
     m.setattr("_bench_rust_step", wrap_pyfunction!(controller::_bench_rust_step, m)?)?;
     // The bundled URDF ships inside the package, next to this extension module.
