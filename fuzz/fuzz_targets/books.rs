@@ -93,7 +93,8 @@ fuzz_target!(|input: Input| {
     // of its equation (the bisection oracle), within magnitudes where a bisection of rounded
     // values can tell.
     let (bypass, dissipation) = (spec.b, spec.d_adm + spec.d_pi);
-    let implicit = books::implicit_tank_share(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+    let implicit =
+        books::implicit_tank_share(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
     let moderate = |v: f64| v.abs() <= 1e6;
     let implicit_domain = finite(&[w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max])
         && tank_max > 0.0
@@ -114,7 +115,8 @@ fuzz_target!(|input: Input| {
             && dt >= 1e-6
             && (level == 0.0 || level >= 1e-250);
         if scales && resolvable {
-            let oracle = implicit_share_by_bisection(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+            let oracle =
+                implicit_share_by_bisection(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
             assert!(
                 (implicit - oracle).abs() <= 1e-9,
                 "implicit α = {implicit}, bisection {oracle} at β {beta:e}, w1 {w1:e}, w2 {:e}, B {bypass:e}, D {dissipation:e}, dt {dt:e}, E_t {tank:e} of {tank_max:e}, β_max {beta_max:e}",

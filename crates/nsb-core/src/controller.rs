@@ -338,7 +338,8 @@ impl Controller {
 
         // 10. Energy books (§5, or §5b sampled) and the storages.
         let powers = Powers::compute(gains, &dq, &state.admittance.twist, &errors, &forces, &gain, &torques, &torque);
-        let alpha = variant.tank_share(params.tank_share, &gain, &powers, tank_before, params.tank_max, params.beta_max, dt);
+        let alpha =
+            variant.tank_share(params.tank_share, &gain, &powers, tank_before, params.tank_max, params.beta_max, dt);
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
         let mut storages = Storages::held(variant, admittance_energy, &errors, &forces, &gain);
         let tank_and_budget = state.ledger.controller_energy - delivered - storages.outside_books(); // sampled only

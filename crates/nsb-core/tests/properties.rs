@@ -75,24 +75,31 @@ fn params() -> impl Strategy<Value = Params> {
         (0.5f64..=10.0, decades(-3.60206, -2.39794), prop_oneof![3 => Just(1000.0), 1 => decades(2.0, 4.0)]),
         prop_oneof![Just(TankShare::Paper), Just(TankShare::Implicit)],
     )
-        .prop_map(|((mass, damping, observer, kap, kai, knp, knd), (tank_max, fraction), (beta_max, dt, rate), tank_share)| {
-            Params {
-                virtual_mass: mass,
-                virtual_damping: damping,
-                observer_gain: observer,
-                task_velocity_gain: kap,
-                task_position_gain: kai,
-                nullspace_stiffness: knp,
-                nullspace_damping: knd,
-                tank_max,
-                tank_initial: (tank_max * fraction).min(tank_max),
-                beta_max,
-                dt, // 0.25 ms … 4 ms
-                torque_rate_max: rate,
+        .prop_map(
+            |(
+                (mass, damping, observer, kap, kai, knp, knd),
+                (tank_max, fraction),
+                (beta_max, dt, rate),
                 tank_share,
-                ..Params::default()
-            }
-        })
+            )| {
+                Params {
+                    virtual_mass: mass,
+                    virtual_damping: damping,
+                    observer_gain: observer,
+                    task_velocity_gain: kap,
+                    task_position_gain: kai,
+                    nullspace_stiffness: knp,
+                    nullspace_damping: knd,
+                    tank_max,
+                    tank_initial: (tank_max * fraction).min(tank_max),
+                    beta_max,
+                    dt, // 0.25 ms … 4 ms
+                    torque_rate_max: rate,
+                    tank_share,
+                    ..Params::default()
+                }
+            },
+        )
         // The few draws whose admittance model or observer is unstable at this dt (an
         // eigenvalue of dt Λ̄⁻¹μ̄ or dt K_O ≥ 2, refused by `Params::resolve` since issue 12).
         .prop_filter("discretely stable parameters", |p| p.resolve().is_ok())
@@ -702,7 +709,15 @@ fn implicit_tank_share_settles_where_the_paper_share_cycles() {
             let alpha = match rule {
                 TankShare::Paper => books::tank_share(beta, tank, tank_max),
                 TankShare::Implicit => books::implicit_tank_share(
-                    beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max,
+                    beta,
+                    w1,
+                    update.budget,
+                    bypass,
+                    dissipation,
+                    dt,
+                    tank,
+                    tank_max,
+                    beta_max,
                 ),
             };
             budget = (update.budget + dt * (-bypass + (1.0 - alpha) * dissipation)).max(0.0);
@@ -719,7 +734,10 @@ fn implicit_tank_share_settles_where_the_paper_share_cycles() {
                     assert!((b - equilibrium_beta).abs() <= 1e-12, "β = {b}, equilibrium {equilibrium_beta}");
                 }
                 // Monotone: from above the equilibrium, never below it.
-                assert!(betas.windows(2).all(|w| w[1] <= w[0] + 1e-15 && w[1] >= equilibrium_beta - 1e-12), "{betas:?}");
+                assert!(
+                    betas.windows(2).all(|w| w[1] <= w[0] + 1e-15 && w[1] >= equilibrium_beta - 1e-12),
+                    "{betas:?}"
+                );
             }
         }
     }
