@@ -138,6 +138,7 @@ def params(
         "beta_max": draw(st.floats(0.5, 10.0)),
         "dt": draw(decades(*LOG_DT)),  # 0.25 ms … 4 ms
         "torque_rate_max": draw(st.one_of(st.just(1000.0), decades(2.0, 4.0))),
+        "tank_share": draw(st.sampled_from(nsb.TANK_SHARES)),  # spec §5c: paper or implicit
     }
     # Since issue 12 the controller refuses an admittance model unstable at its dt (an
     # eigenvalue of dt Λ̄⁻¹μ̄ ≥ 2; diagonal gains here, so per axis): a few percent of draws.

@@ -147,12 +147,14 @@ def floor_violation(h: np.ndarray, e: np.ndarray, sigma: np.ndarray) -> float:
 
 @st.composite
 def table_i_params(draw: st.DrawFn) -> dict[str, Any]:
-    """Table I's gains scaled by 0.3×–30× each, tanks of 0.05–40 J, β_max 0.5–10."""
+    """Table I's gains scaled by 0.3×–30× each, tanks of 0.05–40 J, β_max 0.5–10, either
+    ``tank_share``."""
     p: dict[str, Any] = {k: v * 10 ** draw(st.floats(np.log10(0.3), np.log10(30.0)))
                          for k, v in TABLE_I.items()}  # fmt: skip
     p["tank_max"] = 10 ** draw(st.floats(np.log10(0.05), np.log10(40.0)))
     p["tank_initial"] = p["tank_max"] * draw(st.floats(0.01, 1.0))
     p["beta_max"] = draw(st.floats(0.5, 10.0))
+    p["tank_share"] = draw(st.sampled_from(nsb.TANK_SHARES))  # either α (§5c): the same exactness
     return p
 
 

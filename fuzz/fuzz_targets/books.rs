@@ -11,7 +11,7 @@ mod common;
 mod books_oracle;
 
 use arbitrary::Arbitrary;
-use books_oracle::{formed_deltas, implicit_share_by_bisection, EdgeRules, SpecPowers};
+use books_oracle::{formed_deltas, implicit_share_by_bisection, implicit_share_tolerance, EdgeRules, SpecPowers};
 use common::Num;
 use libfuzzer_sys::fuzz_target;
 use nsb_core::books::{self, Books, Variant};
@@ -117,8 +117,9 @@ fuzz_target!(|input: Input| {
         if scales && resolvable {
             let oracle =
                 implicit_share_by_bisection(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+            let tolerance = implicit_share_tolerance(oracle, w1, update.budget, bypass, dissipation, dt, tank, tank_max);
             assert!(
-                (implicit - oracle).abs() <= 1e-9,
+                (implicit - oracle).abs() <= tolerance,
                 "implicit α = {implicit}, bisection {oracle} at β {beta:e}, w1 {w1:e}, w2 {:e}, B {bypass:e}, D {dissipation:e}, dt {dt:e}, E_t {tank:e} of {tank_max:e}, β_max {beta_max:e}",
                 update.budget
             );

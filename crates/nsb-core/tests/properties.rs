@@ -16,7 +16,9 @@ mod common;
 
 use std::sync::OnceLock;
 
-use common::books_oracle::{formed_deltas, implicit_share_by_bisection, EdgeRules, SpecPowers};
+use common::books_oracle::{
+    formed_deltas, implicit_share_by_bisection, implicit_share_tolerance, EdgeRules, SpecPowers,
+};
 use common::{panda, Rng};
 use nalgebra::SMatrix;
 use nsb_core::books::{self, Books, TankShare, Variant};
@@ -572,7 +574,8 @@ proptest! {
     }
 
     /// Spec §5c: the implicit α is in [0, 1] and is the root of its defining equation, against
-    /// a bisection written from the definition (tests/common/books_oracle.rs).
+    /// a bisection written from the definition (tests/common/books_oracle.rs), to 1e-9 plus what
+    /// the budget's rounding can move α by (`implicit_share_tolerance`).
     #[test]
     fn implicit_tank_share_solves_its_equation(
         tank_max in decades(-2.0, 2.0),
@@ -590,7 +593,8 @@ proptest! {
         let alpha = books::implicit_tank_share(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
         let oracle = implicit_share_by_bisection(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
         prop_assert!((0.0..=1.0).contains(&alpha), "α = {alpha}");
-        prop_assert!((alpha - oracle).abs() <= 1e-9, "α = {alpha}, bisection {oracle}");
+        let tolerance = implicit_share_tolerance(oracle, w1, budget, bypass, dissipation, dt, tank, tank_max);
+        prop_assert!((alpha - oracle).abs() <= tolerance, "α = {alpha}, bisection {oracle} (tolerance {tolerance:e})");
     }
 }
 

@@ -408,3 +408,15 @@ fn the_books_parameter_from_toml_and_by_name() {
     let err = one("dt", toml::Value::String("1 ms".into())).unwrap_err();
     assert!(matches!(err, Error::Parameter { ref name, .. } if name == "dt"), "{err:?}");
 }
+
+#[test]
+fn the_tank_share_parameter_from_toml_and_by_name() {
+    use nsb_core::books::TankShare;
+    assert_eq!(Params::default().tank_share, TankShare::Paper);
+    assert_eq!(Params::from_toml_str("tank_share = \"implicit\"").unwrap().tank_share, TankShare::Implicit);
+    let err = Params::from_toml_str("tank_share = \"explicit\"").unwrap_err();
+    assert!(matches!(err, Error::Parameter { ref name, .. } if name == "tank_share"), "{err:?}");
+    for name in TankShare::NAMES {
+        assert_eq!(TankShare::from_name(name).map(TankShare::name), Some(name));
+    }
+}

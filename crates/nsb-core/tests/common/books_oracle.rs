@@ -173,3 +173,31 @@ pub fn implicit_share_by_bisection(
     }
     0.5 * (low + high)
 }
+
+/// How far two correct evaluations of §5c's α may differ: 1e-9, plus what rounding of the budget
+/// `w2' = budget + dt(−B + (1 − α)D)` (a few ulps of its largest term, `S = |w2| + dt(|B| + |D|)`,
+/// under cancellation) moves α by, `8 ε S |dα/dw2'|` with `dα/dw2' = L/(β + L)² · 1/(2 β w1)`
+/// at the oracle's α (`β = αL/(1 − α)`). Unbounded (any α in [0, 1]) where that β is 0.
+#[allow(clippy::too_many_arguments)]
+pub fn implicit_share_tolerance(
+    alpha: f64,
+    w1: f64,
+    budget: f64,
+    bypass: f64,
+    dissipation: f64,
+    dt: f64,
+    tank: f64,
+    tank_max: f64,
+) -> f64 {
+    let level = tank.max(0.0) / tank_max;
+    if w1 <= 0.0 || level == 0.0 || alpha >= 1.0 {
+        return 1e-9;
+    }
+    let beta = alpha * level / (1.0 - alpha);
+    if beta <= 0.0 {
+        return 1.0;
+    }
+    let scale = budget.abs() + dt * (bypass.abs() + dissipation.abs());
+    let slope = level / ((beta + level) * (beta + level)) / (2.0 * beta * w1);
+    1e-9 + 8.0 * f64::EPSILON * scale * slope
+}
