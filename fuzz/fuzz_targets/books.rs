@@ -129,7 +129,14 @@ fuzz_target!(|input: Input| {
     let start_budget = if budget.is_finite() { budget.max(0.0) } else { budget };
     let mut b = Books { tank_energy: tank, budget: start_budget };
     let rules = b.update(variant, &spec.to_powers(), alpha, tank_max, dt);
-    let domain = finite(&p) && finite(&[tank, tank_max, dt, start_budget, alpha]) && tank_max > 0.0 && dt > 0.0;
+    // The step's period is at most MAX_PERIOD_RATIO × DT_MAX = 10 s (a finding: dt = f64::MAX times
+    // subnormal powers formed the deltas' signs differently in the two orders).
+    let period_max = nsb_core::MAX_PERIOD_RATIO * nsb_core::params::DT_MAX;
+    let domain = finite(&p)
+        && finite(&[tank, tank_max, dt, start_budget, alpha])
+        && tank_max > 0.0
+        && dt > 0.0
+        && dt <= period_max;
     if !domain {
         return;
     }
@@ -164,7 +171,7 @@ fuzz_target!(|input: Input| {
     // The oracle forms the deltas in another order: its signs agree except within rounding.
     assert!(
         rules.budget_empty == (start_budget + d_budget < 0.0) || (start_budget + d_budget).abs() <= scale,
-        "budget_empty {} vs w2 + Δw2 = {:e}",
+        "budget_empty {} vs w2 + Δw2 = {:e} (w2 {start_budget:e}, Δw2 {d_budget:e}, scale {scale:e}, powers {p:?}, α {alpha}, dt {dt:e})",
         rules.budget_empty,
         start_budget + d_budget
     );
