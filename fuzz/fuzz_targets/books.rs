@@ -111,8 +111,7 @@ fuzz_target!(|input: Input| {
         let level = tank.max(0.0) / tank_max;
         let resolvable = (w1 == 0.0 || w1 >= 1e-6)
             && tank_max >= 1e-6
-            && dt <= 1.0
-            && dt >= 1e-6
+            && (1e-6..=1.0).contains(&dt)
             && (level == 0.0 || level >= 1e-250);
         if scales && resolvable {
             let oracle =

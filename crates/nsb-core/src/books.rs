@@ -206,8 +206,7 @@ pub fn implicit_tank_share(
     let span = dt * dissipation; // a: what α = 1 takes from the budget
     let w1 = error_energy;
     let finite = [with_no_share, span, level, w1, beta_max].iter().all(|v| v.is_finite());
-    // `!(x > 0)` is also true for NaN.
-    if !finite || !(w1 > 0.0) || !(span >= 0.0) {
+    if !finite || w1 <= 0.0 || span < 0.0 {
         return paper;
     }
     if level == 0.0 {
@@ -234,7 +233,8 @@ pub fn implicit_tank_share(
         // (rounding at the root) ends it. Rounding can carry a step past the root (to 0 when
         // the root is below the iterate's ulp: `cL` vanishes beside `(a − c)β`); from there
         // (p < 0) the next step comes back, to the right of it.
-        if next == root || (value >= 0.0 && !(next < root)) {
+        // (`next` is never NaN: `max` drops one.)
+        if next == root || (value >= 0.0 && next >= root) {
             break;
         }
         root = next;
