@@ -519,7 +519,7 @@ fn parameter_names_are_the_fields_of_params() {
     // The one list of names is serde's (Deserialize); Serialize writes the same fields.
     let names = Params::names();
     assert_eq!(names.first(), Some(&"virtual_mass"), "{names:?}");
-    assert_eq!(names.last(), Some(&"books"), "{names:?}");
+    assert_eq!(names.last(), Some(&"tank_share"), "{names:?}");
     let mut keys: Vec<String> = Params::default().to_toml_table().keys().cloned().collect();
     let mut sorted: Vec<String> = names.iter().map(|n| n.to_string()).collect();
     keys.sort();
