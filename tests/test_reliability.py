@@ -275,6 +275,8 @@ def _cli(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]
         (["--param", "varient=3"], "varient"),
         (["--param", "observer_gain=[1, 2]"], "observer_gain"),
         (["--param", "dt"], "name=value"),
+        (["--param", "tank_share=explicit"], "tank_share"),
+        (["--param", "books=exact"], "books"),
     ],
 )
 def test_cli_refuses_bad_arguments_cleanly(
@@ -284,6 +286,21 @@ def test_cli_refuses_bad_arguments_cleanly(
     assert rc != 0
     assert needle in err and "Traceback" not in err
     assert not list(tmp_path.glob("*.npz"))
+
+
+def test_cli_passes_a_named_parameter(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``--param tank_share=implicit`` (a name, not a number) reaches the controllers: the
+    summary's config carries it, and the MCAP logs' parameters too."""
+    rc, err = _cli(
+        ["experiment", "--quiet", "--no-plots", "--duration", "2.1", "--out", str(tmp_path),
+         "--param", "tank_share=implicit", "--param", "books=sampled"],
+        capsys,
+    )  # fmt: skip
+    assert rc == 0, err
+    config = json.loads((tmp_path / "summary.json").read_text())["config"]
+    assert config["params"]["tank_share"] == "implicit" and config["params"]["books"] == "sampled"
+    for log in sorted(tmp_path.glob("*.mcap")):
+        assert nsb.read_log(log).params["tank_share"] == "implicit", log
 
 
 def test_cli_unwritable_out_is_a_clean_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -112,16 +112,24 @@ class _ProgressBar:
         print(f"\r{variant:>9} [{bar}] {100 * frac:5.1f} %", end=end, file=sys.stderr, flush=True)
 
 
+# The parameters whose values are names, with the names the core accepts.
+_NAMED_PARAMS = {"books": nsb.BOOKS, "tank_share": nsb.TANK_SHARES}
+
+
 def _param(text: str) -> tuple[str, object]:
     """``name=value`` with ``value`` a number or a JSON list (of lists) of numbers →
-    ``(name, value)``; anything else (``true``, ``null``, a string) is an argument error."""
+    ``(name, value)``; anything else (``true``, ``null``, a string) is an argument error, except
+    for the parameters whose values are names (``books=sampled``, ``tank_share=implicit``)."""
     import json
 
     name, sep, value = text.partition("=")
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"expected name=value, got {text!r}")
-    if name.strip() == "books":  # a name, not a number: books=paper or books=sampled
-        return "books", value.strip()
+    if name.strip() in _NAMED_PARAMS:
+        names = _NAMED_PARAMS[name.strip()]
+        if value.strip() not in names:
+            raise argparse.ArgumentTypeError(f"{name.strip()} is one of {', '.join(names)}, got {value.strip()!r}")
+        return name.strip(), value.strip()
     try:
         parsed: object = float(value)
     except ValueError:
@@ -482,7 +490,7 @@ def _parser() -> argparse.ArgumentParser:
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="controller parameter for both runs (repeatable), named as nsb.Controller's "
         "keyword arguments; VALUE is a number or JSON, e.g. --param observer_gain=20 "
-        "--param 'q_desired=[0,0,0,-1.57,0,2.5,0]'",
+        "--param 'q_desired=[0,0,0,-1.57,0,2.5,0]', or a name: --param tank_share=implicit",
     )  # fmt: skip
     experiment.add_argument(
         "--variant", choices=nsb.VARIANTS, action="append",
