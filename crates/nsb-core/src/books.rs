@@ -179,8 +179,9 @@ const IMPLICIT_SHARE_MAX_STEPS: usize = 128;
 /// 0 like eq. 15) and `c = w2'(0) > 0`, `a = dt D`, it is the positive root of
 /// `p(β) = w1 β³ + w1 L β² + (a − c) β − c L` (from `β² w1 = c − aβ/(β + L)`), which is convex
 /// for β ≥ 0 with `p(0) < 0 ≤ p(√(c/w1))`: Newton from the right end falls monotonically onto
-/// it (a step that rounding carries past it comes back from the left). The other cases in closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0;
-/// a capped β gives `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for every
+/// it (a step that rounding carries past it comes back from the left). The other cases in
+/// closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0; a capped β gives
+/// `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for every
 /// β > 0 and ½ at β = 0, gives 1 while `c > 0` and ½ otherwise (`h` jumps where the budget runs
 /// out, at `α = c/a`, and has no root there; this takes eq. 15's value on either side). With
 /// `w1 = 0` β does not depend on the budget (eq. 19's edge rule keeps the last β), nor does
