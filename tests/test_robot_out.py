@@ -110,6 +110,28 @@ def test_bad_out_leaves_earlier_arrays_untouched(robot: nsb.Robot) -> None:
         assert np.all(a == 7.0)
 
 
+def test_overlapping_outs_are_refused_by_name(robot: nsb.Robot) -> None:
+    """Two outputs of one call that share memory (the same array twice, or overlapping views of
+    one buffer) would have one result overwrite the other: an InputError naming both, before
+    anything is written. Disjoint views of one buffer are fine."""
+    mass, gravity = np.full((7, 7), 7.0), np.full(7, 7.0)
+    buffer = np.full((13, 7), 7.0)  # rows 0-5 and 6-11 disjoint; rows 1-6 overlap both
+    cases = [
+        ((mass, mass, gravity, buffer[0:6], buffer[6:12]), r"`out\[1\]` shares memory with `out\[0\]`"),
+        ((mass, np.zeros((7, 7)), gravity, buffer[0:6], buffer[1:7]), r"`out\[4\]` shares memory with `out\[3\]`"),
+    ]
+    for out, message in cases:
+        with pytest.raises(nsb.InputError, match=message):
+            robot.all_terms(Q, DQ, out=out)
+        assert np.all(mass == 7.0) and np.all(gravity == 7.0) and np.all(buffer == 7.0)
+    terms = robot.all_terms(Q, DQ, out=(np.zeros((7, 7)), np.zeros((7, 7)), gravity, buffer[0:6], buffer[6:12]))
+    np.testing.assert_array_equal(terms[3], robot.jacobian(Q))
+    np.testing.assert_array_equal(terms[4], robot.jacobian_dot(Q, DQ))
+    flat = np.zeros(12)  # position and rotation in one buffer, overlapping by 3
+    with pytest.raises(nsb.InputError, match=r"`out\[1\]` shares memory with `out\[0\]`"):
+        robot.tcp_pose(Q, out=(flat[0:3], flat[0:9].reshape(3, 3)))
+
+
 def _peak_bytes(call: Callable[[], object], n: int = 2000) -> int:
     """Peak traced memory above the starting level over ``n`` calls."""
     call()

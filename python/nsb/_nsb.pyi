@@ -80,7 +80,8 @@ class ParameterError(NsbError, ValueError):
     """A controller parameter is invalid; the message names the parameter."""
 
 class InputError(NsbError, ValueError):
-    """An input array has the wrong length or shape, or a non-finite element.
+    """An input array has the wrong length or shape, or a non-finite element, or an ``out``
+    array is strided or shares memory with another output of the same call.
 
     The message names the argument (and the index of the first non-finite element).
     """

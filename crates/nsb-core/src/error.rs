@@ -17,6 +17,12 @@ pub enum InputErrorKind {
     ReadOnly,
     /// An output buffer is borrowed elsewhere (e.g. by another thread's call) for writing.
     Borrowed,
+    /// An output buffer shares memory with another output of the same call (`other`), so one
+    /// result would overwrite the other.
+    Overlaps {
+        /// The other output.
+        other: &'static str,
+    },
     /// A scalar argument lies outside its valid range; `bound` says which range (static text,
     /// so that the error never allocates), e.g. the control period of
     /// [`crate::Controller::step_with_period`].
@@ -60,6 +66,7 @@ impl fmt::Display for InputErrorKind {
             InputErrorKind::NotContiguous => write!(f, "must be C-contiguous (got a strided view)"),
             InputErrorKind::ReadOnly => write!(f, "is read-only (flags.writeable is False)"),
             InputErrorKind::Borrowed => write!(f, "is borrowed elsewhere and cannot be written now"),
+            InputErrorKind::Overlaps { other } => write!(f, "shares memory with `{other}`"),
             InputErrorKind::OutOfRange { bound } => write!(f, "{bound}"),
             InputErrorKind::WrongLength { expected, got } => {
                 write!(f, "has length {got}, expected {expected}")

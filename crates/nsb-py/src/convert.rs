@@ -228,6 +228,13 @@ impl<'py> OutArray<'_, 'py> {
         }
     }
 
+    /// Whether this array's memory and `other`'s share an element (both are contiguous).
+    fn overlaps(&self, other: &OutArray<'_, '_>) -> bool {
+        let (start, end) = (self.data as usize, self.data as usize + self.len * size_of::<f64>());
+        let (other_start, other_end) = (other.data as usize, other.data as usize + other.len * size_of::<f64>());
+        start < other_end && other_start < end
+    }
+
     /// The array, to return to the caller.
     pub fn into_any(self) -> Bound<'py, PyAny> {
         self.array.to_owned()
@@ -271,6 +278,16 @@ pub fn out_tuple<'a, 'py, const K: usize>(
     let mut arrays = [first; K];
     for (k, slot) in arrays.iter_mut().enumerate().skip(1) {
         *slot = out_array(tuple.get_borrowed_item(k)?, names[k], shapes[k])?;
+    }
+    // Each is contiguous, so its memory is `[data, data + len)`; two that overlap would have one
+    // result overwrite the other (the same array twice, or overlapping views of one buffer).
+    for later in 1..K {
+        for earlier in 0..later {
+            if arrays[later].overlaps(&arrays[earlier]) {
+                let kind = InputErrorKind::Overlaps { other: names[earlier] };
+                return Err(Error::Input { argument: names[later], index: None, kind }.into());
+            }
+        }
     }
     Ok(arrays)
 }

@@ -190,8 +190,9 @@ pub fn input_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
             new_class(
                 py,
                 "InputError",
-                "An input array has the wrong length or shape, or a non-finite element; the \
-                 message names the argument (and the index). Also a ValueError.",
+                "An input array has the wrong length or shape, or a non-finite element, or an `out` \
+                 array is strided or shares memory with another output; the message names the \
+                 argument (and the index). Also a ValueError.",
                 bases,
             )
         })
