@@ -32,20 +32,19 @@ pub enum BookKeeping {
 }
 
 impl BookKeeping {
-    /// The parameter's value names, as in TOML and Python.
-    pub const NAMES: [&'static str; 2] = ["paper", "sampled"];
+    /// Every value, the default first.
+    pub const ALL: [BookKeeping; 2] = [BookKeeping::Paper, BookKeeping::Sampled];
+
+    /// The parameter's value names, as in TOML and Python (serde's `snake_case` of the cases).
+    pub const NAMES: [&'static str; 2] = [BookKeeping::ALL[0].name(), BookKeeping::ALL[1].name()];
 
     /// The value named `name` ([`BookKeeping::NAMES`]).
     pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "paper" => Some(BookKeeping::Paper),
-            "sampled" => Some(BookKeeping::Sampled),
-            _ => None,
-        }
+        BookKeeping::ALL.into_iter().find(|v| v.name() == name)
     }
 
     /// This value's name.
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             BookKeeping::Paper => "paper",
             BookKeeping::Sampled => "sampled",
@@ -73,20 +72,19 @@ pub enum TankShare {
 }
 
 impl TankShare {
-    /// The parameter's value names, as in TOML and Python.
-    pub const NAMES: [&'static str; 2] = ["paper", "implicit"];
+    /// Every value, the default first.
+    pub const ALL: [TankShare; 2] = [TankShare::Paper, TankShare::Implicit];
+
+    /// The parameter's value names, as in TOML and Python (serde's `snake_case` of the cases).
+    pub const NAMES: [&'static str; 2] = [TankShare::ALL[0].name(), TankShare::ALL[1].name()];
 
     /// The value named `name` ([`TankShare::NAMES`]).
     pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "paper" => Some(TankShare::Paper),
-            "implicit" => Some(TankShare::Implicit),
-            _ => None,
-        }
+        TankShare::ALL.into_iter().find(|v| v.name() == name)
     }
 
     /// This value's name.
-    pub fn name(self) -> &'static str {
+    pub const fn name(self) -> &'static str {
         match self {
             TankShare::Paper => "paper",
             TankShare::Implicit => "implicit",
@@ -201,14 +199,14 @@ pub fn implicit_tank_share(
     tank_max: f64,
     beta_max: f64,
 ) -> f64 {
-    let paper = tank_share(beta, tank_energy, tank_max);
+    let paper = || tank_share(beta, tank_energy, tank_max); // the fallback, eq. 15 at `beta`
     let level = (tank_energy / tank_max).max(0.0);
     let with_no_share = budget + dt * (dissipation - bypass); // c = w2'(0)
     let span = dt * dissipation; // a: what α = 1 takes from the budget
     let w1 = error_energy;
     let finite = [with_no_share, span, level, w1, beta_max].iter().all(|v| v.is_finite());
     if !finite || w1 <= 0.0 || span < 0.0 {
-        return paper;
+        return paper();
     }
     if level == 0.0 {
         // share(β) is 1 for every β > 0 and ½ at β = 0: `h` has no root where the budget would
@@ -244,7 +242,7 @@ pub fn implicit_tank_share(
     if alpha.is_finite() {
         alpha.clamp(0.0, 1.0)
     } else {
-        paper
+        paper()
     }
 }
 
