@@ -89,12 +89,10 @@ def main() -> None:
                     worker.join()
                 times["halves"].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
         loop, one, two = (statistics.median(times[k]) for k in ("loop", "1", "2"))
-        if times["halves"]:
-            split = statistics.median(times["halves"])
-            halves_text = f"{split:10.2f} {loop / one:10.2f}× {one / two:8.2f}× {one / split:12.2f}×"
-        else:
-            halves_text = f"{'-':>10} {loop / one:10.2f}× {one / two:8.2f}× {'-':>13}"
-        print(f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {halves_text}")
+        split = statistics.median(times["halves"]) if times["halves"] else None  # none for n = 1
+        split_time, split_ratio = (f"{split:10.2f}", f"{one / split:12.2f}×") if split else (f"{'-':>10}", f"{'-':>13}")
+        times_text = f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {split_time}"
+        print(f"{times_text} {loop / one:10.2f}× {one / two:8.2f}× {split_ratio}")
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 

@@ -123,13 +123,14 @@ def _param(text: str) -> tuple[str, object]:
     import json
 
     name, sep, value = text.partition("=")
-    if not sep or not name.strip():
+    name = name.strip()
+    if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected name=value, got {text!r}")
-    if name.strip() in _NAMED_PARAMS:
-        names = _NAMED_PARAMS[name.strip()]
-        if value.strip() not in names:
-            raise argparse.ArgumentTypeError(f"{name.strip()} is one of {', '.join(names)}, got {value.strip()!r}")
-        return name.strip(), value.strip()
+    if name in _NAMED_PARAMS:
+        names, value = _NAMED_PARAMS[name], value.strip()
+        if value not in names:
+            raise argparse.ArgumentTypeError(f"{name} is one of {', '.join(names)}, got {value!r}")
+        return name, value
     try:
         parsed: object = float(value)
     except ValueError:
@@ -145,7 +146,7 @@ def _param(text: str) -> tuple[str, object]:
 
     if not numeric(parsed):
         raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a number or a list of numbers")
-    return name.strip(), parsed
+    return name, parsed
 
 
 def _number(minimum: float, strict: bool) -> Callable[[str], float]:
