@@ -370,14 +370,19 @@ def test_closed_loop_sampled_books_are_exact(case: AdversaryCase) -> None:
 def test_regression_sampled_books_hold_up_to_a_divergence() -> None:
     """Found by the property in CI: K_a,p = 63 with periods jittering up to 3 ms is an unstable
     sampled loop (joint 1 passes 10× its velocity limit within 0.5 s). The run stops where the
-    controller refuses the state, and the sampled books are exact over the steps before."""
+    controller refuses the state, and the sampled books are exact over the steps before.
+
+    The step at which it diverges depends on rounding, so on the CPU: on an AMD EPYC with the
+    pinned MuJoCo the constant-gain run is refused at step 277 (0.51 s), six steps after a 0.5 s
+    run ends, where the machines before refused it within 0.5 s. Hence 2 s (the
+    bypass run stays stable throughout, 1,125 steps)."""
     params = {
         "virtual_mass": 1.0, "virtual_damping": 10.0, "observer_gain": 10.0,
         "task_velocity_gain": 63.095734448019336, "task_position_gain": 10.0,
         "nullspace_stiffness": 5.762354670738739, "nullspace_damping": 2.0, "tank_max": 10.0,
         "tank_initial": 10.0, "beta_max": 1.0,
     }  # fmt: skip
-    case = AdversaryCase(params, Adversary("sines", 1.0, 0), 0.5, True)
+    case = AdversaryCase(params, Adversary("sines", 1.0, 0), 2.0, True)
     diverged = []
     for variant in VARIANTS:
         rec = run_closed(case, variant)
