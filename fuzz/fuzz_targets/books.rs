@@ -109,7 +109,10 @@ fuzz_target!(|input: Input| {
         // A tank level near the subnormal range puts β* there too, and α = β*/(β* + L) is then
         // only as precise as a ratio of subnormals (findings: L = 5e-324 gave 2/3 for 0.718).
         let level = tank.max(0.0) / tank_max;
+        // β_max as `Params::resolve` accepts it (a finding: β_max = 5.3e-319 put the capped α at
+        // 2.9e-154, below what the bisection then resolved).
         let resolvable = (w1 == 0.0 || w1 >= 1e-6)
+            && (nsb_core::params::PARAM_MIN..=nsb_core::params::PARAM_MAX).contains(&beta_max)
             && tank_max >= 1e-6
             && (1e-6..=1.0).contains(&dt)
             && (level == 0.0 || level >= 1e-250);

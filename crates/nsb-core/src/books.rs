@@ -177,7 +177,9 @@ const IMPLICIT_SHARE_MAX_STEPS: usize = 128;
 /// 0 like eq. 15) and `c = w2'(0) > 0`, `a = dt D`, it is the positive root of
 /// `p(β) = w1 β³ + w1 L β² + (a − c) β − c L` (from `β² w1 = c − aβ/(β + L)`), which is convex
 /// for β ≥ 0 with `p(0) < 0 ≤ p(√(c/w1))`: Newton from the right end falls monotonically onto
-/// it (a step that rounding carries past it comes back from the left). The other cases in
+/// it (a step that rounding carries past it comes back from the left). It is solved in units of
+/// `√(c/w1)`, where no term underflows for a budget near the subnormal range; where `a/c`
+/// overflows, α is `c/a`. The other cases in
 /// closed form: `c ≤ 0` (the budget empties even with `α = 0`) gives 0; a capped β gives
 /// `β_max / (β_max + L)`; an empty tank (`L = 0`), where share is 1 for every
 /// β > 0 and ½ at β = 0, gives 1 while `c > 0` and ½ otherwise (`h` jumps where the budget runs
@@ -221,24 +223,38 @@ pub fn implicit_tank_share(
     if with_no_share - span * capped_share >= beta_max * (beta_max * w1) {
         return capped_share;
     }
-    let (c, a, l) = (with_no_share, span, level);
-    let cubic = |b: f64| ((w1 * b + w1 * l) * b + (a - c)) * b - c * l;
-    let slope = |b: f64| (3.0 * w1 * b + 2.0 * w1 * l) * b + (a - c);
-    let mut root = (c / w1).sqrt().min(beta_max);
+    // The cubic in units of `s = √(c/w1)` (β = s x): `x³ + λx² + μx − λ`, root in [0, 1], with
+    // `λ = L/s` and `μ = (a − c)/c`, `a − c = dt B − w2` formed as such (not `a` less `c`).
+    // Unscaled, a budget near the subnormal range underflows every term to 0 (`w2` 4e-314,
+    // `L` 2e-149: terms of ~1e-456), and Newton stopped at its start. `s` from the two roots,
+    // since `c/w1` underflows first.
+    let scale = with_no_share.sqrt() / w1.sqrt();
+    let lambda = level / scale;
+    let mu = (dt * bypass - budget) / with_no_share;
+    if !(scale > 0.0 && lambda.is_finite()) {
+        return paper();
+    }
+    if !mu.is_finite() {
+        // `a/c` overflows: the root is `x = λ/(μ + O(λ))`, so α = 1/(1 + μ) = c/a to far below an ulp.
+        return (with_no_share / span).clamp(0.0, 1.0);
+    }
+    let cubic = |x: f64| ((x + lambda) * x + mu) * x - lambda;
+    let slope = |x: f64| (3.0 * x + 2.0 * lambda) * x + mu;
+    let mut root = (beta_max / scale).min(1.0);
     for _ in 0..IMPLICIT_SHARE_MAX_STEPS {
         let value = cubic(root);
         let next = (root - value / slope(root)).max(0.0);
         // From the right (p ≥ 0) each step falls towards the root, and one that does not fall
         // (rounding at the root) ends it. Rounding can carry a step past the root (to 0 when
-        // the root is below the iterate's ulp: `cL` vanishes beside `(a − c)β`); from there
-        // (p < 0) the next step comes back, to the right of it.
+        // the root is below the iterate's ulp: `λ` vanishes beside `μx`); from there (p < 0)
+        // the next step comes back, to the right of it.
         // (`next` is never NaN: `max` drops one.)
         if next == root || (value >= 0.0 && next >= root) {
             break;
         }
         root = next;
     }
-    let alpha = root / (root + l);
+    let alpha = root / (root + lambda);
     if alpha.is_finite() {
         alpha.clamp(0.0, 1.0)
     } else {

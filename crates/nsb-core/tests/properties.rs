@@ -747,6 +747,29 @@ fn implicit_tank_share_settles_where_the_paper_share_cycles() {
     }
 }
 
+/// Found by fuzzing in CI (and kept as fuzz/regressions/books-implicit-underflowing-cubic): with
+/// the budget near the subnormal range, every term of the cubic in β underflowed to 0 (~1e-456),
+/// and Newton stopped at its start `√(c/w1)`, which ignores `aα`: α = 0.9906 for 0.6639. The
+/// cubic is now solved in units of `√(c/w1)`.
+#[test]
+fn regression_implicit_tank_share_underflowing_cubic() {
+    let (beta, w1, budget) = (6.641675841821067e3, 1.1481024965370953e-5, 8.479e-320);
+    let (bypass, dissipation, dt) = (1.9719363546558664e-300, 5.8718786566116265e-300, 4.739769016550766e-5);
+    let (tank, tank_max, beta_max) = (1.9178317838014322e-152, 5.018982184022761e-1, 2.0396581180195793e4);
+    let alpha = books::implicit_tank_share(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+    let oracle = implicit_share_by_bisection(beta, w1, budget, bypass, dissipation, dt, tank, tank_max, beta_max);
+    assert!((alpha - oracle).abs() <= 1e-12, "α = {alpha}, bisection {oracle}");
+    // Closed form, to second order in λ = L/√(c/w1) ≈ 0.0095: eliminating β = αL/(1 − α) from
+    // `w1 β² = c − aα` gives `(1 − (a/c)α)(1 − α)² = λ²α²`, so α = α0 − λ²α0³/(1 − α0)² + O(λ⁴)
+    // with α0 = c/a.
+    let (c, a) = (budget + dt * (dissipation - bypass), dt * dissipation);
+    let level = tank / tank_max;
+    let lambda = level / (c / w1).sqrt();
+    let alpha0 = c / a;
+    let second_order = alpha0 - lambda * lambda * alpha0.powi(3) / ((1.0 - alpha0) * (1.0 - alpha0));
+    assert!((alpha - second_order).abs() <= 1e-6, "α = {alpha}, second order {second_order}");
+}
+
 /// Found by fuzzing (fuzz/regressions/books-implicit-root-below-ulp): a tank level of 2.9e-144
 /// puts the cubic's root at 9.2e-144, below the ulp of the Newton iterate 7.3e-20, whose step
 /// then rounded to 0 (`cL` vanished beside `(a − c)β`) and the iteration stopped there: α = 0

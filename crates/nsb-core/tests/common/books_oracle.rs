@@ -159,8 +159,10 @@ pub fn implicit_share_by_bisection(
     if h(0.0) >= 0.0 {
         return 0.0;
     }
+    // Halved until no float lies between the ends (at most ~1,100 halvings: down to the
+    // subnormals, where α may lie when the budget is near them).
     let (mut low, mut high) = (0.0f64, 1.0f64);
-    for _ in 0..200 {
+    for _ in 0..1100 {
         let middle = 0.5 * (low + high);
         if middle <= low || middle >= high {
             break;
@@ -177,7 +179,8 @@ pub fn implicit_share_by_bisection(
 /// How far two correct evaluations of §5c's α may differ: 1e-9, plus what rounding of the budget
 /// `w2' = budget + dt(−B + (1 − α)D)` (a few ulps of its largest term, `S = |w2| + dt(|B| + |D|)`,
 /// under cancellation) moves α by, `8 ε S |dα/dw2'|` with `dα/dw2' = L/(β + L)² · 1/(2 β w1)`
-/// at the oracle's α (`β = αL/(1 − α)`). Unbounded (any α in [0, 1]) where that β is 0.
+/// at the oracle's α (`β = αL/(1 − α)`). Unbounded (any α in [0, 1]) where that β is 0 or the
+/// slope overflows (a subnormal β).
 #[allow(clippy::too_many_arguments)]
 pub fn implicit_share_tolerance(
     alpha: f64,
@@ -199,5 +202,8 @@ pub fn implicit_share_tolerance(
     }
     let scale = budget.abs() + dt * (bypass.abs() + dissipation.abs());
     let slope = level / ((beta + level) * (beta + level)) / (2.0 * beta * w1);
+    if !slope.is_finite() {
+        return 1.0;
+    }
     1e-9 + 8.0 * f64::EPSILON * scale * slope
 }
