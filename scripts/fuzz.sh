@@ -66,8 +66,12 @@ for target in "${targets[@]}"; do
         echo "$target: a kept regression input fails again (see $logs/$target.regressions.log)"
         found_any=1
     fi
-    # -print_final_stats=1 prints stat::number_of_executed_units; the corpus grows in place.
-    "${fuzz[@]}" run -O -a "$target" -- -max_total_time="$seconds" -print_final_stats=1 >"$log" 2>&1
+    # -print_final_stats=1 prints stat::number_of_executed_units. libFuzzer adds what it finds to
+    # the first corpus directory: a scratch one beside the logs, so that the tracked seeds in
+    # corpus/ stay as committed (a long local run grows a corpus of thousands of files).
+    mkdir -p "$logs/corpus/$target"
+    "${fuzz[@]}" run -O -a "$target" "$logs/corpus/$target" "corpus/$target" -- \
+        -max_total_time="$seconds" -print_final_stats=1 >"$log" 2>&1
     status=$?
     execs=$(grep -oE 'stat::number_of_executed_units: *[0-9]+' "$log" | grep -oE '[0-9]+$' | tail -n 1)
     [ -z "$execs" ] && execs=$(grep -oE '^#[0-9]+' "$log" | tail -n 1 | tr -d '#')
