@@ -10,12 +10,14 @@
 //! The thread pool is built once, at construction; the step itself allocates no buffer (the
 //! rollback copies and error slots are preallocated). With one thread the members are stepped in
 //! the caller's thread, without rayon at all, and a step allocates nothing. With `threads = T`
-//! the pool has `T − 1` workers: the members are cut into `8 T` contiguous chunks in one queue
-//! (behind a mutex), which the calling thread takes from the front while the workers (rayon
-//! scope spawns) take from the back, so a worker that starts late or runs slow takes fewer; the
-//! caller then waits for the workers' last chunks spinning rather than asleep (on a VM, waking a
-//! sleeping thread costs tens of µs). Rayon boxes each spawned job: `T − 1` small allocations per
-//! step (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
+//! the pool has `T − 1` workers: the members stand in one queue (behind a mutex), from which the
+//! calling thread takes from the front while the workers (rayon scope spawns) take from the
+//! back, each take `⌈left / 2T⌉` consecutive members (guided self-scheduling: large takes
+//! first, single members at the end), so a worker that starts late or runs slow takes fewer and
+//! the threads finish within about one member of each other; the caller then waits for the
+//! workers' last takes spinning rather than asleep (on a VM, waking a sleeping thread costs tens
+//! of µs). Rayon boxes each spawned job: `T − 1` small allocations per step
+//! (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
 
 use std::fmt;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -80,15 +82,48 @@ impl Drop for Done<'_> {
     }
 }
 
-/// Chunks of members per thread in a batch step's queue: enough that a late or slow worker costs
-/// the caller at most a small part of its share, few enough that taking one (a lock, uncontended
-/// but for the last chunks) costs nothing next to stepping it.
-const CHUNKS_PER_THREAD: usize = 8;
-
-/// Consecutive members of a batch step with their slots and inputs: a chunk of the queue, or all
+/// Consecutive members of a batch step with their slots and inputs: a take from the queue, or all
 /// of them on one thread.
 type Share<'a> =
     ((((&'a mut [Controller], &'a mut [Option<Error>]), &'a mut [(ControllerState, Report)]), &'a [f64]), &'a [f64]);
+
+/// The members a batch step has not handed out yet, taken from either end in guided takes of
+/// `⌈left / 2T⌉` members. Against equal chunks (`8 T` of them, before 2026-12-21) the last take
+/// is one member, so the caller waits for at most one member's step of a worker, not a chunk's;
+/// and there are `O(T log n)` takes, each one lock.
+struct Queue<'a> {
+    members: &'a mut [Controller],
+    failures: &'a mut [Option<Error>],
+    saved: &'a mut [(ControllerState, Report)],
+    q: &'a [f64],
+    dq: &'a [f64],
+    /// `2T`: a take is `⌈left / takers⌉` members.
+    takers: usize,
+}
+
+impl<'a> Queue<'a> {
+    /// The next take, from the front (the caller) or the back (the workers); `None` when empty.
+    fn take(&mut self, front: bool) -> Option<Share<'a>> {
+        let left = self.members.len();
+        if left == 0 {
+            return None;
+        }
+        let size = left.div_ceil(self.takers);
+        let at = if front { size } else { left - size };
+        let (members_a, members_b) = std::mem::take(&mut self.members).split_at_mut(at);
+        let (failures_a, failures_b) = std::mem::take(&mut self.failures).split_at_mut(at);
+        let (saved_a, saved_b) = std::mem::take(&mut self.saved).split_at_mut(at);
+        let (q_a, q_b) = self.q.split_at(at * DOF);
+        let (dq_a, dq_b) = self.dq.split_at(at * DOF);
+        if front {
+            (self.members, self.failures, self.saved, self.q, self.dq) = (members_b, failures_b, saved_b, q_b, dq_b);
+            Some(((((members_a, failures_a), saved_a), q_a), dq_a))
+        } else {
+            (self.members, self.failures, self.saved, self.q, self.dq) = (members_a, failures_a, saved_a, q_a, dq_a);
+            Some(((((members_b, failures_b), saved_b), q_b), dq_b))
+        }
+    }
+}
 
 impl ControllerBatch {
     /// One member per entry of `params`, all of `variant`, over `model`; `threads` members step
@@ -192,45 +227,48 @@ impl ControllerBatch {
         match &self.pool {
             None => step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq)),
             Some(pool) => {
-                // One queue of chunks of members, which the calling thread takes from the front
-                // and the pool's `threads − 1` workers from the back until it is empty: a worker
-                // that starts late or runs slower (on a VM the second vCPU's speed varies from
-                // minute to minute) takes fewer chunks, instead of the caller waiting idle for a
-                // fixed share; and from step to step each thread tends to get the same members.
-                let grain = self.members.len().div_ceil(CHUNKS_PER_THREAD * self.threads).max(1);
-                let chunks = self
-                    .members
-                    .chunks_mut(grain)
-                    .zip(self.failures.chunks_mut(grain))
-                    .zip(self.saved.chunks_mut(grain))
-                    .zip(q.chunks(grain * DOF))
-                    .zip(dq.chunks(grain * DOF));
-                // A worker only for a chunk the caller would not start at once: with one chunk
-                // (a batch of one member) no thread is woken.
-                let workers = (self.threads - 1).min(chunks.len().saturating_sub(1));
+                // One queue of the members, which the calling thread takes from the front and
+                // the pool's `threads − 1` workers from the back until it is empty: a worker that
+                // starts late or runs slower (on a VM the second vCPU's speed varies from minute
+                // to minute) takes less, instead of the caller waiting idle for a fixed share;
+                // and from step to step each thread tends to get the same members.
+                let n = self.members.len();
+                let takers = 2 * self.threads;
+                let mut queue = Queue {
+                    members: &mut self.members[..],
+                    failures: &mut self.failures[..],
+                    saved: &mut self.saved[..],
+                    q,
+                    dq,
+                    takers,
+                };
+                // A worker only for members the caller would not start at once: with a batch of
+                // one member no thread is woken.
+                let workers = (self.threads - 1).min(n.saturating_sub(n.div_ceil(takers)));
                 if workers == 0 {
-                    chunks.for_each(step_share);
+                    while let Some(share) = queue.take(true) {
+                        step_share(share);
+                    }
                 } else {
-                    let queue = Mutex::new(chunks);
-                    // Taking a chunk cannot panic, so the lock is never poisoned; if it were, the
-                    // queue itself is still consistent.
-                    let take_front = || queue.lock().unwrap_or_else(PoisonError::into_inner).next();
-                    let take_back = || queue.lock().unwrap_or_else(PoisonError::into_inner).next_back();
+                    let queue = Mutex::new(queue);
+                    // Taking cannot panic, so the lock is never poisoned; if it were, the queue
+                    // itself is still consistent.
+                    let take = |front| queue.lock().unwrap_or_else(PoisonError::into_inner).take(front);
                     let pending = AtomicUsize::new(workers);
                     pool.in_place_scope(|scope| {
                         for _ in 0..workers {
-                            let (pending, take_back) = (&pending, &take_back);
+                            let (pending, take) = (&pending, &take);
                             scope.spawn(move |_| {
                                 let _done = Done(pending);
-                                while let Some(chunk) = take_back() {
-                                    step_share(chunk);
+                                while let Some(share) = take(false) {
+                                    step_share(share);
                                 }
                             });
                         }
-                        while let Some(chunk) = take_front() {
-                            step_share(chunk);
+                        while let Some(share) = take(true) {
+                            step_share(share);
                         }
-                        // Wait for the workers' last chunks awake: the scope's own wait puts this
+                        // Wait for the workers' last takes awake: the scope's own wait puts this
                         // thread to sleep, and on a VM waking it (and then the worker, asleep by
                         // the next step) costs tens of µs per step.
                         let mut spins = 0u32;
@@ -337,6 +375,38 @@ mod tests {
                     let r = *c.step(&q[i * DOF..][..DOF], &dq[i * DOF..][..DOF]).unwrap();
                     assert_eq!(&r, batch.members()[i].report(), "member {i}, step {k}, {threads} threads");
                     assert_eq!(r.torque.as_slice(), &torque[i * DOF..][..DOF]);
+                }
+            }
+        }
+    }
+
+    /// Every size from 1 to 40 members on 2, 3 and 4 threads (the guided takes end in single
+    /// members, from either end), members with distinct tanks and inputs, against twins stepped
+    /// alone with their own model copy: each member is stepped exactly once per batch step, with
+    /// its own input (a take that drops, repeats or shifts a member changes its report).
+    #[test]
+    fn every_size_steps_each_member_once() {
+        let model = panda();
+        for threads in 2..=4 {
+            for n in 1..=40 {
+                let params: Vec<Params> =
+                    (0..n).map(|i| Params { tank_initial: 1.0 + 0.25 * i as f64, ..Params::default() }).collect();
+                let mut batch =
+                    ControllerBatch::new(Arc::clone(&model), params.clone(), Variant::Bypass, threads).unwrap();
+                let mut alone: Vec<Controller> = params
+                    .iter()
+                    .map(|p| Controller::new((*model).clone(), p.clone(), Variant::Bypass).unwrap())
+                    .collect();
+                let mut torque = vec![0.0; n * DOF];
+                for k in 0..3 {
+                    let q: Vec<f64> = (0..n * DOF).map(|j| Q0[j % DOF] + 0.02 * ((k * 7 + j) as f64).sin()).collect();
+                    let dq: Vec<f64> = (0..n * DOF).map(|j| 0.2 * ((k * 5 + 3 * j) as f64).cos()).collect();
+                    batch.step(&q, &dq, None, &mut torque).unwrap();
+                    for (i, twin) in alone.iter_mut().enumerate() {
+                        let r = *twin.step(&q[i * DOF..][..DOF], &dq[i * DOF..][..DOF]).unwrap();
+                        assert_eq!(&r, batch.members()[i].report(), "member {i} of {n}, step {k}, {threads} threads");
+                        assert_eq!(r.torque.as_slice(), &torque[i * DOF..][..DOF], "member {i} of {n}, {threads} threads");
+                    }
                 }
             }
         }
