@@ -17,11 +17,13 @@ from nsb import experiment, sweep
 DURATION = 3.0
 
 
-def _experiment_alone(tmp_path: Path, stiffness: float, hand: float) -> dict[str, object]:
+def _experiment_alone(tmp_path: Path, hand: float, *params: str) -> dict[str, object]:
+    """``nsb experiment`` in its own process, with ``--param`` for each of ``params``; its
+    summary.json."""
     out = tmp_path / "alone"
     result = subprocess.run(
         [sys.executable, "-m", "nsb", "experiment", "--duration", str(DURATION), "--hand-stiffness", str(hand),
-         "--param", f"nullspace_stiffness={stiffness}", "--out", str(out), "--no-plots", "--quiet"],
+         *(arg for p in params for arg in ("--param", p)), "--out", str(out), "--no-plots", "--quiet"],
         capture_output=True, text=True, check=False, timeout=600,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -41,12 +43,43 @@ def test_sweep_row_matches_experiment_alone(tmp_path: Path) -> None:
     by_stiffness = sorted(rows, key=lambda r: r["hand_stiffness"])
     assert [(r["nullspace_stiffness"], r["hand_stiffness"]) for r in by_stiffness] == [(4.0, 200.0), (4.0, 300.0)]
     row = next(r for r in rows if r["hand_stiffness"] == 200.0)
-    expected = sweep.flatten_summary(_experiment_alone(tmp_path, 4.0, 200.0))
+    expected = sweep.flatten_summary(_experiment_alone(tmp_path, 200.0, "nullspace_stiffness=4.0"))
     assert expected and set(expected) <= set(row)
     for name, value in expected.items():
         assert row[name] == float(value), name
     for plot in ("heatmap_non_passive_ratio.png", "beta_min_vs_hand_stiffness.png"):
         assert (out / plot).stat().st_size > 1000, plot
+
+
+def test_named_axis_sweeps_tank_share(tmp_path: Path) -> None:
+    """``--grid tank_share=paper,implicit``: an axis of names. The implicit row equals ``nsb
+    experiment --param tank_share=implicit`` run alone; the paper row differs from it (a 2 J tank
+    and a 1000 N/m hand: at the defaults the two rules' summaries are identical). The named axis
+    labels the heatmaps and the line plots' lines, and swept alone gets bar charts. A name the
+    core does not know is an argument error before anything runs."""
+    out = tmp_path / "sweep"
+    tank = ("tank_max=2", "tank_initial=1")
+    command = [sys.executable, "-m", "nsb", "sweep", "--duration", str(DURATION), "--grid", "tank_share=paper,implicit",
+               "--grid", "hand_stiffness=1000", *(arg for p in tank for arg in ("--param", p)), "--out", str(out),
+               "--workers", "2", "--quiet"]  # fmt: skip
+    result = subprocess.run(command, capture_output=True, text=True, check=False, timeout=600)
+    assert result.returncode == 0, result.stderr
+    rows = {r["tank_share"]: r for r in sweep.read_table(out / sweep.TABLE)}  # completion order: by name
+    assert set(rows) == {"paper", "implicit"}
+    expected = sweep.flatten_summary(_experiment_alone(tmp_path, 1000.0, *tank, "tank_share=implicit"))
+    assert expected and set(expected) <= set(rows["implicit"])
+    for name, value in expected.items():
+        assert rows["implicit"][name] == float(value), name
+    assert any(rows["paper"][name] != rows["implicit"][name] for name in expected)
+    for plot in ("heatmap_stored_energy_swing.png", "stored_energy_swing_vs_hand_stiffness.png"):
+        assert (out / plot).stat().st_size > 1000, plot
+    alone = sweep.plot(list(rows.values()), ["tank_share"], tmp_path / "alone_axis")
+    assert sorted(alone) == sorted(f"{m.split('.', 1)[1]}_by_tank_share.png" for m in sweep.METRICS)
+    assert all(p.stat().st_size > 1000 for p in alone.values())
+    bad = subprocess.run([*command[:7], "tank_share=paper,bogus", "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True, check=False, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "tank_share is one of paper, implicit, got 'bogus'" in bad.stderr, bad.stderr
+    assert not (tmp_path / "bad").exists()
 
 
 def test_resume_skips_finished_rows(tmp_path: Path) -> None:

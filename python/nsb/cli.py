@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 import nsb
-from nsb.experiment_config import Config
+from nsb.experiment_config import NAMED_PARAMS, Config
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -112,10 +112,6 @@ class _ProgressBar:
         print(f"\r{variant:>9} [{bar}] {100 * frac:5.1f} %", end=end, file=sys.stderr, flush=True)
 
 
-# The parameters whose values are names, with the names the core accepts.
-_NAMED_PARAMS = {"books": nsb.BOOKS, "tank_share": nsb.TANK_SHARES}
-
-
 def _param(text: str) -> tuple[str, object]:
     """``name=value`` with ``value`` a number or a JSON list (of lists) of numbers →
     ``(name, value)``; anything else (``true``, ``null``, a string) is an argument error, except
@@ -126,11 +122,8 @@ def _param(text: str) -> tuple[str, object]:
     name = name.strip()
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"expected name=value, got {text!r}")
-    if name in _NAMED_PARAMS:
-        names, value = _NAMED_PARAMS[name], value.strip()
-        if value not in names:
-            raise argparse.ArgumentTypeError(f"{name} is one of {', '.join(names)}, got {value!r}")
-        return name, value
+    if name in NAMED_PARAMS:
+        return name, _name_of(name, value)
     try:
         parsed: object = float(value)
     except ValueError:
@@ -357,13 +350,24 @@ def _guide(args: argparse.Namespace) -> int:
     return 0
 
 
+def _name_of(name: str, value: str) -> str:
+    """``value`` of a parameter whose values are names (:data:`NAMED_PARAMS`), checked."""
+    names, value = NAMED_PARAMS[name], value.strip()
+    if value not in names:
+        raise argparse.ArgumentTypeError(f"{name} is one of {', '.join(names)}, got {value!r}")
+    return value
+
+
 def _axis(text: str) -> tuple[str, list[object]]:
-    """``name=v1,v2,...`` (numbers; JSON lists allowed with ``;`` between them, e.g. for q0)."""
+    """``name=v1,v2,...`` (numbers; JSON lists allowed with ``;`` between them, e.g. for q0;
+    names for the parameters whose values are names, e.g. ``tank_share=paper,implicit``)."""
     import json
 
     name, sep, values = text.partition("=")
     if not sep or not name.strip() or not values.strip():
         raise argparse.ArgumentTypeError(f"expected name=v1,v2,..., got {text!r}")
+    if name.strip() in NAMED_PARAMS:
+        return name.strip(), [_name_of(name.strip(), part) for part in values.split(",")]
     parts = values.split(";") if "[" in values else values.split(",")
     parsed: list[object] = []
     for part in parts:
@@ -546,7 +550,8 @@ def _parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument(
         "--grid", type=_axis, action="append", default=[], metavar="NAME=V1,V2,...",
-        help="a swept axis and its values (repeatable; q0 values as JSON lists separated by ;)",
+        help="a swept axis and its values (repeatable; q0 values as JSON lists separated by ;; "
+        f"names for {', '.join(NAMED_PARAMS)}, e.g. tank_share={','.join(nsb.TANK_SHARES)})",
     )  # fmt: skip
     sweep.add_argument("--random", type=int, metavar="N", help="N random points instead of a grid")
     sweep.add_argument(

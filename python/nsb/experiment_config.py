@@ -28,6 +28,11 @@ BOOKS: tuple[str, ...] = nsb.BOOKS
 """The ways to keep the energy books (the controller parameter ``books``, spec §5b): the core's
 list (:data:`nsb.BOOKS`)."""
 
+NAMED_PARAMS: dict[str, tuple[str, ...]] = {"books": nsb.BOOKS, "tank_share": nsb.TANK_SHARES}
+"""The controller parameters whose values are names, with the names the core accepts (its
+lists, :data:`nsb.BOOKS` and :data:`nsb.TANK_SHARES`): ``nsb experiment --param``, ``nsb sweep
+--grid`` and :func:`nsb.sweep.plot` read them from here."""
+
 PATH_SIDES = 12
 """Sides of the path: two hexagons (:data:`nsb.sim.HEXAGON_A` + :data:`nsb.sim.HEXAGON_B`)."""
 

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from nsb import experiment
+from nsb.experiment_config import NAMED_PARAMS
 
 SETTINGS = tuple(f.name for f in fields(experiment.Config) if f.name not in ("params", "variants", "locked"))
 """Axes that are experiment settings (fields of :class:`nsb.experiment.Config`); any other
@@ -244,33 +245,52 @@ def _parse(text: str) -> Any:
 
 
 def plot(rows: Sequence[Row], axes: Sequence[str], out: str | Path) -> dict[str, Path]:
-    """Heatmaps (when exactly two numeric axes were swept) and line plots (one per numeric
-    axis; one line per value of the other axis when there are two) of :data:`METRICS`, as
-    ``heatmap_<metric>.png`` and ``<metric>_vs_<axis>.png`` in ``out``."""
+    """Figures of :data:`METRICS` over the plotted axes: the numeric ones and those of the
+    parameters whose values are names (:data:`nsb.experiment_config.NAMED_PARAMS`, e.g.
+    ``tank_share``; an axis of lists such as ``q0`` is in the table only). With two of them,
+    heatmaps (``heatmap_<metric>.png``); for each numeric axis a line plot, one line per value of
+    the other axis when there are two (``<metric>_vs_<axis>.png``); a named axis swept alone, a
+    bar chart of each name's mean with each row as a dot (``<metric>_by_<axis>.png``)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     numeric = [a for a in axes if all(isinstance(r.get(a), float) for r in rows)]
+    named = [a for a in axes if a in NAMED_PARAMS and all(r.get(a) in NAMED_PARAMS[a] for r in rows)]
+    plotted = [a for a in axes if a in numeric or a in named]
     written: dict[str, Path] = {}
+
+    def levels(axis: str) -> list[Any]:
+        # Numbers in order; names in the core's order.
+        present = {r[axis] for r in rows}
+        return sorted(present) if axis in numeric else [v for v in NAMED_PARAMS[axis] if v in present]
+
+    def figure(height: float) -> Any:
+        fig = Figure(figsize=(5.6, height), dpi=120, layout="constrained")
+        FigureCanvasAgg(fig)
+        return fig
+
+    def save(fig: Any, filename: str) -> None:
+        path = folder / filename
+        fig.savefig(path)
+        written[path.name] = path
+
     for metric, label in METRICS.items():
         if not rows or metric not in rows[0]:
             continue
         name = metric.split(".", 1)[1]
-        if len(numeric) == 2:
-            x_axis, y_axis = numeric
-            xs = sorted({float(r[x_axis]) for r in rows})
-            ys = sorted({float(r[y_axis]) for r in rows})
+        if len(plotted) == 2:
+            x_axis, y_axis = plotted
+            xs, ys = levels(x_axis), levels(y_axis)
             grid_values = np.full((len(ys), len(xs)), np.nan)
             for r in rows:
-                grid_values[ys.index(float(r[y_axis])), xs.index(float(r[x_axis]))] = float(r[metric])
-            fig = Figure(figsize=(5.6, 4.4), dpi=120, layout="constrained")
-            FigureCanvasAgg(fig)
+                grid_values[ys.index(r[y_axis]), xs.index(r[x_axis])] = float(r[metric])
+            fig = figure(4.4)
             ax = fig.add_subplot()
             image = ax.imshow(grid_values, origin="lower", aspect="auto", cmap="viridis")
-            ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
-            ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
+            ax.set_xticks(range(len(xs)), [_tick(x) for x in xs])
+            ax.set_yticks(range(len(ys)), [_tick(y) for y in ys])
             for (j, i), value in np.ndenumerate(grid_values):
                 if math.isfinite(value):
                     ax.text(i, j, f"{value:.3g}", ha="center", va="center", color="w", fontsize=7)
@@ -278,32 +298,45 @@ def plot(rows: Sequence[Row], axes: Sequence[str], out: str | Path) -> dict[str,
             ax.set_ylabel(y_axis)
             ax.set_title(label)
             fig.colorbar(image, ax=ax)
-            path = folder / f"heatmap_{name}.png"
-            fig.savefig(path)
-            written[path.name] = path
+            save(fig, f"heatmap_{name}.png")
         for axis in numeric:
-            others = [a for a in numeric if a != axis]
-            fig = Figure(figsize=(5.6, 3.6), dpi=120, layout="constrained")
-            FigureCanvasAgg(fig)
+            others = [a for a in plotted if a != axis]
+            fig = figure(3.6)
             ax = fig.add_subplot()
             groups: dict[Any, list[Row]] = {}
             for r in rows:
                 groups.setdefault(r[others[0]] if len(others) == 1 else None, []).append(r)
-            for group, members in sorted(groups.items(), key=lambda g: (g[0] is None, g[0])):
-                members = sorted(members, key=lambda r: float(r[axis]))
+            order = levels(others[0]) if len(others) == 1 else [None]
+            for group in order:
+                members = sorted(groups[group], key=lambda r: float(r[axis]))
                 ax.plot(
                     [float(r[axis]) for r in members], [float(r[metric]) for r in members],
-                    marker="o", lw=1.2, label=None if group is None else f"{others[0]} = {group:g}",
+                    marker="o", lw=1.2, label=None if group is None else f"{others[0]} = {_tick(group)}",
                 )  # fmt: skip
             ax.set_xlabel(axis)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
             if len(others) == 1:
                 ax.legend(fontsize=7)
-            path = folder / f"{name}_vs_{axis}.png"
-            fig.savefig(path)
-            written[path.name] = path
+            save(fig, f"{name}_vs_{axis}.png")
+        if plotted == named and len(named) == 1:
+            (axis,) = named
+            fig = figure(3.6)
+            ax = fig.add_subplot()
+            for i, value in enumerate(levels(axis)):
+                ys_of = [float(r[metric]) for r in rows if r[axis] == value]
+                ax.bar(i, float(np.mean(ys_of)), color="tab:blue", alpha=0.6)
+                ax.plot([i] * len(ys_of), ys_of, "o", color="k", ms=3)
+            ax.set_xticks(range(len(levels(axis))), levels(axis))
+            ax.set_xlabel(axis)
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3, axis="y")
+            save(fig, f"{name}_by_{axis}.png")
     return written
+
+
+def _tick(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def describe(points: Iterable[Point]) -> str:
