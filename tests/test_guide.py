@@ -6,6 +6,10 @@
   TCP) although only the plant received it, the MCAP log holds every step of the session, and
   the tank stays above zero.
 - Bad scripts are rejected with a message that names the pull.
+- A 15 N pull on the wrist drives joint 3 past ``velocity_limit_factor`` × its limit: the
+  controller refuses the step, and the session stops the arm like a reflex (braked, no step
+  taken, the log ends with the fault) instead of ending; after F9 the other controller holds the
+  braked arm.
 - In a real window under Xvfb (Debian's ``xvfb``, installed by scripts/test.sh): the viewer
   opens, renders the arm (the screen's pixels read back from Xvfb's framebuffer file, XWD
   format, differ from the empty screen over a large area) and closes by itself on
@@ -26,7 +30,7 @@ import numpy as np
 import pytest
 
 import nsb
-from nsb import cli
+from nsb import cli, guide
 
 PULL = {
     "duration": 3.0,
@@ -197,3 +201,44 @@ def test_keys_switch_and_reset_in_new_log_segments(tmp_path: Path) -> None:
     starts = [p.metadata["start_time_ns"] * 1e-9 + float(p.t[0]) for p in parts]
     np.testing.assert_allclose(starts, [0.0, 0.5, 0.8], atol=1e-9)
     assert session.applied[0].wrench[1] == 5.0
+
+
+HARD_PULL = {"duration": 3.0, "pulls": [{"time": 0.2, "body": "panda_link7", "wrench": [0, 15, 0, 0, 0, 0]}]}
+
+
+def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "hard.json"
+    path.write_text(json.dumps(HARD_PULL))
+    log_path = tmp_path / "hard.mcap"
+    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log_path)]) == 1
+    summary = json.loads(capsys.readouterr().out)
+    # Refused about 1 s in (0.96 s measured), not at the end of the script.
+    assert "velocity_limit_factor" in summary["fault"], summary
+    assert 200 < summary["steps"] < 3000
+    log = nsb.read_log(log_path)
+    assert not log.complete and log.end_status == f"fault: {summary['fault']}"
+    assert len(log) == summary["steps"]
+
+
+def test_after_a_fault_the_other_controller_holds_the_arm(tmp_path: Path) -> None:
+    session = guide.Session("bypass", log=tmp_path / "s.mcap")
+    pulls = [guide.Pull(p["time"], p["body"], tuple(p["wrench"])) for p in HARD_PULL["pulls"]]
+    summary = guide.run_script(session, pulls, 3.0)
+    assert session.stopped is not None and session.faults == [session.stopped]
+    assert summary["fault"] == session.stopped.message and session.stopped.variant == "bypass"
+    # Braked: at rest where it was refused, and no step is taken while stopped.
+    assert not np.any(session.plant.dq)
+    t, q = session.time, session.plant.q.copy()
+    assert session.step(100) == 0 and session.time == t
+    np.testing.assert_array_equal(session.plant.q, q)
+    assert "STOPPED" in session.overlay()[1]
+    # F9: the other controller at the braked pose, a new segment; with the pull gone it holds.
+    session.pull("panda_link7", np.zeros(6))
+    assert session.key(guide.KEY_SWITCH)
+    assert session.stopped is None and session.variant == "constant"
+    p0 = session.plant.tcp_position.copy()
+    assert session.step(1000) == 1000
+    drift = session.plant.tcp_position - p0
+    assert np.linalg.norm(drift) < 0.01, drift
+    logs = session.close()
+    assert len(logs) == 2 and nsb.read_log(logs[1]).complete and len(nsb.read_log(logs[1])) == 1000

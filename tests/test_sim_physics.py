@@ -87,6 +87,30 @@ def test_step_after_refresh_is_consistent(robot: nsb.Robot) -> None:
     np.testing.assert_allclose(plant.jacobian, robot.jacobian(q), atol=1e-12)
 
 
+def test_brake_undoes_a_diverged_step(robot: nsb.Robot) -> None:
+    """A step MuJoCo flags (here a torque of 1e30 N·m) resets the plant and raises; ``brake(q,
+    t)`` puts it back at rest where that step started, with the warnings cleared, so that the
+    plant steps on (gravity compensation then holds it there)."""
+    from nsb.sim import DivergenceError
+
+    plant = Plant()
+    plant.reset(Q0)
+    for _ in range(10):
+        plant.step(robot.gravity(plant.q) + 0.5)
+    q, t = plant.q.copy(), plant.time
+    assert np.any(plant.dq)
+    with pytest.raises(DivergenceError):
+        plant.step(np.full(7, 1e30))
+    assert plant.time != t  # MuJoCo's reset
+    plant.brake(q, t)
+    np.testing.assert_array_equal(plant.q, q)
+    assert plant.time == t and not np.any(plant.dq)
+    np.testing.assert_allclose(plant.tcp_position, robot.tcp_pose(q)[0], atol=1e-12)
+    for _ in range(100):
+        plant.step(robot.gravity(plant.q))
+    assert np.max(np.abs(plant.q - q)) < 1e-9 and plant.time == pytest.approx(t + 0.1)
+
+
 def test_hexagon_path() -> None:
     p0 = np.array([0.5, 0.0, 0.4])
     path = HexagonPath(p0)

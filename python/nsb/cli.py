@@ -347,7 +347,8 @@ def _guide(args: argparse.Namespace) -> int:
     summary["logs"] = [str(p) for p in logs]
     summary["session_time"] = session.time
     print(json.dumps(summary, indent=1))
-    return 0
+    # A scripted run that a fault stopped did not do what the script asked (the summary says why).
+    return 1 if args.headless and session.stopped is not None else 0
 
 
 def _name_of(name: str, value: str) -> str:

@@ -19,6 +19,14 @@ mouse's pulls in this form next to its log (``<log>.script.json``), so ``nsb gui
 
 Each run of a controller is one MCAP segment: the session's first at ``log``, one more
 (``<stem>-1.mcap``, ``-2``…) after each variant switch or reset; log time is session time.
+
+A step the session cannot take stops the arm like a real arm's reflex: when the controller
+refuses the plant's state (:class:`nsb.InputError`, e.g. a joint past ``velocity_limit_factor``
+× its limit after a hard pull through a singularity) or the plant diverges
+(:class:`nsb.sim.DivergenceError`), the plant is braked where it was (:meth:`Plant.brake`:
+velocities zero, time kept), the segment's log ends with the status ``fault: <message>``, the
+fault is listed in :attr:`Session.faults`, and no step is taken until a reset (F10) or a switch
+(F9, the other controller at the braked pose) starts a new segment.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ import numpy as np
 import numpy.typing as npt
 
 import nsb
-from nsb.sim import Plant
+from nsb.sim import DivergenceError, Plant
 
 Array = npt.NDArray[np.float64]
 
@@ -97,6 +105,17 @@ def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]
     return pulls, None if duration is None else float(duration)
 
 
+@dataclass(frozen=True)
+class Fault:
+    """A step the session could not take, after which the arm was braked."""
+
+    time: float
+    """Session time of the step, s."""
+    variant: str
+    message: str
+    """The controller's refusal or the plant's divergence, as raised."""
+
+
 @dataclass
 class Session:
     """A guiding session: plant, controller, log; see the module docstring."""
@@ -116,6 +135,10 @@ class Session:
         self.logs: list[Path] = []
         self.applied: list[Pull] = []
         """The pulls of the session, as they were applied (the viewer's, or the script's)."""
+        self.faults: list[Fault] = []
+        """The session's faults, in order (see the module docstring)."""
+        self.stopped: Fault | None = None
+        """The fault the arm is stopped by, until a reset or a switch; else None."""
         self._segment_start = 0.0
         self._tau = np.zeros(self.plant.dof)
         self._logger: nsb.Logger | None = None
@@ -130,6 +153,7 @@ class Session:
 
     def _start(self, variant: str, reason: str) -> None:
         self._finish_log()
+        self.stopped = None
         self.variant = variant
         self.controller = nsb.Controller(self.robot, variant=variant, **self.params)
         self.controller.reset(self.plant.q.copy())
@@ -142,21 +166,44 @@ class Session:
             self._logger = nsb.Logger(path, self.controller, extra, start_time_ns=int(round(self.time * 1e9)))
             self.logs.append(path)
 
-    def _finish_log(self) -> None:
+    def _finish_log(self, status: str | None = None) -> None:
         if self._logger is not None:
-            stats = self._logger.finish()
+            stats = self._logger.finish(status=status)
             if stats["dropped"]:
                 raise nsb.LogError(f"{self._logger.path}: {stats['dropped']} steps dropped")
             self._logger = None
 
-    def step(self, n: int = 1) -> None:
-        """``n`` control steps; the plant keeps whatever ``xfrc_applied`` holds."""
+    def step(self, n: int = 1) -> int:
+        """``n`` control steps; the plant keeps whatever ``xfrc_applied`` holds. A fault stops
+        the arm and ends the steps (none is taken while :attr:`stopped`). Returns the steps
+        taken."""
+        if self.stopped is not None:
+            return 0
         plant, controller, tau, logger = self.plant, self.controller, self._tau, self._logger
-        for _ in range(n):
-            controller.step(plant.q, plant.dq, out=tau)
+        for k in range(n):
+            try:
+                controller.step(plant.q, plant.dq, out=tau)
+            except nsb.InputError as error:
+                self._fault(str(error))
+                return k
             if logger is not None:
                 logger.push(controller, plant.q, plant.dq, block=True)
-            plant.step(tau)
+            q, t = plant.q.copy(), plant.time  # where a diverged step started (MuJoCo resets it)
+            try:
+                plant.step(tau)
+            except DivergenceError as error:
+                plant.brake(q, t)
+                self._fault(str(error))
+                return k
+        return n
+
+    def _fault(self, message: str) -> None:
+        """Brakes the arm where it is, ends the segment's log with the fault, stops stepping."""
+        self.plant.brake()
+        fault = Fault(round(self.time, 6), self.variant, message)
+        self.faults.append(fault)
+        self.stopped = fault
+        self._finish_log(status=f"fault: {message}")
 
     def pull(self, body: str, wrench: Sequence[float] | Array) -> None:
         """Sets the wrench on ``body`` (held until changed)."""
@@ -204,8 +251,9 @@ class Session:
         r = self.controller.report
         force = np.linalg.norm(r.external_wrench[:3])
         names = "variant\nE_t\nw2\nbeta\nF estimated\ntime\n\nF9\nF10\nCtrl+right drag\nTab, Shift+Tab"
+        variant = self.variant if self.stopped is None else f"{self.variant}: STOPPED (fault), F9 or F10"
         values = (
-            f"{self.variant}\n{r.tank_energy:.3f} J\n{r.budget:.4f} J\n{r.beta:.3f}\n"
+            f"{variant}\n{r.tank_energy:.3f} J\n{r.budget:.4f} J\n{r.beta:.3f}\n"
             f"{force:.2f} N\n{self.time:.2f} s\n\nswitch variant\nreset\npull the arm\nviewer panels"
         )
         return names, values
@@ -251,21 +299,26 @@ def run_script(
     duration: float,
     progress: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
-    """Runs ``session`` for ``duration`` s without a window, applying ``pulls`` on time; returns
-    a summary (TCP start and end, tank minimum, steps)."""
+    """Runs ``session`` for ``duration`` s without a window, applying ``pulls`` on time, or until
+    a fault stops the arm; returns a summary (steps taken, the fault's message or None, TCP start
+    and end, tank minimum)."""
     n = int(round(duration / session.dt))
     apply = _schedule(session, pulls)
     p_start = session.plant.tcp_position.copy()
     tank_min = math.inf
+    steps = 0
     for k in range(n):
         apply(session.time)
         session.note_pulls()
-        session.step()
+        steps += session.step()
+        if session.stopped is not None:
+            break
         tank_min = min(tank_min, session.controller.report.tank_energy)
         if progress is not None and ((k + 1) % 500 == 0 or k + 1 == n):
             progress(k + 1, n)
     return {
-        "steps": n,
+        "steps": steps,
+        "fault": None if session.stopped is None else session.stopped.message,
         "tcp_start": p_start.tolist(),
         "tcp_end": session.plant.tcp_position.tolist(),
         "tank_min": tank_min,
@@ -325,8 +378,7 @@ def run_viewer(
                     wall0, sim0 = now, session.time + due * session.dt
                 apply(session.time)
                 session.note_pulls()  # what the steps below apply: mouse and script
-                session.step(max(due, 0))
-                steps += max(due, 0)
+                steps += session.step(max(due, 0))
                 seen = data.time
             viewer.set_texts((None, mujoco.mjtGridPos.mjGRID_TOPLEFT, *session.overlay()))
             viewer.sync()  # draws, and writes the mouse's pull into xfrc_applied
@@ -336,4 +388,9 @@ def run_viewer(
     for thread in set(threading.enumerate()) - before:
         thread.join(timeout=10.0)
     wall = time.perf_counter() - start
-    return {"steps": steps, "wall": wall, "real_time_factor": steps * session.dt / wall if wall else 0.0}
+    return {
+        "steps": steps,
+        "wall": wall,
+        "real_time_factor": steps * session.dt / wall if wall else 0.0,
+        "faults": [{"time": f.time, "variant": f.variant, "message": f.message} for f in session.faults],
+    }

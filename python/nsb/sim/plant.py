@@ -288,6 +288,21 @@ class Plant:
         mujoco.mj_forward(self.model, self.data)
         self._refresh()
 
+    def brake(self, q: npt.ArrayLike | None = None, time: float | None = None) -> None:
+        """Stops the arm where it is (or at ``q``, and at ``time``, to undo MuJoCo's reset of a
+        diverged step): joint velocities zero, the applied forces and the limit counter kept, the
+        divergence warnings cleared; as a real arm's reflex stops it after a fault."""
+        d = self.data
+        if q is not None:
+            d.qpos[self.qadr] = np.asarray(q, dtype=float)
+        if time is not None:
+            d.time = float(time)
+        d.qvel[:] = 0.0
+        d.qacc_warmstart[:] = 0.0
+        self._warnings[:] = 0
+        mujoco.mj_forward(self.model, d)
+        self._refresh()
+
     def step(self, tau: Array) -> None:
         """Applies the joint torque ``tau`` (held over the step), advances one timestep and
         refreshes the state, pose and Jacobian."""
