@@ -48,6 +48,7 @@ from nsb.sim.plant import compile_urdf
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
+import trajectory  # noqa: E402
 from reference_controller import ReferenceController  # noqa: E402
 
 DT = 1e-3
@@ -95,12 +96,9 @@ def random_states(robot: nsb.Robot, n: int, seed: int = 0) -> list[tuple[np.ndar
     return [(rng.uniform(lo, hi), rng.uniform(-v, v)) for _ in range(n)]
 
 
-def trajectory(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The smooth joint trajectory of tests/test_reference_controller.py."""
-    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
-    amp = 0.3 * np.array([1.0, 0.8, 0.6, 0.5, 0.7, 0.4, 0.9])
-    omega = 2 * np.pi * np.array([0.5, 0.7, 0.3, 0.9, 0.6, 0.4, 0.8])
-    return [(q0 + amp * np.sin(omega * k * DT), amp * omega * np.cos(omega * k * DT)) for k in range(n)]
+def smooth_states(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The smooth joint trajectory of tests/test_reference_controller.py (bench/trajectory.py)."""
+    return [(q, dq) for q, dq, _ in trajectory.smooth(n, dt=DT)]
 
 
 def mujoco_panda() -> tuple[Any, Any]:
@@ -185,7 +183,7 @@ def main() -> None:
 
     robot = nsb.Robot()
     states = random_states(robot, args.states)
-    traj = trajectory(args.states)
+    traj = smooth_states(args.states)
 
     # Pinocchio model (same URDF, TCP frame).
     pmodel = pin.buildModelFromUrdf(str(nsb.PANDA_URDF))

@@ -23,17 +23,16 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import trajectory  # bench/trajectory.py, beside this script
 
-Q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
+Q0 = trajectory.Q0
 
 
 def sequences() -> dict[str, list[np.ndarray]]:
     amp, freq = np.array([1, 0.8, 0.6, 0.5, 0.7, 0.4, 0.9]), np.array([0.5, 0.7, 0.3, 0.9, 0.6, 0.4, 0.8])
     w = 2 * np.pi * freq
     out: dict[str, list[np.ndarray]] = {}
-    out["smooth"] = [
-        np.r_[Q0 + 0.3 * amp * np.sin(w * t), 0.3 * amp * w * np.cos(w * t)] for t in np.arange(1200) * 1e-3
-    ]
+    out["smooth"] = [np.r_[q, dq] for q, dq, _ in trajectory.smooth(1200)]
     pushed = []
     for k in range(3000):
         t = k * 1e-3
@@ -60,22 +59,9 @@ def sequences() -> dict[str, list[np.ndarray]]:
         singular += [np.r_[target, np.zeros(7)]] * 50
         q = target.astype(float)
     out["singular"] = singular
-    # tests/test_reference_controller.py's trajectory (its amplitudes are 0.3 × amp), with its
-    # wrench scaled.
+    # tests/test_reference_controller.py's trajectory, with its wrench scaled.
     for scale in (1, 6, 20):
-        rows = []
-        for t in np.arange(4000) * 1e-3:
-            wrench = scale * np.array(
-                [
-                    5 * np.sin(3 * t),
-                    3 * np.cos(2 * t),
-                    -4 * np.sin(t),
-                    0.5 * np.sin(4 * t),
-                    0.3 * np.cos(5 * t),
-                    0.2 * np.sin(2 * t),
-                ]
-            )
-            rows.append(np.r_[Q0 + 0.3 * amp * np.sin(w * t), 0.3 * amp * w * np.cos(w * t), wrench])
+        rows = [np.r_[q, dq, wrench] for q, dq, wrench in trajectory.smooth(4000, scale)]
         out[f"wrench x{scale}"] = rows
     return out
 

@@ -35,9 +35,9 @@ N_STEPS = 1500
 DT = 1e-3
 
 
-def _load_reference() -> ModuleType:
-    path = REPO / "bench" / "reference_controller.py"
-    spec = importlib.util.spec_from_file_location("nsb_reference_controller", path)
+def _load_bench(name: str) -> ModuleType:
+    path = REPO / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"nsb_bench_{name}", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module
@@ -45,7 +45,8 @@ def _load_reference() -> ModuleType:
     return module
 
 
-ref = _load_reference()
+ref = _load_bench("reference_controller")
+smooth_trajectory = _load_bench("trajectory")
 
 
 def assert_close(actual: Array, expected: Array, rtol: float, what: str) -> None:
@@ -91,23 +92,8 @@ def test_pinocchio_dj_is_time_derivative(pair: tuple[nsb.Robot, object]) -> None
 
 def trajectory(n: int, wrench_scale: float) -> Iterator[tuple[Array, Array, Array]]:
     """A smooth joint trajectory around the experiment's start pose (every joint moving),
-    with a smoothly varying wrench."""
-    q0 = np.array([0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785])
-    amp = 0.3 * np.array([1.0, 0.8, 0.6, 0.5, 0.7, 0.4, 0.9])
-    omega = 2 * np.pi * np.array([0.5, 0.7, 0.3, 0.9, 0.6, 0.4, 0.8])
-    for k in range(n):
-        t = k * DT
-        wrench = wrench_scale * np.array(
-            [
-                5 * np.sin(3 * t),
-                3 * np.cos(2 * t),
-                -4 * np.sin(t),
-                0.5 * np.sin(4 * t),
-                0.3 * np.cos(5 * t),
-                0.2 * np.sin(2 * t),
-            ]
-        )
-        yield q0 + amp * np.sin(omega * t), amp * omega * np.cos(omega * t), wrench
+    with a smoothly varying wrench (bench/trajectory.py, which the replays share)."""
+    return smooth_trajectory.smooth(n, wrench_scale, DT)
 
 
 def assert_beta_close(beta: float, beta_ref: float, w1: float, where: str) -> None:
