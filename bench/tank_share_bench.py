@@ -5,6 +5,8 @@
 
 1. The "wrench x6" replay of ``bench/replay_compare.py`` (open loop), both book modes: the steps
    where β switches between 0 and > 0 with the valve open (σ = 1 on both steps).
+   And the arm settling onto ``q_d`` (``bench/trajectory.py``'s ``settling``, no measured wrench):
+   the same count, how many of those came one step after the previous, and the smallest gap.
 2. MuJoCo closed loop (``nsb.experiment``): hand 1000 N/m, 0.2 m square, a 2 J tank (1 J at the
    start), 15 s: the same count.
 3. ``nsb experiment`` at its defaults: whether every summary figure agrees between the two rules,
@@ -26,6 +28,7 @@ from nsb import experiment
 from nsb.experiment_config import Config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import trajectory  # noqa: E402
 from replay_compare import sequences  # noqa: E402  (the replay's input sequences, one definition)
 
 
@@ -45,6 +48,20 @@ def replay(rule: str, books: str) -> int:
     return flips(np.array(beta), np.array(sigma))
 
 
+def settling(rule: str, books: str) -> tuple[int, int, int]:
+    """Switches while the arm settles onto q_d: (count, consecutive, smallest gap in steps)."""
+    c = nsb.Controller(variant="bypass", books=books, tank_share=rule)
+    beta, sigma = [], []
+    for q, dq in trajectory.settling(6000):
+        c.step(q, dq, wrench=np.zeros(6))
+        beta.append(c.report.beta)
+        sigma.append(c.report.sigma)
+    b, s = np.array(beta), np.array(sigma)
+    at = np.flatnonzero(((b[1:] == 0) != (b[:-1] == 0)) & (s[1:] > 0) & (s[:-1] > 0))
+    gaps = np.diff(at)
+    return len(at), int(np.sum(gaps == 1)), int(gaps.min()) if len(gaps) else 0
+
+
 def closed_loop(rule: str) -> int:
     config = Config(
         hand_stiffness=1000.0,
@@ -62,6 +79,10 @@ def main() -> None:
     for books in nsb.BOOKS:
         counts = {rule: replay(rule, books) for rule in nsb.TANK_SHARES}
         print(f"replay wrench x6, books={books}: flips paper {counts['paper']}, implicit {counts['implicit']}")
+        settled = {rule: settling(rule, books) for rule in nsb.TANK_SHARES}
+        print(f"settling onto q_d, books={books}: " + "; ".join(
+            f"{rule} {n} flips, {consecutive} consecutive, smallest gap {gap}"
+            for rule, (n, consecutive, gap) in settled.items()))  # fmt: skip
     print(f"MuJoCo, hand 1000 N/m, 0.2 m, 2 J tank, 15 s: flips paper {closed_loop('paper')}, "
           f"implicit {closed_loop('implicit')}")  # fmt: skip
     results = {

@@ -46,3 +46,20 @@ def smooth(n: int, wrench_scale: float = 1.0, dt: float = 1e-3) -> Iterator[tupl
         t = k * dt
         q, dq = joints(t)
         yield q, dq, wrench(t, wrench_scale)
+
+
+Q_DESIRED = np.array([0.0, 0.0, 0.0, -0.5 * np.pi, 0.0, 0.8 * np.pi, 0.0])
+"""The controller's default ``q_d`` (Table I), rad: where :func:`settling` ends."""
+
+
+def settling(n: int, dt: float = 1e-3) -> Iterator[tuple[Array, Array]]:
+    """``(q, dq)`` of the arm settling onto ``q_d``: each joint ``0.05 e^(−t/τ) sin(ωt + φ)``
+    rad about :data:`Q_DESIRED`, ``τ`` = 0.47 s, so that the null-space error energy ``w1``
+    falls by ~10¹¹ over 6 s (from ~1e-2 J), through the range where ``β = √(w2/w1)`` is steep."""
+    tau = 0.47
+    phase = np.linspace(0.3, 2.1, 7)
+    for k in range(n):
+        t = k * dt
+        decay = 0.05 * np.exp(-t / tau)
+        sine, cosine = np.sin(OMEGA * t + phase), np.cos(OMEGA * t + phase)
+        yield Q_DESIRED + decay * sine, decay * (OMEGA * cosine - sine / tau)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import importlib.util
 import sys
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from types import ModuleType
 
 import numpy as np
@@ -176,18 +176,16 @@ def test_controller_agrees_with_reference(variant: str, tank_share: str, case: s
         assert "tank_full" in fired
 
 
-def beta_flips_while_valve_open(tank_share: str, books: str) -> int:
-    """Steps where β goes from 0 to > 0 or back while σ = 1, along the reference trajectory
-    with its wrench ×6 (bench/replay_compare.py's "wrench x6": the budget runs low from step
-    ~600, with β ≈ 0.08 and B ≈ 190 W, D ≈ 245 W)."""
+def beta_flips(steps: Iterable[tuple[Array, Array, Array]], tank_share: str, books: str) -> list[int]:
+    """The steps where β goes from 0 to > 0 or back while σ = 1 (this step and the last)."""
     ours = nsb.Controller(variant="bypass", tank_share=tank_share, books=books)
-    flips, last = 0, None
-    for q, dq, wrench in trajectory(4000, 6.0):
+    flips, last = [], None
+    for k, (q, dq, wrench) in enumerate(steps):
         ours.step(q, dq, wrench)
         rep = ours.report
         zero = rep.beta == 0.0
         if last is not None and rep.sigma == 1.0 and last[1] == 1.0 and zero != last[0]:
-            flips += 1
+            flips.append(k)
         last = (zero, rep.sigma)
     return flips
 
@@ -197,11 +195,31 @@ def test_implicit_tank_share_ends_the_two_step_cycle(books: str) -> None:
     """Spec §5c: with the paper's α the budget overshoots once β is small (the recursion's
     multiplier 1 − dt D α'(β) β'(w2) passes −1) and β falls into a cycle, 0 every other step,
     with the valve open; the implicit α follows the budget's equilibrium instead (the equilibrium
-    and the cycle on fixed powers: crates/nsb-core/tests/properties.rs)."""
-    paper, implicit = beta_flips_while_valve_open("paper", books), beta_flips_while_valve_open("implicit", books)
+    and the cycle on fixed powers: crates/nsb-core/tests/properties.rs). Along the reference
+    trajectory with its wrench ×6 (bench/replay_compare.py's "wrench x6": the budget runs low
+    from step ~600, with β ≈ 0.08 and B ≈ 190 W, D ≈ 245 W)."""
+    paper = len(beta_flips(trajectory(4000, 6.0), "paper", books))
+    implicit = len(beta_flips(trajectory(4000, 6.0), "implicit", books))
     print(f"{books} books: β 0 ↔ > 0 flips with σ = 1: paper {paper}, implicit {implicit}")
     assert paper >= 150
     assert implicit <= 3
+
+
+@pytest.mark.parametrize("books", ["paper", "sampled"])
+def test_implicit_tank_share_ends_the_cycle_near_q_desired(books: str) -> None:
+    """The same cycle as the arm settles onto ``q_d`` (bench/trajectory.py's ``settling``: ``w1``
+    from 1.1e-2 to 7e-14 J over 6 s, no measured wrench), where ``β'(w2) = 1/(2βw1)`` is steep:
+    with the paper's α, β switches between 0 and > 0 on consecutive steps (42 switches, 32 of
+    them one step after the last, measured); with the implicit α it switches only where the budget
+    runs out, ≥ 478 steps apart (10 switches)."""
+    steps = [(q, dq, np.zeros(6)) for q, dq in smooth_trajectory.settling(6000, DT)]
+    paper, implicit = beta_flips(steps, "paper", books), beta_flips(steps, "implicit", books)
+    consecutive = sum(1 for a, b in zip(paper, paper[1:]) if b - a == 1)
+    gaps = np.diff(implicit)
+    print(f"{books} books: paper {len(paper)} switches ({consecutive} consecutive), implicit {len(implicit)}"
+          f" (gaps ≥ {gaps.min() if len(gaps) else '-'})")  # fmt: skip
+    assert consecutive >= 20
+    assert len(implicit) <= 15 and np.all(gaps >= 100)
 
 
 STRETCHED = np.zeros(7)  # the arm straight up: J loses rank (‖z‖ = 0)
