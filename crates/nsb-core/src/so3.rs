@@ -77,6 +77,26 @@ mod tests {
         }
     }
 
+    /// The admittance model's `R_d ← Exp(dt ω) R_d` (spec §4.4) 10⁶ times (17 min at 1 kHz),
+    /// with `ω` switching each second between the Taylor branch (`‖dt ω‖ < 1e-4`) and Rodrigues'
+    /// formula: `R_d` stays a rotation to 1e-12 without re-projection (the rounding walks at
+    /// random; docs/daemon.md, *Long runs*, has the measured drift).
+    #[test]
+    fn repeated_exp_products_stay_orthonormal() {
+        let dt = 1e-3;
+        let mut rotation = Matrix3::identity();
+        for k in 0..1_000_000u32 {
+            let t = f64::from(k) * dt;
+            let scale = if (k / 1000) % 2 == 0 { 0.05 } else { 2.0 }; // rad/s: Taylor, Rodrigues
+            let omega = Vector3::new((1.3 * t).sin(), (0.7 * t).cos(), (0.11 * t).sin()) * scale;
+            rotation = exp(&(omega * dt)) * rotation;
+        }
+        let orthonormality = (rotation.transpose() * rotation - Matrix3::identity()).norm();
+        assert!(orthonormality <= 1e-12, "‖RᵀR − I‖ = {orthonormality:e}");
+        assert!((rotation.determinant() - 1.0).abs() <= 1e-12, "det R = {}", rotation.determinant());
+        eprintln!("so3: after 10⁶ products ‖RᵀR − I‖ = {orthonormality:.2e}");
+    }
+
     #[test]
     fn log_inverts_exp_including_near_pi() {
         let axes = [Vector3::new(1.0, 2.0, -0.5), Vector3::new(-0.3, 0.1, 0.9), Vector3::x()];
