@@ -119,7 +119,8 @@ fuzz_target!(|input: Input| {
         if scales && resolvable {
             let oracle =
                 implicit_share_by_bisection(beta, w1, update.budget, bypass, dissipation, dt, tank, tank_max, beta_max);
-            let tolerance = implicit_share_tolerance(oracle, w1, update.budget, bypass, dissipation, dt, tank, tank_max);
+            let tolerance =
+                implicit_share_tolerance(oracle, w1, update.budget, bypass, dissipation, dt, tank, tank_max);
             assert!(
                 (implicit - oracle).abs() <= tolerance,
                 "implicit α = {implicit}, bisection {oracle} at β {beta:e}, w1 {w1:e}, w2 {:e}, B {bypass:e}, D {dissipation:e}, dt {dt:e}, E_t {tank:e} of {tank_max:e}, β_max {beta_max:e}",

@@ -405,7 +405,11 @@ mod tests {
                     for (i, twin) in alone.iter_mut().enumerate() {
                         let r = *twin.step(&q[i * DOF..][..DOF], &dq[i * DOF..][..DOF]).unwrap();
                         assert_eq!(&r, batch.members()[i].report(), "member {i} of {n}, step {k}, {threads} threads");
-                        assert_eq!(r.torque.as_slice(), &torque[i * DOF..][..DOF], "member {i} of {n}, {threads} threads");
+                        assert_eq!(
+                            r.torque.as_slice(),
+                            &torque[i * DOF..][..DOF],
+                            "member {i} of {n}, {threads} threads"
+                        );
                     }
                 }
             }
