@@ -205,7 +205,8 @@ class ReferenceController:
             pd = True
         except np.linalg.LinAlgError:
             pd = False
-        singular = not (norm_z >= self.p.manipulability_min) or not pd
+        # Spec §7: ‖z‖ below 1e-150 is singular whatever manipulability_min (‖z‖ is inexact there).
+        singular = not (norm_z >= max(self.p.manipulability_min, 1e-150)) or not pd
         if singular:
             Z = self.Z_prev if self.Z_prev is not None else (z / norm_z if norm_z > 0 else np.eye(7)[6])
             delta = SINGULAR_DAMPING * max(abs(float(np.trace(A))), 1.0)

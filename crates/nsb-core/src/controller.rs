@@ -487,7 +487,7 @@ impl ControllerState {
             observer: MomentumObserver::default(),
             previous_torque: data.gravity_torque,
             previous_gravity: data.gravity_torque,
-            last_z: if norm > 0.0 { z / norm } else { RowN::zeros() },
+            last_z: if norm > crate::nullspace::MANIPULABILITY_FLOOR { z / norm } else { RowN::zeros() },
             period_excess: 0.0,
             // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
             // (constant gain, β = 1); T_adm = V_pi = 0.

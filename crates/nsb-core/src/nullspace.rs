@@ -55,6 +55,12 @@ pub struct NullSpace {
 /// `Λx` blows up.
 const SINGULAR_DAMPING: f64 = 1e-2;
 
+/// The smallest `‖z‖` at which `Z = z/‖z‖` is of unit length: below it the squares of `z`'s
+/// entries are subnormal, `‖z‖` loses its precision, and `Z` came out 1.0015 long (a fuzzing
+/// finding at `q` = 2.3e-159 rad, next to the stretched pose). Such a pose counts as singular
+/// whatever `manipulability_min` (which may be 0), and a run started there starts with `Z = 0`.
+pub const MANIPULABILITY_FLOOR: f64 = 1e-150;
+
 /// `z_i = (−1)^i det(J with column i removed)` (spec §2). `J zᵀ = 0` because each `(J z)_r` is
 /// the determinant of `J` with row `r` repeated.
 ///
@@ -192,7 +198,9 @@ impl NullSpace {
         crate::model::tr_solve_lower_triangular(mass_factor, &mut minv_jt);
 
         let manipulability = z_raw.norm();
-        let singular = manipulability.is_nan() || manipulability <= manipulability_min || task_cholesky.is_none();
+        let singular = manipulability.is_nan()
+            || manipulability <= manipulability_min.max(MANIPULABILITY_FLOOR)
+            || task_cholesky.is_none();
 
         if singular {
             let z = *previous_z;

@@ -747,6 +747,33 @@ fn implicit_tank_share_settles_where_the_paper_share_cycles() {
     }
 }
 
+/// Found by fuzzing the batch (fuzz/regressions/batch-subnormal-z-norm): a run started at `q` =
+/// 2.3e-159 rad on every joint (next to the stretched pose) normalised `z` (entries ~1e-160,
+/// their squares subnormal) by an inexact `‖z‖`, so the state's `Z` was 1.0015 long and
+/// `restore` refused the controller's own state. Such a pose is singular now
+/// (`nullspace::MANIPULABILITY_FLOOR`), and the run starts with `Z = 0`, as at the stretched pose
+/// itself.
+#[test]
+fn regression_state_next_to_the_stretched_pose_restores() {
+    let q = [2.2761049764310223e-159; DOF];
+    for variant in [Variant::ConstantGain, Variant::Bypass] {
+        for (params, steps) in [(Params::default(), 3), (Params { manipulability_min: 0.0, ..Params::default() }, 3)] {
+            let mut controller = Controller::new(model().clone(), params, variant).unwrap();
+            controller.reset(&q).unwrap();
+            for k in 0..=steps {
+                let state = controller.state();
+                let length = state.last_z.norm();
+                assert!(length == 0.0 || (length - 1.0).abs() <= 1e-12, "{variant:?} step {k}: ‖Z‖ = {length}");
+                controller.restore(&state).unwrap();
+                if k < steps {
+                    let report = *controller.step(&q, &[0.0; DOF]).unwrap();
+                    assert!(report.singular, "{variant:?} step {k}");
+                }
+            }
+        }
+    }
+}
+
 /// Found by fuzzing in CI (and kept as fuzz/regressions/books-implicit-underflowing-cubic): with
 /// the budget near the subnormal range, every term of the cubic in β underflowed to 0 (~1e-456),
 /// and Newton stopped at its start `√(c/w1)`, which ignores `aα`: α = 0.9906 for 0.6639. The
