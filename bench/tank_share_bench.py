@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -32,32 +33,39 @@ import trajectory  # noqa: E402
 from replay_compare import sequences  # noqa: E402  (the replay's input sequences, one definition)
 
 
-def flips(beta: np.ndarray, sigma: np.ndarray) -> int:
-    """Steps where β goes from 0 to > 0 or back while σ = 1 on both steps."""
+def switch_steps(beta: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """The steps (after the first) where β goes from 0 to > 0 or back while σ = 1 on both steps."""
     switched = (beta[1:] == 0) != (beta[:-1] == 0)
-    return int(np.sum(switched & (sigma[1:] > 0) & (sigma[:-1] > 0)))
+    return np.flatnonzero(switched & (sigma[1:] > 0) & (sigma[:-1] > 0))
+
+
+def flips(beta: np.ndarray, sigma: np.ndarray) -> int:
+    """How many :func:`switch_steps`."""
+    return len(switch_steps(beta, sigma))
+
+
+def open_loop(
+    steps: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], rule: str, books: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """β and σ of the bypass controller stepped along ``(q, dq, wrench)``."""
+    c = nsb.Controller(variant="bypass", books=books, tank_share=rule)
+    beta, sigma = [], []
+    for q, dq, wrench in steps:
+        c.step(q, dq, wrench=wrench)
+        beta.append(c.report.beta)
+        sigma.append(c.report.sigma)
+    return np.array(beta), np.array(sigma)
 
 
 def replay(rule: str, books: str) -> int:
-    c = nsb.Controller(variant="bypass", books=books, tank_share=rule)
-    beta, sigma = [], []
-    for row in sequences()["wrench x6"]:
-        c.step(row[:7], row[7:14], wrench=row[14:])
-        beta.append(c.report.beta)
-        sigma.append(c.report.sigma)
-    return flips(np.array(beta), np.array(sigma))
+    rows = sequences()["wrench x6"]
+    return flips(*open_loop(((row[:7], row[7:14], row[14:]) for row in rows), rule, books))
 
 
 def settling(rule: str, books: str) -> tuple[int, int, int]:
     """Switches while the arm settles onto q_d: (count, consecutive, smallest gap in steps)."""
-    c = nsb.Controller(variant="bypass", books=books, tank_share=rule)
-    beta, sigma = [], []
-    for q, dq in trajectory.settling(6000):
-        c.step(q, dq, wrench=np.zeros(6))
-        beta.append(c.report.beta)
-        sigma.append(c.report.sigma)
-    b, s = np.array(beta), np.array(sigma)
-    at = np.flatnonzero(((b[1:] == 0) != (b[:-1] == 0)) & (s[1:] > 0) & (s[:-1] > 0))
+    steps = ((q, dq, np.zeros(6)) for q, dq in trajectory.settling(6000))
+    at = switch_steps(*open_loop(steps, rule, books))
     gaps = np.diff(at)
     return len(at), int(np.sum(gaps == 1)), int(gaps.min()) if len(gaps) else 0
 
