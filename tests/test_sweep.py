@@ -31,6 +31,15 @@ def _experiment_alone(tmp_path: Path, hand: float, *params: str) -> dict[str, ob
     return summary
 
 
+def _assert_row_is(row: dict[str, object], summary: dict[str, object]) -> dict[str, object]:
+    """Every figure of ``summary`` (flattened) stands in ``row`` exactly; returns them."""
+    expected = sweep.flatten_summary(summary)
+    assert expected and set(expected) <= set(row)
+    for name, value in expected.items():
+        assert row[name] == float(value), name
+    return expected
+
+
 def test_sweep_row_matches_experiment_alone(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     result = subprocess.run(
@@ -43,10 +52,7 @@ def test_sweep_row_matches_experiment_alone(tmp_path: Path) -> None:
     by_stiffness = sorted(rows, key=lambda r: r["hand_stiffness"])
     assert [(r["nullspace_stiffness"], r["hand_stiffness"]) for r in by_stiffness] == [(4.0, 200.0), (4.0, 300.0)]
     row = next(r for r in rows if r["hand_stiffness"] == 200.0)
-    expected = sweep.flatten_summary(_experiment_alone(tmp_path, 200.0, "nullspace_stiffness=4.0"))
-    assert expected and set(expected) <= set(row)
-    for name, value in expected.items():
-        assert row[name] == float(value), name
+    _assert_row_is(row, _experiment_alone(tmp_path, 200.0, "nullspace_stiffness=4.0"))
     for plot in ("heatmap_non_passive_ratio.png", "beta_min_vs_hand_stiffness.png"):
         assert (out / plot).stat().st_size > 1000, plot
 
@@ -66,10 +72,7 @@ def test_named_axis_sweeps_tank_share(tmp_path: Path) -> None:
     assert result.returncode == 0, result.stderr
     rows = {r["tank_share"]: r for r in sweep.read_table(out / sweep.TABLE)}  # completion order: by name
     assert set(rows) == {"paper", "implicit"}
-    expected = sweep.flatten_summary(_experiment_alone(tmp_path, 1000.0, *tank, "tank_share=implicit"))
-    assert expected and set(expected) <= set(rows["implicit"])
-    for name, value in expected.items():
-        assert rows["implicit"][name] == float(value), name
+    expected = _assert_row_is(rows["implicit"], _experiment_alone(tmp_path, 1000.0, *tank, "tank_share=implicit"))
     assert any(rows["paper"][name] != rows["implicit"][name] for name in expected)
     for plot in ("heatmap_stored_energy_swing.png", "stored_energy_swing_vs_hand_stiffness.png"):
         assert (out / plot).stat().st_size > 1000, plot

@@ -323,11 +323,12 @@ def plot(rows: Sequence[Row], axes: Sequence[str], out: str | Path) -> dict[str,
             (axis,) = named
             fig = figure(3.6)
             ax = fig.add_subplot()
-            for i, value in enumerate(levels(axis)):
+            names = levels(axis)
+            for i, value in enumerate(names):
                 ys_of = [float(r[metric]) for r in rows if r[axis] == value]
                 ax.bar(i, float(np.mean(ys_of)), color="tab:blue", alpha=0.6)
                 ax.plot([i] * len(ys_of), ys_of, "o", color="k", ms=3)
-            ax.set_xticks(range(len(levels(axis))), levels(axis))
+            ax.set_xticks(range(len(names)), names)
             ax.set_xlabel(axis)
             ax.set_ylabel(label)
             ax.grid(alpha=0.3, axis="y")

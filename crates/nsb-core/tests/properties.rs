@@ -757,9 +757,10 @@ fn implicit_tank_share_settles_where_the_paper_share_cycles() {
 fn regression_state_next_to_the_stretched_pose_restores() {
     let q = [2.2761049764310223e-159; DOF];
     for variant in [Variant::ConstantGain, Variant::Bypass] {
-        for (params, steps) in [(Params::default(), 3), (Params { manipulability_min: 0.0, ..Params::default() }, 3)] {
+        for params in [Params::default(), Params { manipulability_min: 0.0, ..Params::default() }] {
             let mut controller = Controller::new(model().clone(), params, variant).unwrap();
             controller.reset(&q).unwrap();
+            let steps = 3;
             for k in 0..=steps {
                 let state = controller.state();
                 let length = state.last_z.norm();
