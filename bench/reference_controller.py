@@ -208,11 +208,14 @@ class ReferenceController:
         # Spec §7: ‖z‖ below 1e-150 is singular whatever manipulability_min (‖z‖ is inexact there).
         singular = not (norm_z >= max(self.p.manipulability_min, 1e-150)) or not pd
         if singular:
-            Z = self.Z_prev if self.Z_prev is not None else (z / norm_z if norm_z > 0 else np.eye(7)[6])
+            if self.Z_prev is not None:
+                Z = self.Z_prev
+            else:  # a run started singular: z/‖z‖ where ‖z‖ is exact, else Z = 0 (spec §7)
+                Z = z / norm_z if norm_z > 1e-150 else np.zeros(7)
             delta = SINGULAR_DAMPING * max(abs(float(np.trace(A))), 1.0)
             Lam_x = np.linalg.inv(A + delta * np.eye(6))
             Lam_n = float(Z @ M @ Z)
-            N = (Z @ M) / Lam_n
+            N = (Z @ M) / Lam_n if Lam_n > 0.0 else np.zeros(7)  # Z = 0: no null-space direction
             return dict(Z=Z, N=N, Lam_x=Lam_x, Minv=Minv, tau_mu=np.zeros(7), singular=True, manipulability=norm_z)
         Z = z / norm_z
         dZ = (dz - Z * float(Z @ dz)) / norm_z

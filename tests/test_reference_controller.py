@@ -253,6 +253,34 @@ def test_singular_pass(variant: str) -> None:
     assert max_dtau <= 1e-8
 
 
+@pytest.mark.parametrize("start", ["stretched", "next to it"])
+@pytest.mark.parametrize("variant", ["bypass", "constant"])
+def test_run_started_singular(variant: str, start: str) -> None:
+    """A run that starts singular: at the stretched pose (‖z‖ = 0) or 2.3e-159 rad from it on
+    every joint (‖z‖ ~1e-159, below nullspace::MANIPULABILITY_FLOOR, where z/‖z‖ is not of unit
+    length). Spec §7: it starts with Z = 0, then leaves the singularity (half a cosine to BENT,
+    0.5 s, then held): the reference agrees to 1e-8 N·m and on every report."""
+    q0 = STRETCHED if start == "stretched" else np.full(7, 2.2761049764310223e-159)
+    ours = nsb.Controller(variant=variant)
+    theirs = ref.ReferenceController(variant=variant)
+    n, max_dtau, n_singular = 500, 0.0, 0
+    for k in range(800):
+        s = 0.5 * (1 - np.cos(np.pi * min(k, n) / n))
+        ds = 0.5 * (np.pi / (n * DT)) * np.sin(np.pi * k / n) if k < n else 0.0
+        q, dq = q0 + s * (BENT - q0), ds * (BENT - q0)
+        tau, tau_ref = ours.step(q, dq), theirs.step(q, dq)
+        assert np.all(np.isfinite(tau)) and np.all(np.isfinite(tau_ref)), f"step {k}"
+        rep, rr = ours.report, theirs.report
+        for name in ENERGIES:
+            assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"step {k}: {name}"
+        for name in FLAGS:
+            assert getattr(rep, name) == rr[name], f"step {k}: {name}"
+        n_singular += rep.singular
+        max_dtau = max(max_dtau, float(np.max(np.abs(tau - tau_ref))))
+    assert n_singular > 10 and not rep.singular
+    assert max_dtau <= 1e-8
+
+
 @pytest.mark.parametrize("variant", ["bypass", "constant"])
 def test_beta_cap_and_w1_zero(variant: str) -> None:
     """Held still at q0, then at 1 % of q0's distance from q_d (w1 drops 10⁴×: β hits β_max
