@@ -11,15 +11,19 @@ so machine load hits all alike; the medians over the repeats and their ratios ar
 loop is what a user writes without the batch:
 ``for i, c in enumerate(controllers): c.step(q[i], dq[i], out=tau[i])``.
 
-The last way is the 2-thread figure's yardstick: the same work on two threads with nothing shared
-and no synchronisation but the GIL, which ``step`` releases. Its speed-up over one thread is what
-this machine gives two threads at that moment; the batch's own cost of going parallel is the gap
-between the two columns (at small n the halves' GIL hand-offs make the yardstick pessimistic).
+The last two ways are the 2-thread figure's yardsticks: the same work on two threads with nothing
+shared and no synchronisation but the GIL, which ``step`` releases ("halves"; at small n its GIL
+hand-offs make it pessimistic), and on two processes started together, each stepping a 1-thread
+batch of n/2 members, with nothing shared at all ("2 procs"). Their speed-up over one thread is
+what this machine gives two threads at that moment; the batch's own cost of going parallel is the
+gap between them and the 2-thread column.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
+import multiprocessing.connection
 import os
 import statistics
 import threading
@@ -39,6 +43,16 @@ def step_repeatedly(
         batch.step(q, dq, out=tau)
 
 
+def step_on_signal(connection: multiprocessing.connection.Connection, q: np.ndarray, dq: np.ndarray) -> None:
+    """A "2 procs" process: its own 1-thread batch of len(q) members; steps it the number of
+    times each message says and answers when done, until the message is 0."""
+    batch = nsb.ControllerBatch(nsb.Robot(), len(q), threads=1)
+    tau = np.zeros_like(q)
+    while iterations := connection.recv():
+        step_repeatedly(batch, q, dq, tau, iterations)
+        connection.send(True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
@@ -50,7 +64,8 @@ def main() -> None:
     print(f"cores: {os.cpu_count()}, load average: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
     print(
         f"{'n':>5} {'loop µs':>10} {'batch 1t µs':>12} {'batch 2t µs':>12} "
-        f"{'halves µs':>10} {'1t vs loop':>11} {'2t vs 1t':>9} {'halves vs 1t':>13}   (µs per member-step, medians)"
+        f"{'halves µs':>10} {'2 procs µs':>11} {'1t vs loop':>11} {'2t vs 1t':>9} {'halves vs 1t':>13} "
+        f"{'2 procs vs 1t':>14}   (µs per member-step, medians)"
     )
     for n in args.sizes:
         rng = np.random.default_rng(n)
@@ -68,7 +83,16 @@ def main() -> None:
         rows = [tau[i] for i in range(n)]
         q_rows, dq_rows = list(q), list(dq)
         iterations = max(1, args.member_steps // n)
-        times: dict[str, list[float]] = {"loop": [], "1": [], "2": [], "halves": []}
+        # spawn, not fork: this process runs rayon's threads.
+        context = multiprocessing.get_context("spawn")
+        pipes = [context.Pipe() for _ in halves]
+        processes = [
+            context.Process(target=step_on_signal, args=(child, q_part, dq_part), daemon=True)
+            for (_, child), (_, q_part, dq_part, _) in zip(pipes, halves)
+        ]
+        for process in processes:
+            process.start()
+        times: dict[str, list[float]] = {"loop": [], "1": [], "2": [], "halves": [], "procs": []}
         for _ in range(args.repeats):
             start = time.perf_counter_ns()
             for _ in range(iterations):
@@ -88,11 +112,26 @@ def main() -> None:
                 for worker in workers:
                     worker.join()
                 times["halves"].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
+                start = time.perf_counter_ns()
+                for parent, _ in pipes:
+                    parent.send(iterations)
+                for parent, _ in pipes:
+                    parent.recv()
+                times["procs"].append((time.perf_counter_ns() - start) * 1e-3 / (iterations * n))
+        for (parent, _), process in zip(pipes, processes):
+            parent.send(0)
+            process.join(timeout=60)
         loop, one, two = (statistics.median(times[k]) for k in ("loop", "1", "2"))
-        split = statistics.median(times["halves"]) if times["halves"] else None  # none for n = 1
-        split_time, split_ratio = (f"{split:10.2f}", f"{one / split:12.2f}×") if split else (f"{'-':>10}", f"{'-':>13}")
-        times_text = f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {split_time}"
-        print(f"{times_text} {loop / one:10.2f}× {one / two:8.2f}× {split_ratio}")
+        # The yardsticks' (time, ratio) cells; none for n = 1.
+        cells = {}
+        for way, width in (("halves", 10), ("procs", 11)):
+            if times[way]:
+                median = statistics.median(times[way])
+                cells[way] = (f"{median:{width}.2f}", f"{one / median:{width + 2}.2f}×")
+            else:
+                cells[way] = (f"{'-':>{width}}", f"{'-':>{width + 3}}")
+        times_text = f"{n:5d} {loop:10.2f} {one:12.2f} {two:12.2f} {cells['halves'][0]} {cells['procs'][0]}"
+        print(f"{times_text} {loop / one:10.2f}× {one / two:8.2f}× {cells['halves'][1]} {cells['procs'][1]}")
     print(f"load average after: {' '.join(f'{x:.1f}' for x in os.getloadavg())}")
 
 
