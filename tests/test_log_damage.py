@@ -78,22 +78,27 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     )
 
 
-def _chunk_ends(data: bytes) -> list[tuple[int, int]]:
-    """``(end offset, steps in chunks ending at or before it)`` from the mcap package's own
-    summary (ChunkIndex) of the intact file: what a cut at an offset must leave."""
+def _chunks(data: bytes) -> list[tuple[int, int, int]]:
+    """``(start offset, end offset, last log time)`` of each chunk that holds messages, from the
+    mcap package's own summary (ChunkIndex) of the intact file: what a cut at an offset must
+    leave."""
     import io
 
     from mcap.reader import SeekingReader
 
     summary = SeekingReader(io.BytesIO(data)).get_summary()
     assert summary is not None
-    ends = []
+    chunks = []
     for index in sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
         if not index.message_index_offsets:
             continue  # a chunk of schemas and channels only
         end = index.chunk_start_offset + index.chunk_length
-        ends.append((end, index.message_end_time))
-    return ends
+        chunks.append((index.chunk_start_offset, end, index.message_end_time))
+    return chunks
+
+
+# A chunk record's opcode (1 byte), length (8) and message start and end times (8 + 8).
+CHUNK_TIMES_END = 25
 
 
 def _check_against_original(log: nsb.log.Log, reports: list[dict[str, Any]]) -> None:
@@ -182,20 +187,42 @@ def test_a_log_missing_its_last_200_bytes_keeps_every_step(logs: dict[str, Any],
 
 def test_every_cut_recovers_every_complete_chunk(logs: dict[str, Any], tmp_path: Path) -> None:
     data = logs["finished"]
-    ends = _chunk_ends(data)
-    first_chunk = min(e for e, _ in ends)
-    offsets = sorted(set(np.linspace(first_chunk, len(data) - 1, 250).astype(int)) | {e for e, _ in ends})
+    chunks = _chunks(data)
+    first_end = min(end for _, end, _ in chunks)
+    ends = {end for _, end, _ in chunks}
+    offsets = sorted(set(np.linspace(first_end, len(data) - 1, 250).astype(int)) | ends)
     dt_ns = 1_000_000
+    cut_inside = 0
     for cut in offsets:
         log = _read(tmp_path / "cut.mcap", data[:cut])
         assert log is not None, cut
-        complete_chunks = [t for e, t in ends if e <= cut]
+        complete_chunks = [t for _, end, t in chunks if end <= cut]
         expected = 0 if not complete_chunks else max(complete_chunks) // dt_ns + 1
         assert len(log) == expected, (cut, len(log), expected)
         assert not log.complete
         _check_against_original(log, logs["reports"])
-        # A chunk cut after its header says how many steps it held.
-        assert len(log) + log.lost_steps <= STEPS
+        assert log.lost_steps == 0, cut  # every step was pushed (block=True): none dropped
+        # A chunk cut after its header's times claims the steps up to its last log time.
+        inside = [t for start, end, t in chunks if start + CHUNK_TIMES_END <= cut < end]
+        claimed = inside[0] // dt_ns + 1 - len(log) if inside else 0
+        assert log.cut_chunk_steps == claimed, (cut, log.cut_chunk_steps, claimed)
+        cut_inside += bool(inside)
+    assert cut_inside > 100
+
+
+def test_a_damaged_cut_chunk_header_is_no_lost_step(logs: dict[str, Any], tmp_path: Path) -> None:
+    """Found by hypothesis in CI (test_mutated_bytes_never_give_wrong_data): a byte of a cut
+    chunk's end time overwritten made ``lost_steps`` 135 in a 120-step log. No CRC covers a chunk
+    header, so what it claims is ``cut_chunk_steps``, not ``lost_steps``."""
+    data = logs["finished"]
+    start, end, _ = _chunks(data)[1]
+    mutated = bytearray(data[: (start + end) // 2])
+    mutated[start + 17 : start + CHUNK_TIMES_END] = (10**12).to_bytes(8, "little")  # 1000 s
+    log = _read(tmp_path / "cut.mcap", bytes(mutated))
+    assert log is not None and not log.complete
+    _check_against_original(log, logs["reports"])
+    assert 0 < len(log) < STEPS and log.lost_steps == 0
+    assert log.cut_chunk_steps == 10**6 + 1 - len(log)  # steps 0 … 10⁶ claimed, reported as a claim
 
 
 # ---- item 17: empty files ----------------------------------------------------------------

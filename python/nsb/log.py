@@ -67,8 +67,14 @@ class Log:
     damage: str | None = None
     """Where and how a file cut short ends (None for a finished file)."""
     lost_steps: int = 0
-    """Steps known to be missing: gaps in ``step_index`` (dropped, or in a lost chunk) and the
-    steps of a chunk cut in half (counted from its header's time range)."""
+    """Steps known to be missing: gaps in the ``step_index`` of the CRC-checked messages (steps
+    the logger dropped). The steps of a chunk the file ends inside are in :attr:`cut_chunk_steps`."""
+    cut_chunk_steps: int = 0
+    """Steps that the chunk the file ends inside claims past the last step read, from its
+    header's time range and the log's ``dt`` (0 when the file does not end inside a chunk's
+    records). An estimate: no CRC covers a chunk's header or, in a cut file, the metadata, so
+    damaged bytes there can make it wrong in either direction (a chunk of schemas and channels
+    only reads as one step)."""
     end_status: str | None = None
     """How the run ended (the ``nsb_end`` metadata): ``"complete"``, e.g. ``"interrupted:
     KeyboardInterrupt"``, or None (no such record: a crash, or an older file)."""
@@ -416,11 +422,11 @@ def read_log(path: str | Path) -> Log:
 
     A file cut short (the process died, :meth:`nsb.Logger.abort`, or bytes lost at the end) is
     read up to its last complete chunk: every step in it is returned, ``Log.complete`` is False,
-    ``Log.damage`` says where the file ends, and ``Log.lost_steps`` counts the steps known to be
-    missing (gaps in the step indices, and the steps of a chunk cut in half, from its header's
-    time range). A finished file whose run was cut short (``with Logger(...)`` left by an
-    exception) has the end status ``Log.end_status`` (e.g. ``"interrupted: KeyboardInterrupt"``)
-    and is not ``complete`` either.
+    ``Log.damage`` says where the file ends, ``Log.lost_steps`` counts the steps known to be
+    missing (gaps in the step indices), and ``Log.cut_chunk_steps`` estimates the steps of a chunk
+    cut in half from its header, which no CRC covers. A finished file whose run was cut short
+    (``with Logger(...)`` left by an exception) has the end status ``Log.end_status`` (e.g.
+    ``"interrupted: KeyboardInterrupt"``) and is not ``complete`` either.
 
     Checks that the three topics hold the same steps (same log times), with strictly
     increasing step indices (in file order, no duplicates; gaps are dropped steps).
@@ -487,13 +493,15 @@ def _read(path: Path, data: bytes) -> Log:
             raise _Damaged(f"`{key}` has shape {out.shape}, expected ({len(rows)}, {dof})")
         return out
 
-    # Steps known to be missing: gaps in the indices, and the steps of a cut chunk.
+    # Steps known to be missing: gaps in the CRC-checked indices. Apart from them, what the
+    # header of a chunk cut in half claims (nothing vouches for it).
     lost = int(np.sum(np.diff(steps) - 1)) if n > 1 else 0
+    cut_chunk_steps = 0
     if scan.cut_chunk_end_time is not None:
         dt_ns = float(metadata.get("params", {}).get("dt", 0.0)) * 1e9
         last = int(log_time[-1]) if n else start - int(round(dt_ns))
         if dt_ns > 0 and scan.cut_chunk_end_time > last:
-            lost += int(round((scan.cut_chunk_end_time - last) / dt_ns))
+            cut_chunk_steps = int(round((scan.cut_chunk_end_time - last) / dt_ns))
     end_status = None if scan.end is None else scan.end.get("status")
     complete = scan.footer and end_status in (None, STATUS_COMPLETE)
 
@@ -509,6 +517,7 @@ def _read(path: Path, data: bytes) -> Log:
         schemas=schemas,
         damage=scan.damage,
         lost_steps=lost,
+        cut_chunk_steps=cut_chunk_steps,
         end_status=end_status,
     )
 
