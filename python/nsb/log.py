@@ -424,7 +424,9 @@ def read_log(path: str | Path) -> Log:
     read up to its last complete chunk: every step in it is returned, ``Log.complete`` is False,
     ``Log.damage`` says where the file ends, ``Log.lost_steps`` counts the steps known to be
     missing (gaps in the step indices), and ``Log.cut_chunk_steps`` estimates the steps of a chunk
-    cut in half from its header, which no CRC covers. A finished file whose run was cut short
+    cut in half from its header, which no CRC covers. (Nor, in a file without its data-end
+    record, does one cover the records outside chunks, the ``nsb`` metadata among them: there
+    only the chunks' messages are checked.) A finished file whose run was cut short
     (``with Logger(...)`` left by an exception) has the end status ``Log.end_status`` (e.g.
     ``"interrupted: KeyboardInterrupt"``) and is not ``complete`` either.
 
