@@ -44,10 +44,12 @@ def step_repeatedly(
 
 
 def step_on_signal(connection: multiprocessing.connection.Connection, q: np.ndarray, dq: np.ndarray) -> None:
-    """A "2 procs" process: its own 1-thread batch of len(q) members; steps it the number of
-    times each message says and answers when done, until the message is 0."""
+    """A "2 procs" process: its own 1-thread batch of len(q) members; says when it is ready,
+    then steps it the number of times each message says and answers when done, until the
+    message is 0."""
     batch = nsb.ControllerBatch(nsb.Robot(), len(q), threads=1)
     tau = np.zeros_like(q)
+    connection.send(True)
     while iterations := connection.recv():
         step_repeatedly(batch, q, dq, tau, iterations)
         connection.send(True)
@@ -92,6 +94,8 @@ def main() -> None:
         ]
         for process in processes:
             process.start()
+        for parent, _ in pipes:
+            parent.recv()  # ready: the processes' start-up is not timed
         times: dict[str, list[float]] = {"loop": [], "1": [], "2": [], "halves": [], "procs": []}
         for _ in range(args.repeats):
             start = time.perf_counter_ns()
