@@ -16,7 +16,9 @@
 //! first, single members at the end), so a worker that starts late or runs slow takes fewer and
 //! the threads finish within about one member of each other; the caller then waits for the
 //! workers' last takes spinning rather than asleep (on a VM, waking a sleeping thread costs tens
-//! of µs). Rayon boxes each spawned job: `T − 1` small allocations per step
+//! of µs), for at most 50 µs. A worker not done by then is not running (another process has
+//! its core): the caller blocks, and takes the next 1, 2, 4, … (at most 1024, while it goes on)
+//! steps alone, so a loaded machine costs about what one thread does. Rayon boxes each spawned job: `T − 1` small allocations per step
 //! (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
 
 use std::fmt;
@@ -59,6 +61,11 @@ pub struct ControllerBatch {
     saved: Vec<(ControllerState, Report)>,
     /// Each member's step error, if any, of the step in progress.
     failures: Vec<Option<Error>>,
+    /// Steps still to take on the calling thread alone, after the workers kept a step waiting.
+    alone_steps_left: u32,
+    /// How many steps the last wait bought (doubled at each wait in a row, 0 after a step
+    /// without one).
+    alone_backoff: u32,
 }
 
 impl fmt::Debug for ControllerBatch {
@@ -71,6 +78,15 @@ impl fmt::Debug for ControllerBatch {
 /// failure slot, its rollback slot, its `q` and its `dq`.
 type MemberStep<'a> =
     ((((&'a mut Controller, &'a mut Option<Error>), &'a mut (ControllerState, Report)), &'a [f64]), &'a [f64]);
+
+/// How long a batch step's calling thread waits awake for the workers' last takes before it
+/// blocks: several member-steps (~2.5 µs each), far more than the threads' usual difference in
+/// finishing time (about one member-step), far less than a time slice (ms).
+const SPIN_WAIT: std::time::Duration = std::time::Duration::from_micros(50);
+
+/// The most steps a batch takes on the calling thread alone after its workers kept it waiting
+/// (see [`ControllerBatch::step`]).
+const MAX_ALONE_STEPS: u32 = 1024;
 
 /// Counts a worker's share as done when dropped (also if its step unwinds, so the caller's
 /// wait always ends).
@@ -150,7 +166,7 @@ impl ControllerBatch {
         };
         let saved = members.iter().map(|c| (c.state(), *c.report())).collect();
         let failures = vec![None; members.len()];
-        Ok(ControllerBatch { members, pool, threads, saved, failures })
+        Ok(ControllerBatch { members, pool, threads, saved, failures, alone_steps_left: 0, alone_backoff: 0 })
     }
 
     /// The number of members.
@@ -224,8 +240,18 @@ impl ControllerBatch {
                 .zip(dq.chunks_exact(DOF))
                 .for_each(step_one)
         };
+        // After a step whose workers kept the caller waiting (a worker not running: another
+        // process has its core), the next steps run on the calling thread alone, 1, 2, 4, …
+        // up to MAX_ALONE_STEPS while it goes on, so that a loaded machine costs about what one
+        // thread does instead of a time slice a step (11–20× slower at n = 8–64 beside one busy
+        // process). Scheduling only: the results are the same either way.
+        let alone = self.alone_steps_left > 0;
+        self.alone_steps_left = self.alone_steps_left.saturating_sub(1);
         match &self.pool {
             None => step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq)),
+            Some(_) if alone => {
+                step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq))
+            }
             Some(pool) => {
                 // One queue of the members, which the calling thread takes from the front and
                 // the pool's `threads − 1` workers from the back until it is empty: a worker that
@@ -255,7 +281,7 @@ impl ControllerBatch {
                     // itself is still consistent.
                     let take = |front| queue.lock().unwrap_or_else(PoisonError::into_inner).take(front);
                     let pending = AtomicUsize::new(workers);
-                    pool.in_place_scope(|scope| {
+                    let kept_waiting = pool.in_place_scope(|scope| {
                         for _ in 0..workers {
                             let (pending, take) = (&pending, &take);
                             scope.spawn(move |_| {
@@ -268,19 +294,29 @@ impl ControllerBatch {
                         while let Some(share) = take(true) {
                             step_share(share);
                         }
-                        // Wait for the workers' last takes awake: the scope's own wait puts this
-                        // thread to sleep, and on a VM waking it (and then the worker, asleep by
-                        // the next step) costs tens of µs per step.
+                        // Wait for the workers' last takes awake, for a while: the scope's own
+                        // wait puts this thread to sleep, and on a VM waking it (and then the
+                        // worker, asleep by the next step) costs tens of µs per step. A worker
+                        // still pending after `SPIN_WAIT` is not running (another process has
+                        // its core): then this thread blocks in the scope's wait rather than
+                        // keep its own core busy, and the next steps run alone (above).
+                        let spin_start = std::time::Instant::now();
                         let mut spins = 0u32;
                         while pending.load(Ordering::Acquire) != 0 {
-                            spins = spins.saturating_add(1);
-                            if spins < 1 << 16 {
-                                std::hint::spin_loop();
-                            } else {
-                                std::thread::yield_now(); // a descheduled worker: give the core back
+                            std::hint::spin_loop();
+                            spins = spins.wrapping_add(1);
+                            if spins % 256 == 0 && spin_start.elapsed() > SPIN_WAIT {
+                                return true;
                             }
                         }
+                        false
                     });
+                    if kept_waiting {
+                        self.alone_backoff = (2 * self.alone_backoff).clamp(1, MAX_ALONE_STEPS);
+                        self.alone_steps_left = self.alone_backoff;
+                    } else {
+                        self.alone_backoff = 0;
+                    }
                 }
             }
         }
