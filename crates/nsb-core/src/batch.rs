@@ -243,7 +243,7 @@ impl ControllerBatch {
         // After a step whose workers kept the caller waiting (a worker not running: another
         // process has its core), the next steps run on the calling thread alone, 1, 2, 4, …
         // up to MAX_ALONE_STEPS while it goes on, so that a loaded machine costs about what one
-        // thread does instead of a time slice a step (11–20× slower at n = 8–64 beside one busy
+        // thread does instead of a time slice a step (10–110× slower at n = 8–64 beside one busy
         // process). Scheduling only: the results are the same either way.
         let alone = self.alone_steps_left > 0;
         self.alone_steps_left = self.alone_steps_left.saturating_sub(1);
