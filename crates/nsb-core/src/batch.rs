@@ -18,8 +18,8 @@
 //! workers' last takes spinning rather than asleep (on a VM, waking a sleeping thread costs tens
 //! of µs), for at most 50 µs. A worker not done by then is not running (another process has
 //! its core): the caller blocks, and takes the next 1, 2, 4, … (at most 1024, while it goes on)
-//! steps alone, so a loaded machine costs about what one thread does. Rayon boxes each spawned job: `T − 1` small allocations per step
-//! (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
+//! steps alone, so a loaded machine costs about what one thread does. Rayon boxes each spawned
+//! job: `T − 1` small allocations per step (`tests/alloc_batch.rs`). A hard real-time loop steps a single [`Controller`].
 
 use std::fmt;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -245,13 +245,10 @@ impl ControllerBatch {
         // up to MAX_ALONE_STEPS while it goes on, so that a loaded machine costs about what one
         // thread does instead of a time slice a step (10–110× slower at n = 8–64 beside one busy
         // process). Scheduling only: the results are the same either way.
-        let alone = self.alone_steps_left > 0;
+        let pool = self.pool.as_ref().filter(|_| self.alone_steps_left == 0);
         self.alone_steps_left = self.alone_steps_left.saturating_sub(1);
-        match &self.pool {
+        match pool {
             None => step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq)),
-            Some(_) if alone => {
-                step_share(((((&mut self.members[..], &mut self.failures[..]), &mut self.saved[..]), q), dq))
-            }
             Some(pool) => {
                 // One queue of the members, which the calling thread takes from the front and
                 // the pool's `threads − 1` workers from the back until it is empty: a worker that
