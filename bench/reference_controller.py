@@ -45,6 +45,7 @@ Array = npt.NDArray[np.float64]
 
 PANDA_TCP = "panda_hand_tcp"
 SINGULAR_DAMPING = 0.01  # δ of Λx at a singular pose (nullspace.rs docs), 1/kg
+MANIPULABILITY_FLOOR = 1e-150  # spec §7: ‖z‖ at or below is singular (‖z‖ is inexact there)
 
 
 def gain(value: Any, n: int) -> Array:
@@ -205,13 +206,13 @@ class ReferenceController:
             pd = True
         except np.linalg.LinAlgError:
             pd = False
-        # Spec §7: ‖z‖ below 1e-150 is singular whatever manipulability_min (‖z‖ is inexact there).
-        singular = not (norm_z >= max(self.p.manipulability_min, 1e-150)) or not pd
+        # Spec §7: ‖z‖ below MANIPULABILITY_FLOOR is singular whatever manipulability_min.
+        singular = not (norm_z >= max(self.p.manipulability_min, MANIPULABILITY_FLOOR)) or not pd
         if singular:
             if self.Z_prev is not None:
                 Z = self.Z_prev
             else:  # a run started singular: z/‖z‖ where ‖z‖ is exact, else Z = 0 (spec §7)
-                Z = z / norm_z if norm_z > 1e-150 else np.zeros(7)
+                Z = z / norm_z if norm_z > MANIPULABILITY_FLOOR else np.zeros(7)
             delta = SINGULAR_DAMPING * max(abs(float(np.trace(A))), 1.0)
             Lam_x = np.linalg.inv(A + delta * np.eye(6))
             Lam_n = float(Z @ M @ Z)

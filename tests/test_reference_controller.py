@@ -17,6 +17,7 @@ import importlib.util
 import sys
 from collections.abc import Iterable, Iterator
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -124,6 +125,16 @@ POWERS = (
 )
 FLAGS = ("rate_limited", "effort_limited", "tank_full", "budget_empty", "beta_capped", "w1_zero", "singular")
 
+
+def assert_energies_and_flags_agree(rep: nsb.Report, rr: dict[str, Any], where: str) -> set[str]:
+    """Every stored energy to ENERGY_ATOL and every flag exactly; returns the flags set."""
+    for name in ENERGIES:
+        assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"{where}: {name}"
+    for name in FLAGS:
+        assert getattr(rep, name) == rr[name], f"{where}: {name}"
+    return {name for name in FLAGS if rr[name]}
+
+
 CASES = {
     "observer": (False, 1.0),
     "measured": (True, 1.0),
@@ -149,17 +160,12 @@ def test_controller_agrees_with_reference(variant: str, tank_share: str, case: s
         tau_scale = max(tau_scale, float(np.max(np.abs(tau_ref))))
         rep, rr = ours.report, theirs.report
         where = f"{variant}/{tank_share}/{case} step {k}"
-        for name in ENERGIES:
-            assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"{where}: {name}"
+        fired |= assert_energies_and_flags_agree(rep, rr, where)
         for name in POWERS:
             assert abs(getattr(rep, name) - rr[name]) <= 1e-7, f"{where}: {name}"
         assert_beta_close(rep.beta, rr["beta"], rr["error_energy"], where)
         assert abs(rep.alpha - rr["alpha"]) <= 1e-6, f"{where}: α"
         assert rep.sigma == rr["sigma"] and rep.psi == rr["psi"], f"{where}: σ, ψ"
-        for name in FLAGS:
-            assert getattr(rep, name) == rr[name], f"{where}: {name}"
-            if rr[name]:
-                fired.add(name)
         if rr["sigma"] == 0.0:
             fired.add("tank_empty")
     rel = max_dtau / tau_scale
@@ -271,10 +277,7 @@ def test_run_started_singular(variant: str, start: str) -> None:
         tau, tau_ref = ours.step(q, dq), theirs.step(q, dq)
         assert np.all(np.isfinite(tau)) and np.all(np.isfinite(tau_ref)), f"step {k}"
         rep, rr = ours.report, theirs.report
-        for name in ENERGIES:
-            assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"step {k}: {name}"
-        for name in FLAGS:
-            assert getattr(rep, name) == rr[name], f"step {k}: {name}"
+        assert_energies_and_flags_agree(rep, rr, f"step {k}")
         n_singular += rep.singular
         max_dtau = max(max_dtau, float(np.max(np.abs(tau - tau_ref))))
     assert n_singular > 10 and not rep.singular
@@ -296,12 +299,7 @@ def test_beta_cap_and_w1_zero(variant: str) -> None:
         tau, tau_ref = ours.step(q, dq), theirs.step(q, dq)
         assert float(np.max(np.abs(tau - tau_ref))) <= 1e-10, f"step {k}"
         rep, rr = ours.report, theirs.report
-        for name in ENERGIES:
-            assert abs(getattr(rep, name) - rr[name]) <= ENERGY_ATOL, f"step {k}: {name}"
+        fired |= assert_energies_and_flags_agree(rep, rr, f"step {k}")
         assert_beta_close(rep.beta, rr["beta"], rr["error_energy"], f"step {k}")
-        for name in FLAGS:
-            assert getattr(rep, name) == rr[name], f"step {k}: {name}"
-            if rr[name]:
-                fired.add(name)
     if variant == "bypass":
         assert {"beta_capped", "w1_zero"} <= fired, fired
