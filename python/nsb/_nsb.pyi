@@ -29,6 +29,7 @@ __all__ = [
     "VARIANT_LABELS",
     "BOOKS",
     "TANK_SHARES",
+    "ENVELOPES",
     "CODE_PATHS",
     "__version__",
 ]
@@ -56,11 +57,16 @@ VARIANT_LABELS: Final[dict[str, str]]
 
 BOOKS: Final[tuple[str, ...]]
 """The book-keeping modes, the values of the parameter ``books``, from the core
-(``nsb_core::books::BookKeeping::NAMES``): ``("paper", "sampled")``."""
+(``nsb_core::books::BookKeeping::NAMES``, the default first): ``("sampled", "paper")``."""
 
 TANK_SHARES: Final[tuple[str, ...]]
 """How the bypass controller's α (eq. 15) is evaluated, the values of the parameter
 ``tank_share``, from the core (``nsb_core::books::TankShare::NAMES``): ``("paper", "implicit")``."""
+
+ENVELOPES: Final[tuple[str, ...]]
+"""The safety envelopes, the values of the parameter ``envelope`` (``docs/spec/controller.md``
+§8), from the core (``nsb_core::envelope::Envelope::NAMES``, the default first):
+``("robot", "off", "reduced")``."""
 
 _Vector = npt.ArrayLike
 """A 1-D sequence or array of 7 real numbers (a joint vector)."""
@@ -311,10 +317,21 @@ class Report:
         """``V_n`` (``w2`` for the bypass controller), J."""
     @property
     def controller_energy(self) -> float:
-        """``H_c = T_adm + V_pi + V_n + E_t``, J."""
+        """``H_c = T_adm + V_pi + V_n + V_band + E_t``, J."""
     @property
     def manipulability(self) -> float:
         """``‖z‖ = √det(J Jᵀ)``."""
+    @property
+    def power_envelope(self) -> float:
+        """``dqᵀτ_env``, the safety envelope's torque's power into the robot (≤ 0 from its
+        dampers), W."""
+    @property
+    def envelope_dissipation(self) -> float:
+        """``−dqᵀτ_d + D_sat``, the power the envelope's damping floor and speed saturation take
+        out, W."""
+    @property
+    def band_potential(self) -> float:
+        """``V_band``, the energy stored in the envelope's position bands (part of ``H_c``), J."""
     @property
     def rate_limited(self) -> bool:
         """The torque-rate limit changed the torque."""
@@ -342,6 +359,21 @@ class Report:
     @property
     def wrench_measured(self) -> bool:
         """The step used a measured wrench."""
+    @property
+    def admittance_saturated(self) -> bool:
+        """The envelope saturated the admittance model's speed (spec §8.1)."""
+    @property
+    def joint_velocity_damped(self) -> bool:
+        """A joint's speed was above ``ρ ×`` its allowed speed: the damping floor acted (§8.2)."""
+    @property
+    def tcp_speed_damped(self) -> bool:
+        """The TCP's speed was above ``ρ ×`` its limit: the TCP barrier acted (§8.2)."""
+    @property
+    def in_position_band(self) -> bool:
+        """A joint was inside a position band near a URDF limit (§8.3)."""
+    @property
+    def empty_tank_damped(self) -> bool:
+        """``σ = 0`` and the envelope damped the joints (§8.2)."""
     @property
     def beyond_joint_limits(self) -> bool:
         """A measured ``q`` was outside the URDF joint limits (accepted, flagged)."""
@@ -372,6 +404,9 @@ class Report:
     @property
     def tcp_position(self) -> _F64Array:
         """``p``, the TCP position, shape (3,)."""
+    @property
+    def envelope_torque(self) -> _F64Array:
+        """``τ_env``, the safety envelope's part of ``τ`` before the limits, N·m, shape (7,)."""
     def as_dict(self) -> dict[str, float | bool | int | _F64Array]:
         """Every field by name: floats, bools and float64 arrays."""
 
@@ -384,8 +419,12 @@ class Controller:
     controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
     the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
     default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
-    diagonal, or a symmetric positive-definite matrix), or a name (``books``: ``"paper"``, the
-    default, or ``"sampled"``, exact discrete-time energy books; ``tank_share``: ``"paper"``, the
+    diagonal, or a symmetric positive-definite matrix), or a name (``books``: ``"sampled"``, the
+    default, exact discrete-time energy books, or ``"paper"``, the paper's; ``envelope``:
+    ``"robot"``, the default safety envelope that keeps the arm within its URDF joint velocity and
+    position limits and the TCP within ``tcp_speed_limit`` and ``tcp_angular_speed_limit``,
+    ``"reduced"`` (the TCP at ISO 10218-1's 0.25 m/s) or ``"off"``, ``docs/spec/controller.md``
+    §8, :data:`ENVELOPES`; ``tank_share``: ``"paper"``, the
     default, or ``"implicit"``, eq. 15's α evaluated at the β of the budget the step leaves, which
     keeps a small budget from cycling, ``docs/spec/controller.md`` §5c; :data:`TANK_SHARES`).
     ``velocity_limit_factor``

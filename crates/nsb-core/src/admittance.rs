@@ -2,6 +2,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
+use crate::envelope::{saturate_twist, EnvelopeLimits};
 use crate::model::{Data, Vec6, VecN};
 use crate::params::{GainMatrix, Gains};
 use crate::so3;
@@ -25,13 +26,24 @@ impl Admittance {
     }
 
     /// One semi-implicit Euler step of `Λ̄ dv_d + μ̄ v_d = F'_e` (eq. 8):
-    /// `v_d ← v_d + dt Λ̄⁻¹(F'_e − μ̄ v_d)`, `p_d ← p_d + dt v_d[0:3]`, `R_d ← Exp(dt v_d[3:6]) R_d`.
+    /// `v_d ← v_d + dt Λ̄⁻¹(F'_e − μ̄ v_d)`, `p_d ← p_d + dt v_d[0:3]`, `R_d ← Exp(dt v_d[3:6]) R_d`,
+    /// with the new `v_d` saturated by the safety envelope (spec §8.1) before it is integrated.
+    /// Returns the twist before the saturation, if it saturated.
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
-    pub fn update(&mut self, mass_inverse: &GainMatrix<6>, damping: &GainMatrix<6>, force: &Vec6, dt: f64) {
+    pub fn update(
+        &mut self,
+        mass_inverse: &GainMatrix<6>,
+        damping: &GainMatrix<6>,
+        force: &Vec6,
+        dt: f64,
+        envelope: &EnvelopeLimits,
+    ) -> Option<Vec6> {
         self.twist += mass_inverse.times(&(force - damping.times(&self.twist))) * dt;
+        let saturated = if envelope.active { saturate_twist(&mut self.twist, envelope) } else { None };
         self.position += self.twist.fixed_rows::<3>(0) * dt;
         let rotation_step = so3::exp(&(self.twist.fixed_rows::<3>(3) * dt));
         self.rotation = rotation_step * self.rotation;
+        saturated
     }
 
     /// The pose error `x̃ = [p_d − p; Log(R_d Rᵀ)]` (spec §4.5).

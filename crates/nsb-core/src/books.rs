@@ -23,17 +23,18 @@ pub enum BookKeeping {
     /// The paper's books (eq. 11–24): each power times the period (rectangle rule). Passive in
     /// continuous time; in the sampled loop they leak what the held torque does beyond the
     /// rectangle rule (spec §5b).
-    #[default]
     Paper,
     /// Exact discrete-time books: `H_c` changes by exactly `−e_{k−1}`, the energy the held torque
     /// delivered over the last period, `e_{k−1} = τ_{k−1}ᵀ(q_k − q_{k−1}) − (U(q_k) − U(q_{k−1}))`,
     /// less what a full tank refuses; the tank is the closing entry `E_t = H_c − T_adm − V_pi − V_n`.
+    /// The default.
+    #[default]
     Sampled,
 }
 
 impl BookKeeping {
     /// Every value, the default first.
-    pub const ALL: [BookKeeping; 2] = [BookKeeping::Paper, BookKeeping::Sampled];
+    pub const ALL: [BookKeeping; 2] = [BookKeeping::Sampled, BookKeeping::Paper];
 
     /// The parameter's value names, as in TOML and Python (serde's `snake_case` of the cases).
     pub const NAMES: [&'static str; 2] = [BookKeeping::ALL[0].name(), BookKeeping::ALL[1].name()];
@@ -309,7 +310,7 @@ pub struct Powers {
     pub external: f64,
     /// `B = dx̃ᵀ K_ai x̃ + D_pi`: flow-determined power of the velocity-PI (`Ė_b`).
     pub bypass: f64,
-    /// `D_adm = v_dᵀ μ̄ v_d`: admittance damping.
+    /// `D_adm = v_dᵀ μ̄ v_d` (plus `D_sat` while the envelope saturates `v_d`): admittance damping.
     pub admittance_dissipation: f64,
     /// `D_pi = ψ dx̃ᵀ K_ap dx̃`: velocity-PI damping.
     pub pi_dissipation: f64,
@@ -319,6 +320,14 @@ pub struct Powers {
     pub nullspace_spring: f64,
     /// `dqᵀ(τ_clipped − τ)`: the power the limits added (charged to the tank).
     pub clipping: f64,
+    /// `dqᵀτ_env`, the safety envelope's torque's power into the robot (spec §8.5), W.
+    pub envelope: f64,
+    /// `D_sat`, the admittance speed saturation's dissipation (spec §8.1; part of
+    /// `admittance_dissipation`), W.
+    pub saturation: f64,
+    /// `V_band(q_k) − V_band(q_{k−1})`, the change of the position bands' potential over the
+    /// period (spec §8.5), J.
+    pub band_change: f64,
 }
 
 impl Powers {
@@ -353,7 +362,8 @@ impl Books {
     /// `powers` use `E_t` before this update.
     ///
     /// The deltas are the variant's ([`Variant::book_deltas`], eq. 13, 20b, 24); then, for both,
-    /// `ΔE_t −= dt dqᵀ(τ_clipped − τ)`.
+    /// `ΔE_t −= dt dqᵀ(τ_clipped − τ)`, and the envelope's `dt dqᵀτ_env + ΔV_band` (spec §8.5: `H_c`,
+    /// which holds `V_band`, then changes by exactly the envelope's `−dt dqᵀτ_env`).
     ///
     /// Edge rules: if `w2 + Δw2 < 0`, that deficit is taken from `E_t` and `w2 = 0`; a full
     /// tank refuses charge but never a draw — a choice where the spec is terse: a charge is
@@ -367,6 +377,7 @@ impl Books {
         let mut rules = BookRules::default();
         let (mut tank_delta, budget_delta) = variant.book_deltas(powers, alpha, dt);
         tank_delta -= dt * powers.clipping;
+        tank_delta -= dt * powers.envelope + powers.band_change; // both 0.0 without the envelope
 
         // Budget empty: a negative `w2 + Δw2` is taken from the tank and `w2 = 0`.
         let budget = self.budget + budget_delta;
@@ -541,6 +552,9 @@ impl Powers {
             pi_spring,
             nullspace_spring: gain.update.beta * dq.dot(&forces.nullspace.stiffness),
             clipping: dq.dot(&(torque - torques.unclipped)),
+            envelope: 0.0,
+            saturation: 0.0,
+            band_change: 0.0,
         }
     }
 }
@@ -554,7 +568,9 @@ pub struct Storages {
     pub task_potential: f64,
     /// `V_n`, the variant's ([`Variant::nullspace_potential`]).
     pub nullspace_potential: f64,
-    /// `H_c = T_adm + V_pi + V_n + E_t`.
+    /// `V_band`, the safety envelope's position bands (spec §8.3).
+    pub band_potential: f64,
+    /// `H_c = T_adm + V_pi + V_n + V_band + E_t`.
     pub controller_energy: f64,
 }
 
@@ -569,6 +585,7 @@ impl Storages {
         errors: &TaskErrors,
         forces: &Forces,
         gain: &NullspaceGain,
+        band_potential: f64,
     ) -> Storages {
         let task_potential = 0.5 * errors.pose_error.dot(&forces.task.stiffness);
         let spring = || 0.5 * gain.modulated_error.dot(&forces.nullspace.stiffness);
@@ -576,23 +593,27 @@ impl Storages {
             admittance_energy,
             task_potential,
             nullspace_potential: variant.nullspace_potential(0.0, spring),
+            band_potential,
             controller_energy: f64::NAN,
         }
     }
 
-    /// `T_adm + V_pi` and the `V_n` outside the books (what the sampled books' closing entry
-    /// subtracts from `H_c`).
+    /// `T_adm + V_pi`, the `V_n` outside the books and `V_band` (what the sampled books' closing
+    /// entry subtracts from `H_c`).
     #[inline]
     pub fn outside_books(&self) -> f64 {
-        self.admittance_energy + self.task_potential + self.nullspace_potential
+        self.admittance_energy + self.task_potential + self.nullspace_potential + self.band_potential
     }
 
-    /// `V_n` and `H_c = T_adm + V_pi + V_n + E_t` after this step's update of `books`.
+    /// `V_n` and `H_c = T_adm + V_pi + V_n + V_band + E_t` after this step's update of `books`.
     #[inline]
     pub fn close(&mut self, variant: Variant, books: &Books) {
         let outside = self.nullspace_potential;
         self.nullspace_potential = variant.nullspace_potential(books.budget, || outside);
-        self.controller_energy =
-            self.admittance_energy + self.task_potential + self.nullspace_potential + books.tank_energy;
+        self.controller_energy = self.admittance_energy
+            + self.task_potential
+            + self.nullspace_potential
+            + self.band_potential
+            + books.tank_energy;
     }
 }

@@ -15,6 +15,7 @@ use crate::admittance::Admittance;
 use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages};
 use crate::cpu::{self, CodePath};
 use crate::dynamics;
+use crate::envelope::{self, EnvelopeLimits, EnvelopeTorque};
 use crate::error::{all_finite, check_input, Error, InputErrorKind};
 use crate::limits;
 use crate::model::{Data, Model, Vec6, VecN, DOF};
@@ -60,6 +61,10 @@ pub struct ControllerState {
     /// The sampled books' `q_{k−1}`, `U(q_{k−1})` and `H_c(k−1)` (kept only with
     /// `books = "sampled"`; with the paper's books it stays at the run's start).
     pub ledger: Ledger,
+    /// `V_band(q)` of the last step, J: the safety envelope's position bands (spec §8.5; the
+    /// paper's books charge its change to the tank). 0 with the envelope off.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub band_potential: f64,
 }
 
 /// The bypass controller or its constant-gain baseline, for one robot.
@@ -77,6 +82,8 @@ pub struct Controller {
     /// The compiled copy of the step that runs ([`CodePath::fastest`] unless set): always one
     /// the CPU supports, which is what makes the dispatch in `step_impl` sound.
     code_path: CodePath,
+    /// The safety envelope (spec §8), resolved from the model and the parameters.
+    envelope: EnvelopeLimits,
     /// The model's joint position limits, for [`Report::beyond_joint_limits`].
     lower_limits: VecN,
     /// See `lower_limits`.
@@ -106,8 +113,17 @@ impl Controller {
         let velocity_bound = model.velocity_limits() * params.velocity_limit_factor;
         let (lower_limits, upper_limits) = (model.lower_limits(), model.upper_limits());
         let z_axes = model.all_joints_about_z();
+        let envelope = EnvelopeLimits::new(
+            &model,
+            params.envelope,
+            (params.tcp_speed_limit, params.tcp_angular_speed_limit),
+            params.envelope_onset,
+            params.position_band,
+            params.tank_empty_damping,
+        );
         Ok(Controller {
             model,
+            envelope,
             effort_limits,
             velocity_bound,
             z_axes,
@@ -209,7 +225,7 @@ impl Controller {
         check_input("q", q, DOF)?;
         let q = VecN::from_column_slice(q);
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &VecN::zeros());
-        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &q);
+        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &self.envelope, &q);
         if !state.is_finite() {
             return Err(Error::Numerical { quantity: "initial state" });
         }
@@ -299,7 +315,7 @@ impl Controller {
         let Some(mass_cholesky) = crate::model::cholesky(data.mass_matrix) else {
             return Err(Error::Numerical { quantity: "mass_matrix" });
         };
-        let start = || ControllerState::started_at(&self.model, data, gains, params, &q);
+        let start = || ControllerState::started_at(&self.model, data, gains, params, &self.envelope, &q);
         let mut state = if self.state.started { self.state } else { start() };
         let sampled = params.books == BookKeeping::Sampled;
         let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
@@ -320,7 +336,8 @@ impl Controller {
         let tank_before = if sampled { state.books.tank_energy - delivered } else { state.books.tank_energy };
         let sigma = books::tank_valve(tank_before);
         let valved_wrench = external_wrench * sigma;
-        state.admittance.update(&gains.virtual_mass_inverse, &gains.virtual_damping, &valved_wrench, dt);
+        let before_saturation =
+            state.admittance.update(&gains.virtual_mass_inverse, &gains.virtual_damping, &valved_wrench, dt, &self.envelope);
         let errors = state.admittance.task_errors(data, &dq);
 
         // 6. Null-space gain (eq. 19–21).
@@ -329,23 +346,31 @@ impl Controller {
         state.books.budget = gain.update.budget;
 
         // 7. Forces (eq. 9, 10); 8. torque (eq. 7); 9. limits.
+        // (And the safety envelope's torque, spec §8, held for the nominal period.)
         let forces = Forces::compute(gains, &errors, &gain, sigma, valved_wrench);
-        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, &errors.tcp_twist, sampled);
+        let envelope = self.envelope_torque(&mass_cholesky, &nullspace, &q, &dq, &errors.tcp_twist, sigma);
+        let envelope_total = envelope.total();
+        let active = self.envelope.active.then_some(&envelope_total);
+        let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, &errors.tcp_twist, sampled, active);
         let mut torque = torques.unclipped;
         let rate_reference = self.rate_reference(&state, data);
         let clipped =
             limits::clip_torque(&mut torque, &rate_reference, params.torque_rate_max * params.dt, &self.effort_limits);
 
         // 10. Energy books (§5, or §5b sampled) and the storages.
-        let powers = Powers::compute(gains, &dq, &state.admittance.twist, &errors, &forces, &gain, &torques, &torque);
+        let mut powers = Powers::compute(gains, &dq, &state.admittance.twist, &errors, &forces, &gain, &torques, &torque);
+        if self.envelope.active {
+            self.book_envelope(&mut powers, &state, &envelope, before_saturation, &dq, dt);
+        }
         let alpha =
             variant.tank_share(params.tank_share, &gain, &powers, tank_before, params.tank_max, params.beta_max, dt);
         let admittance_energy = state.admittance.kinetic_energy(&gains.virtual_mass);
-        let mut storages = Storages::held(variant, admittance_energy, &errors, &forces, &gain);
+        let mut storages = Storages::held(variant, admittance_energy, &errors, &forces, &gain, envelope.band_potential);
         let tank_and_budget = state.ledger.controller_energy - delivered - storages.outside_books(); // sampled only
         let rules = state.books.keep(params.books, variant, &powers, alpha, params.tank_max, dt, tank_and_budget);
         storages.close(variant, &state.books);
         state.end_step(&torque, data, &q, potential, storages.controller_energy, sampled, dt - params.dt);
+        state.band_potential = envelope.band_potential;
 
         let report = Report::assemble(&StepParts {
             dt: params.dt,
@@ -366,8 +391,58 @@ impl Controller {
             powers: &powers,
             rules,
             storages: &storages,
+            envelope: &envelope,
+            saturated: before_saturation.is_some(),
         });
         self.commit(&mut state, &report)
+    }
+
+    /// The safety envelope's torque of this step (spec §8.2–8.4), held for `params.dt`.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+    fn envelope_torque(
+        &self,
+        mass_cholesky: &Cholesky<f64, nalgebra::Const<DOF>>,
+        nullspace: &NullSpace,
+        q: &VecN,
+        dq: &VecN,
+        tcp_twist: &Vec6,
+        sigma: f64,
+    ) -> EnvelopeTorque {
+        if !self.envelope.active {
+            return EnvelopeTorque::zero();
+        }
+        envelope::envelope_torque(
+            &self.envelope,
+            &self.data,
+            mass_cholesky.l_dirty(),
+            &nullspace.minv_jt,
+            q,
+            dq,
+            tcp_twist,
+            sigma,
+            self.params.dt,
+        )
+    }
+
+    /// The envelope's powers (spec §8.5): `dqᵀτ_env`, the speed saturation's `D_sat` (the work of
+    /// the force the admittance model actually integrated, part of `D_adm`) and `ΔV_band`.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+    fn book_envelope(
+        &self,
+        powers: &mut Powers,
+        state: &ControllerState,
+        envelope: &EnvelopeTorque,
+        before_saturation: Option<Vec6>,
+        dq: &VecN,
+        dt: f64,
+    ) {
+        powers.envelope = dq.dot(&envelope.total());
+        if let Some(before) = before_saturation {
+            let after = state.admittance.twist;
+            powers.saturation = after.dot(&self.gains.virtual_mass.times(&(before - after))) / dt;
+            powers.admittance_dissipation += powers.saturation;
+        }
+        powers.band_change = envelope.band_potential - state.band_potential;
     }
 
     /// The velocity policy ([`Params::velocity_limit_factor`]): a sample far above what the
@@ -469,12 +544,21 @@ impl ControllerState {
             last_z: RowN::zeros(),
             period_excess: 0.0,
             ledger: Ledger::start(&VecN::zeros(), 0.0, params.tank_initial),
+            band_potential: 0.0,
         }
     }
 
     /// The initial state of spec §3 at `q`, from `data` filled at `q`.
-    fn started_at(model: &Model, data: &Data, gains: &Gains, params: &Params, q: &VecN) -> Self {
+    fn started_at(
+        model: &Model,
+        data: &Data,
+        gains: &Gains,
+        params: &Params,
+        envelope: &EnvelopeLimits,
+        q: &VecN,
+    ) -> Self {
         let (_, w1) = books::joint_error_energy(gains, q);
+        let band_potential = envelope::band_potential(envelope, q);
         let z = crate::nullspace::generalized_cross_product(&data.jacobian);
         let norm = z.norm();
         ControllerState {
@@ -489,9 +573,14 @@ impl ControllerState {
             previous_gravity: data.gravity_torque,
             last_z: if norm > crate::nullspace::MANIPULABILITY_FLOOR { z / norm } else { RowN::zeros() },
             period_excess: 0.0,
-            // H_c before the first step: E_t,init + V_n, V_n = w2 = w1 (bypass) or ½q̄ᵀK_np q̄ = w1
-            // (constant gain, β = 1); T_adm = V_pi = 0.
-            ledger: Ledger::start(q, dynamics::gravitational_potential(model, data), params.tank_initial + w1),
+            // H_c before the first step: E_t,init + V_n + V_band, V_n = w2 = w1 (bypass) or
+            // ½q̄ᵀK_np q̄ = w1 (constant gain, β = 1); T_adm = V_pi = 0.
+            ledger: Ledger::start(
+                q,
+                dynamics::gravitational_potential(model, data),
+                params.tank_initial + w1 + band_potential,
+            ),
+            band_potential,
         }
     }
 
@@ -605,7 +694,7 @@ impl ControllerState {
         all_finite(a.position.as_slice())
             && all_finite(a.rotation.as_slice())
             && all_finite(a.twist.as_slice())
-            && all_finite(&[self.books.tank_energy, self.books.budget, self.beta, self.period_excess])
+            && all_finite(&[self.books.tank_energy, self.books.budget, self.beta, self.period_excess, self.band_potential])
             && all_finite(self.observer.integral.as_slice())
             && all_finite(self.observer.residual.as_slice())
             && all_finite(self.previous_torque.as_slice())

@@ -20,6 +20,7 @@
 //! | [`admittance`] | §4.4–4.5 admittance model and task errors (eq. 8) |
 //! | [`books`] | §5 energy tank, null-space budget, β, α, σ, ψ (eq. 11–24) |
 //! | [`torque`] | §4.8 the torque (eq. 7) |
+//! | [`envelope`] | §8 the safety envelope: speed, joint velocity and position limits |
 //! | [`limits`] | §4.9 torque rate and effort limits |
 //! | [`params`] | §6 parameters (Table I) |
 //! | [`report`] | §4–§5 the step's report: its one field list |
@@ -38,6 +39,7 @@ pub mod books;
 pub mod controller;
 pub mod cpu;
 pub mod dynamics;
+pub mod envelope;
 pub mod error;
 pub mod limits;
 #[cfg(feature = "mcap")]

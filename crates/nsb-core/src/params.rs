@@ -7,6 +7,7 @@
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::books::{BookKeeping, TankShare};
+use crate::envelope::Envelope;
 use crate::error::Error;
 use crate::model::{VecN, DOF};
 
@@ -130,15 +131,36 @@ pub struct Params {
     /// 6–7× the Panda's limits (`nsb guide`), which a real arm's own limits would stop but which
     /// is a motion, not a glitch; a glitch is orders of magnitude above. At least 1.
     pub velocity_limit_factor: f64,
-    /// How the energy books are kept: `"paper"` (eq. 11–24, rectangle rule; the default) or
-    /// `"sampled"` (exact in discrete time: `H_c` changes by the energy the held torque
-    /// delivered, spec §5b).
+    /// How the energy books are kept: `"sampled"` (the default: exact in discrete time, `H_c`
+    /// changes by the energy the held torque delivered, spec §5b) or `"paper"` (eq. 11–24, the
+    /// rectangle rule, the books the paper's results are stated in).
     pub books: BookKeeping,
     /// How the bypass controller's `α` (eq. 15), the tank's share of the dissipated power, is
     /// evaluated: `"paper"` (at this step's β; the default) or `"implicit"` (at the β of the
     /// budget the step leaves, which keeps a small budget from overshooting into a two-step
     /// cycle of β; spec §5c). Either way the books hold the same total.
     pub tank_share: TankShare,
+    /// The safety envelope (spec §8): `"robot"` (the default: the URDF's joint velocity and
+    /// position limits and the TCP speed limits below), `"reduced"` (the same, with the TCP at
+    /// ISO 10218-1's reduced speed, 0.25 m/s) or `"off"` (the controller of spec §4 alone, bit for
+    /// bit).
+    pub envelope: Envelope,
+    /// The TCP's linear speed limit, m/s (spec §8.2). Default 1.7, libfranka's Cartesian limit.
+    /// `inf` for none.
+    pub tcp_speed_limit: f64,
+    /// The TCP's angular speed limit, rad/s (spec §8.2). Default 2.5, libfranka's. `inf` for none.
+    pub tcp_angular_speed_limit: f64,
+    /// `ρ`: the envelope's damping floors start at `ρ ×` each speed limit (joint and TCP) and
+    /// rise to their maximum at the limit; the admittance model's speeds saturate at `ρ ×` the
+    /// TCP limits (spec §8.1–8.2). Default 0.5, within [0.1, 0.95].
+    pub envelope_onset: f64,
+    /// `b`, the width of the band inside each URDF position limit where a spring pushes the joint
+    /// back and its speed toward the limit is limited (spec §8.3), rad. Default 0.2 (at most a
+    /// quarter of the joint's range); 0 for no band.
+    pub position_band: f64,
+    /// The joint damping kept while the tank is empty (`σ = 0`), as a fraction of each joint's
+    /// damping floor maximum `effort / v̄` (spec §8.2). Default 0.1; 0 leaves the arm undamped then.
+    pub tank_empty_damping: f64,
 }
 
 /// Sanity bounds (spec §6): a parameter outside them is refused at construction, so that the
@@ -174,8 +196,14 @@ impl Default for Params {
             torque_rate_max: 1000.0,
             manipulability_min: 1e-4,
             velocity_limit_factor: 10.0,
-            books: BookKeeping::Paper,
+            books: BookKeeping::Sampled,
             tank_share: TankShare::Paper,
+            envelope: Envelope::Robot,
+            tcp_speed_limit: 1.7,
+            tcp_angular_speed_limit: 2.5,
+            envelope_onset: 0.5,
+            position_band: 0.2,
+            tank_empty_damping: 0.1,
         }
     }
 }
@@ -319,6 +347,15 @@ impl Params {
         bounded("dt", self.dt, DT_MIN, DT_MAX)?;
         bounded("torque_rate_max", self.torque_rate_max, PARAM_MIN, PARAM_MAX)?;
         bounded("velocity_limit_factor", self.velocity_limit_factor, 1.0, PARAM_MAX)?;
+        for (name, value) in [("tcp_speed_limit", self.tcp_speed_limit), ("tcp_angular_speed_limit", self.tcp_angular_speed_limit)] {
+            // ∞ is no limit; 0 would be no motion at all.
+            if !(value > 0.0 && (value <= PARAM_MAX || value == f64::INFINITY)) {
+                return Err(Error::parameter(name, format!("must be > 0 and at most {PARAM_MAX:e}, or inf, got {value}")));
+            }
+        }
+        bounded("envelope_onset", self.envelope_onset, 0.1, 0.95)?;
+        bounded("position_band", self.position_band, 0.0, 1.0)?;
+        bounded("tank_empty_damping", self.tank_empty_damping, 0.0, 1.0)?;
         if !(self.manipulability_min.is_finite() && self.manipulability_min >= 0.0 && self.manipulability_min <= 1.0) {
             return Err(Error::parameter("manipulability_min", "must be finite and within [0, 1]"));
         }

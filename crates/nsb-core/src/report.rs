@@ -36,8 +36,11 @@ macro_rules! report_fields {
                 admittance_energy: "`T_adm = ½ v_dᵀΛ̄v_d`, J.",
                 task_potential: "`V_pi = ½ x̃ᵀK_ai x̃`, J.",
                 nullspace_potential: "`V_n`: `w2` for the bypass controller, `½ q̃ᵀK_np q̃` for the constant-gain one, J.",
-                controller_energy: "`H_c = T_adm + V_pi + V_n + E_t`, J.",
+                controller_energy: "`H_c = T_adm + V_pi + V_n + V_band + E_t`, J.",
                 manipulability: "`‖z‖ = √det(J Jᵀ)`.",
+                power_envelope: "`dqᵀτ_env`, the safety envelope's torque's power into the robot (spec §8; ≤ 0 from its dampers), W.",
+                envelope_dissipation: "`−dqᵀτ_d + D_sat`, the power the envelope's damping floor and speed saturation take out (spec §8.5), W.",
+                band_potential: "`V_band`, the energy stored in the envelope's position bands (part of `H_c`, spec §8.3), J.",
             }
             flags {
                 rate_limited: "The rate limit changed the torque.",
@@ -49,6 +52,11 @@ macro_rules! report_fields {
                 singular: "Singular pose (spec §7): `Z` frozen, `τ_μ` and the null-space torque dropped.",
                 tank_empty: "`σ = 0`: the tank was empty, no admittance input and no task or null-space force.",
                 wrench_measured: "The step used a measured wrench instead of the observer's estimate.",
+                admittance_saturated: "The envelope saturated the admittance model's speed (spec §8.1).",
+                joint_velocity_damped: "A joint's speed was above `ρ ×` its allowed speed: the envelope's damping floor acted (spec §8.2).",
+                tcp_speed_damped: "The TCP's speed was above `ρ ×` its limit: the envelope's TCP barrier acted (spec §8.2).",
+                in_position_band: "A joint was inside the envelope's position band near a URDF limit (spec §8.3).",
+                empty_tank_damped: "`σ = 0` and the envelope damped the joints (spec §8.2).",
                 beyond_joint_limits: "A measured `q_i` was outside the URDF joint limits (accepted, and flagged: a real arm reports a small overshoot at a limit, and a reading far beyond it is for the caller to judge; a continuous joint's limits are ±∞).",
             }
             vectors {
@@ -61,6 +69,7 @@ macro_rules! report_fields {
                 desired_position: Vector3<f64> [3]: "`p_d`.",
                 desired_twist: Vec6 [6]: "`v_d`.",
                 tcp_position: Vector3<f64> [3]: "`p`, the TCP position.",
+                envelope_torque: VecN [7]: "`τ_env = τ_d + τ_s`, the safety envelope's part of `τ` before the limits (spec §8), N·m.",
             }
         }
     };
@@ -157,6 +166,10 @@ pub struct StepParts<'a> {
     pub rules: crate::books::BookRules,
     /// The storages after the step.
     pub storages: &'a crate::books::Storages,
+    /// The safety envelope's torque and flags.
+    pub envelope: &'a crate::envelope::EnvelopeTorque,
+    /// The envelope saturated the admittance model's speed.
+    pub saturated: bool,
 }
 
 impl Report {
@@ -205,6 +218,15 @@ impl Report {
             desired_position: state.admittance.position,
             desired_twist: state.admittance.twist,
             tcp_position: parts.data.tcp_position,
+            power_envelope: powers.envelope,
+            envelope_dissipation: powers.saturation - parts.dq.dot(&parts.envelope.damping),
+            band_potential: storages.band_potential,
+            admittance_saturated: parts.saturated,
+            joint_velocity_damped: parts.envelope.flags.joint_velocity,
+            tcp_speed_damped: parts.envelope.flags.tcp_speed,
+            in_position_band: parts.envelope.flags.position_band,
+            empty_tank_damped: parts.envelope.flags.tank_empty,
+            envelope_torque: parts.envelope.total(),
         }
     }
 }

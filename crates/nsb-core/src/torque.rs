@@ -42,7 +42,7 @@ impl Forces {
 pub struct Torques {
     /// `Nᵀ Z(σF_n)`; zero at a singular pose (spec §7).
     pub nullspace: VecN,
-    /// `τ = g + Jᵀ(σF_a) + Nᵀ Z(σF_n) + τμ`, before the limits.
+    /// `τ = g + Jᵀ(σF_a) + Nᵀ Z(σF_n) + τμ + τ_env`, before the limits.
     pub unclipped: VecN,
 }
 
@@ -51,7 +51,8 @@ impl Torques {
     /// singular pose the null-space torque and `τμ` are dropped (spec §7); with the `sampled`
     /// books so is `τμ` while `σ = 0`: held over a period it does work `τμᵀΔq ≠ 0` (its power
     /// `dqᵀτμ` is zero only in continuous time), which an empty tank cannot pay for.
-    /// `tcp_twist` is `J dq` ([`TaskErrors::tcp_twist`]).
+    /// `tcp_twist` is `J dq` ([`TaskErrors::tcp_twist`]). The safety envelope's torque
+    /// `envelope` (spec §8), if it runs, is added last.
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn assemble(
         data: &Data,
@@ -61,6 +62,7 @@ impl Torques {
         dq: &VecN,
         tcp_twist: &Vec6,
         sampled: bool,
+        envelope: Option<&VecN>,
     ) -> Torques {
         let task_torque = data.jacobian.transpose() * forces.valved_task;
         let (nullspace_torque, decoupling_torque) = if nullspace.singular {
@@ -74,9 +76,7 @@ impl Torques {
             };
             (nullspace.n.transpose() * projected, decoupling)
         };
-        Torques {
-            nullspace: nullspace_torque,
-            unclipped: data.gravity_torque + task_torque + nullspace_torque + decoupling_torque,
-        }
+        let unclipped = data.gravity_torque + task_torque + nullspace_torque + decoupling_torque;
+        Torques { nullspace: nullspace_torque, unclipped: envelope.map_or(unclipped, |envelope| unclipped + envelope) }
     }
 }

@@ -102,8 +102,9 @@ fn param_to_py<'py>(py: Python<'py>, value: &toml::Value) -> PyResult<Bound<'py,
 /// controller) or ``"constant"`` (β = 1, the paper's baseline). Keyword parameters override
 /// the paper's defaults (Table I); they are the fields of the core's ``Params`` (every name and
 /// default: :attr:`params`), each a number, a 1-D or a 2-D sequence (a gain: a scalar, a
-/// diagonal, or a symmetric positive-definite matrix) or a name (``books``: ``"paper"``, the
-/// default, or ``"sampled"``, exact discrete-time energy books; ``tank_share``: ``"paper"``, the
+/// diagonal, or a symmetric positive-definite matrix) or a name (``books``: ``"sampled"``, the
+/// default, exact discrete-time energy books, or ``"paper"``; ``envelope``: ``"robot"``, the
+/// default safety envelope, ``"reduced"`` or ``"off"``, spec §8; ``tank_share``: ``"paper"``, the
 /// default, or ``"implicit"``, eq. 15's α at the next budget's β, spec §5c), read by serde as
 /// from TOML.
 /// Invalid values raise :class:`ParameterError` naming the parameter.

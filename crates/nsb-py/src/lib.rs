@@ -47,6 +47,7 @@ fn _nsb(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("BOOKS", pyo3::types::PyTuple::new(py, nsb_core::books::BookKeeping::NAMES)?)?;
     // How α is evaluated (the parameter `tank_share`), from the core.
     m.add("TANK_SHARES", pyo3::types::PyTuple::new(py, nsb_core::books::TankShare::NAMES)?)?;
+    m.add("ENVELOPES", pyo3::types::PyTuple::new(py, nsb_core::envelope::Envelope::NAMES)?)?;
     // Private: set as an attribute, so that it stays out of `__all__` (and the stubs).
     m.setattr("_bench_rust_step", wrap_pyfunction!(controller::_bench_rust_step, m)?)?;
     // The bundled URDF ships inside the package, next to this extension module.

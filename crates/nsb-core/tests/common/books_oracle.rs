@@ -59,6 +59,7 @@ impl SpecPowers {
             pi_spring: self.task_spring,
             nullspace_spring: self.nullspace_spring,
             clipping: self.clipping,
+            ..Powers::default()
         }
     }
 
