@@ -40,12 +40,15 @@ def wrench(t: float, scale: float = 1.0) -> Array:
     )
 
 
-def smooth(n: int, wrench_scale: float = 1.0, dt: float = 1e-3) -> Iterator[tuple[Array, Array, Array]]:
-    """``(q, dq, wrench)`` at ``t = k dt`` for ``k < n``."""
+def smooth(
+    n: int, wrench_scale: float = 1.0, dt: float = 1e-3, pace: float = 1.0
+) -> Iterator[tuple[Array, Array, Array]]:
+    """``(q, dq, wrench)`` at ``t = k dt`` for ``k < n``; with ``pace`` the joints move along the
+    same path that much faster (``q(pace·t)``, ``pace·dq(pace·t)``)."""
     for k in range(n):
         t = k * dt
-        q, dq = joints(t)
-        yield q, dq, wrench(t, wrench_scale)
+        q, dq = joints(pace * t)
+        yield q, pace * dq, wrench(t, wrench_scale)
 
 
 Q_DESIRED = np.array([0.0, 0.0, 0.0, -0.5 * np.pi, 0.0, 0.8 * np.pi, 0.0])

@@ -109,7 +109,8 @@ def run_variant(
     """
     config = config or Config()
     robot = config.robot()
-    controller = nsb.Controller(robot, variant=variant, **config.params)
+    # The paper's books unless asked: the paper's figures are stated in them (Config.books).
+    controller = nsb.Controller(robot, variant=variant, **{"books": config.books, **config.params})
     books = str(controller.params["books"])
     plant = config.plant(float(controller.dt))
     q0 = np.array(config.q0, dtype=float)
@@ -129,7 +130,12 @@ def run_variant(
     )
     label = variant if books == config.books else f"{variant}/{books}"
     report = None if progress is None else (lambda done, total: progress(label, done, total))
-    meta: dict[str, Any] = {"variant": variant, "books": books, "params": _jsonable(controller.params)}
+    meta: dict[str, Any] = {
+        "variant": variant,
+        "books": books,
+        "envelope": str(controller.params["envelope"]),
+        "params": _jsonable(controller.params),
+    }
     if log_path is None:
         return simulate(controller, plant, person, duration=config.duration, q0=q0, progress=report, meta=meta)
     extra = {
@@ -233,6 +239,7 @@ def summarize_run(rec: Recording, interval: tuple[float, float]) -> dict[str, An
         "tank_min": float(tank.min()),
         "tank_max": float(tank.max()),
         "tank_empty_steps": int(np.sum(rec["tank_empty"] > 0.5)),
+        "envelope_steps": envelope_steps(rec),
         "non_passive_energy": drop,
         "non_passive_from": t_peak,
         "non_passive_to": t_trough,
@@ -349,9 +356,29 @@ def _diff(a: Array, b: Array) -> tuple[float, float]:
     return float(np.sqrt(np.mean(d * d))), float(np.max(np.abs(d)))
 
 
+ENVELOPE_FLAGS = ("admittance_saturated", "joint_velocity_damped", "tcp_speed_damped", "in_position_band",
+                  "empty_tank_damped")  # fmt: skip
+"""The report's flags of the safety envelope (``docs/spec/controller.md`` §8)."""
+
+
+def envelope_steps(rec: Recording) -> int:
+    """The steps in which a part of the safety envelope acted (any of :data:`ENVELOPE_FLAGS`)."""
+    acted = np.zeros(len(rec), dtype=bool)
+    for flag in ENVELOPE_FLAGS:
+        if flag in rec.columns:
+            acted |= rec[flag] > 0.5
+    return int(acted.sum())
+
+
 def summarize(recordings: Mapping[str, Recording], interval: tuple[float, float]) -> dict[str, Any]:
-    """The spec's table: per-run figures, between-run figures (if both ran), the paper's values."""
+    """The spec's table: per-run figures, between-run figures (if both ran), the paper's values,
+    and the controller's settings that the figures depend on (books, envelope)."""
+    first = next(iter(recordings.values()), None)
     summary: dict[str, Any] = {
+        "controller": {
+            "books": None if first is None else first.meta.get("books"),
+            "envelope": None if first is None else first.meta.get("envelope"),
+        },
         "contact_interval": list(interval),
         "runs": {v: summarize_run(r, interval) for v, r in recordings.items()},
         "paper": PAPER,
@@ -455,7 +482,11 @@ def format_table(summary: Mapping[str, Any], markdown: bool = False) -> str:
     lines = ["  ".join(r[i].ljust(widths[i]) for i in range(len(header))).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     t0, t1 = summary["contact_interval"]
-    return "\n".join(lines) + f"\n(contact interval {t0:g}–{t1:g} s)\n"
+    settings = summary.get("controller", {})
+    acted = {v: r.get("envelope_steps", 0) for v, r in summary["runs"].items()}
+    note = f"; {settings.get('books')} books, envelope {settings.get('envelope')!r}" if settings else ""
+    note += f" (acted in {', '.join(f'{n} {v}' for v, n in acted.items())} steps)" if settings else ""
+    return "\n".join(lines) + f"\n(contact interval {t0:g}–{t1:g} s{note})\n"
 
 
 # ---- output --------------------------------------------------------------------------------

@@ -127,7 +127,9 @@ class Config:
 
     @property
     def books(self) -> str:
-        """The book-keeping mode of the main runs (the parameter ``books``, default paper)."""
+        """The book-keeping mode of the main runs (the parameter ``books``): the paper's unless
+        :attr:`params` says otherwise, since the paper's figures are stated in its books (the
+        library's default is ``"sampled"``)."""
         return str(self.params.get("books", "paper"))
 
     @property

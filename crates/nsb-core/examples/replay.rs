@@ -4,7 +4,8 @@
 //!
 //! ```text
 //! cargo run --release --example replay -- [--variant bypass|constant] [--books paper|sampled] \
-//!     [--tank-share paper|implicit] [--code-path portable|x86-64-v3] < inputs.txt
+//!     [--tank-share paper|implicit] [--envelope robot|off|reduced] [--code-path portable|x86-64-v3] \
+//!     < inputs.txt
 //! ```
 //!
 //! Each input line holds 14 or 20 whitespace-separated numbers: `q` (7), `dq` (7) and
@@ -31,7 +32,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         None => nsb_core::books::TankShare::Paper,
         Some(name) => nsb_core::books::TankShare::from_name(name).ok_or(format!("unknown tank share {name:?}"))?,
     };
-    let mut controller = Controller::new(model, Params { books, tank_share, ..Params::default() }, variant)?;
+    let envelope = match args.iter().position(|a| a == "--envelope").and_then(|i| args.get(i + 1)) {
+        None => Params::default().envelope,
+        Some(name) => nsb_core::envelope::Envelope::from_name(name).ok_or(format!("unknown envelope {name:?}"))?,
+    };
+    let mut controller = Controller::new(model, Params { books, tank_share, envelope, ..Params::default() }, variant)?;
     // Default: the fastest copy of the step this CPU runs (nsb_core::cpu).
     if let Some(name) = args.iter().position(|a| a == "--code-path").and_then(|i| args.get(i + 1)) {
         let path = nsb_core::CodePath::from_name(name).ok_or(format!("unknown code path {name:?}"))?;

@@ -72,12 +72,14 @@ pub const REDUCED_TCP_SPEED: f64 = 0.25;
 /// sample's budget to the rest of the controller.
 pub const SAMPLED_DAMPING_BUDGET: f64 = 0.5;
 
-/// The TCP speed barrier's largest linear damping, N·s/m: at the 1.7 m/s limit it resists with
-/// 170 N, more than the largest pull the arm can hold (spec §8.2).
-pub const TCP_LINEAR_DAMPING_MAX: f64 = 100.0;
+/// The force the TCP speed barrier resists with at the linear speed limit, N: more than the
+/// largest pull the arm can hold (spec §8.2). Its damping is this over the limit (100 N·s/m at
+/// 1.7 m/s, 680 N·s/m at the reduced 0.25 m/s), before the sample's budget.
+pub const TCP_BARRIER_FORCE: f64 = 170.0;
 
-/// The TCP speed barrier's largest angular damping, N·m·s/rad (25 N·m at 2.5 rad/s).
-pub const TCP_ANGULAR_DAMPING_MAX: f64 = 10.0;
+/// The moment the TCP speed barrier resists with at the angular speed limit, N·m (10 N·m·s/rad
+/// at 2.5 rad/s).
+pub const TCP_BARRIER_MOMENT: f64 = 25.0;
 
 /// The envelope of one controller, resolved once from the model and the parameters (load time).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -271,6 +273,16 @@ fn barrier(speed: f64, limit: f64, onset: f64) -> f64 {
     rise * rise
 }
 
+/// `rise · force / limit`: the TCP barrier's damping (0 where it does not rise).
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+fn barrier_damping(force: f64, limit: f64, rise: f64) -> f64 {
+    if rise > 0.0 {
+        rise * force / limit
+    } else {
+        0.0
+    }
+}
+
 /// `(M⁻¹)_ii`, from the Cholesky factor `L` of `M`: `M⁻¹ = L⁻ᵀL⁻¹`, so `(M⁻¹)_ii` is the squared
 /// norm of column `i` of `L⁻¹`.
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
@@ -337,8 +349,10 @@ pub fn envelope_torque(
     let mobility = inverse_mass_diagonal(mass_factor);
     let (linear_mobility, angular_mobility) = task_mobility_traces(&data.jacobian, minv_jt);
     let cap = |damping: f64, mobility: f64| if mobility > 0.0 { damping.min(per_time / mobility) } else { damping };
-    let mut linear_damping = cap(TCP_LINEAR_DAMPING_MAX * linear_rise, linear_mobility);
-    let mut angular_damping = cap(TCP_ANGULAR_DAMPING_MAX * angular_rise, angular_mobility);
+    // (A rise of 0 gives 0 also for a limit of ∞: `barrier_damping`.)
+    let mut linear_damping = cap(barrier_damping(TCP_BARRIER_FORCE, limits.tcp_speed.0, linear_rise), linear_mobility);
+    let mut angular_damping =
+        cap(barrier_damping(TCP_BARRIER_MOMENT, limits.tcp_speed.1, angular_rise), angular_mobility);
     let mut trace = linear_damping * linear_mobility + angular_damping * angular_mobility;
     for i in 0..DOF {
         joint_damping[i] = cap(joint_damping[i], mobility[i]);

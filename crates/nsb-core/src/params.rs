@@ -152,7 +152,7 @@ pub struct Params {
     pub tcp_angular_speed_limit: f64,
     /// `ρ`: the envelope's damping floors start at `ρ ×` each speed limit (joint and TCP) and
     /// rise to their maximum at the limit; the admittance model's speeds saturate at `ρ ×` the
-    /// TCP limits (spec §8.1–8.2). Default 0.5, within [0.1, 0.95].
+    /// TCP limits (spec §8.1–8.2). Default 0.3, within [0.1, 0.95].
     pub envelope_onset: f64,
     /// `b`, the width of the band inside each URDF position limit where a spring pushes the joint
     /// back and its speed toward the limit is limited (spec §8.3), rad. Default 0.2 (at most a
@@ -201,7 +201,7 @@ impl Default for Params {
             envelope: Envelope::Robot,
             tcp_speed_limit: 1.7,
             tcp_angular_speed_limit: 2.5,
-            envelope_onset: 0.5,
+            envelope_onset: 0.3,
             position_band: 0.2,
             tank_empty_damping: 0.1,
         }

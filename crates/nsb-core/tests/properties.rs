@@ -98,6 +98,9 @@ fn params() -> impl Strategy<Value = Params> {
                     dt, // 0.25 ms … 4 ms
                     torque_rate_max: rate,
                     tank_share,
+                    // The paper's books: these invariants are theirs (tests/sampled.rs has the
+                    // sampled ones). The safety envelope stays on, as by default.
+                    books: nsb_core::books::BookKeeping::Paper,
                     ..Params::default()
                 }
             },

@@ -7,6 +7,8 @@ Three reusable pieces and a loop:
   torque input through ``qfrc_applied``.
 - :class:`Person`: a spring-damper hand on a path, acting at the TCP as ``τ_h = Jᵀ[F; m]``.
 - a path: any callable ``t -> (p_h, dp_h, in_contact)``; :class:`HexagonPath` is the paper's.
+- :class:`SteadyPull`: a wrench at the TCP that rises and holds (:func:`holdable_scale`,
+  :func:`limit_figures`: the safety envelope's test bench).
 - :func:`simulate`: runs a controller against them and returns a :class:`Recording` of every
   step (the controller's full report, the person's wrench, torque, power and work, q, dq, the
   TCP and hand paths).
@@ -18,6 +20,15 @@ from nsb.sim.loop import Recording, simulate
 from nsb.sim.path import HEXAGON_A, HEXAGON_B, HandPath, HexagonPath, PolylinePath, min_jerk
 from nsb.sim.person import Person
 from nsb.sim.plant import TCP_SITE, DivergenceError, Plant, compile_urdf
+from nsb.sim.pull import (
+    LimitFigures,
+    SteadyPull,
+    holdable_scale,
+    limit_figures,
+    random_wrench,
+    start_poses,
+    unholdable_step,
+)
 
 __all__ = [
     "DivergenceError",
@@ -26,11 +37,18 @@ __all__ = [
     "TCP_SITE",
     "HandPath",
     "HexagonPath",
+    "LimitFigures",
     "Person",
     "Plant",
     "PolylinePath",
     "Recording",
+    "SteadyPull",
     "compile_urdf",
+    "holdable_scale",
+    "limit_figures",
     "min_jerk",
+    "random_wrench",
     "simulate",
+    "start_poses",
+    "unholdable_step",
 ]

@@ -1,0 +1,100 @@
+"""The safety envelope against steady pulls (``docs/spec/controller.md`` §8): the table of firm
+pulls, with the envelope off (the controller of spec §4 alone) and on (the default).
+
+For each force (default 5, 10, 20, 40, 80 N) and each of 8 start poses (the experiment's start,
+the paper's ``q_d`` and six random poses inside the limits, seed 0), a pull in a random direction
+(seed per pose, ``nsb.sim.random_wrench``) at the TCP of the bundled Panda in MuJoCo (RK4, 1 ms, no joint friction), rising
+over 0.1 s and held for 3 s, scaled to what the arm can hold at the start pose (its static torque
+within 80 % of every effort limit; where that scale is below 1 the row says so), both variants and
+both books. Where the pull can no longer be held at the pose the arm has reached (the static
+torque ``|g − Jᵀw|`` above an effort limit, ``nsb.sim.unholdable_step``: then no controller can keep
+the arm still), the figures stop and the row says where. Prints, per force and envelope, the worst
+over the runs of: ``max |q̇_i| / v̄_i``, the
+TCP speed, the margin to the nearest position limit, the arm's kinetic energy, how many runs
+emptied the tank and how many ended in a refused step (``dq`` beyond 10 × a velocity limit).
+
+    .venv/bin/python bench/envelope_pulls.py [--forces 5,10,20,40,80] [--duration 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+import nsb
+from nsb.sim import (
+    DivergenceError,
+    Plant,
+    SteadyPull,
+    holdable_scale,
+    limit_figures,
+    random_wrench,
+    simulate,
+    start_poses,
+    unholdable_step,
+)
+
+Q_START = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)  # the experiment's (nsb.experiment.Q0)
+
+
+def run(plant: Plant, q0: np.ndarray, wrench: np.ndarray, duration: float, **params: object) -> tuple[Any, str | None]:
+    """One run: the recording (to a refused step, if any) and the refusal, if any."""
+    controller = nsb.Controller(**params)  # type: ignore[arg-type]
+    try:
+        return simulate(controller, plant, SteadyPull(wrench), duration=duration, q0=q0), None
+    except DivergenceError as error:
+        return error.recording, str(error)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--forces", default="5,10,20,40,80")
+    parser.add_argument("--duration", type=float, default=3.0)
+    parser.add_argument("--envelopes", default="off,robot")
+    args = parser.parse_args(argv)
+    robot, plant = nsb.Robot(), Plant()
+    starts = start_poses(robot, 8, seed=0, q_start=Q_START)
+    print("| force | envelope | max q̇/v̄ | TCP m/s | margin rad | kinetic J | tank emptied | refused | scaled at start | past holding |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for force in (float(f) for f in args.forces.split(",")):
+        for envelope in args.envelopes.split(","):
+            t0 = time.time()
+            worst: dict[str, float] = {"v": 0.0, "tcp": 0.0, "margin": np.inf, "ke": 0.0}
+            emptied = refused = runs = 0
+            scaled, unholdable = [], set()
+            for i, q0 in enumerate(starts):
+                wrench = random_wrench(i, force)
+                scale = holdable_scale(robot, q0, wrench)
+                if scale < 1.0:
+                    scaled.append(f"pose {i}: {scale * force:.0f} N")
+                for variant in nsb.VARIANTS:
+                    for books in nsb.BOOKS:
+                        rec, error = run(plant, q0, scale * wrench, args.duration, variant=variant, books=books,
+                                         envelope=envelope)  # fmt: skip
+                        # Where the pull can no longer be held no controller keeps the arm within its
+                        # limits: the figures stop there.
+                        until = unholdable_step(plant, rec, robot.effort_limits)
+                        if until is not None:
+                            unholdable.add(f"pose {i} at {until * rec.dt:.2f} s")
+                        fig = limit_figures(robot, rec, until)
+                        runs += 1
+                        refused += error is not None
+                        emptied += fig.tank_emptied
+                        worst["v"] = max(worst["v"], fig.velocity_ratio)
+                        worst["tcp"] = max(worst["tcp"], fig.tcp_speed)
+                        worst["margin"] = min(worst["margin"], fig.position_margin)
+                        worst["ke"] = max(worst["ke"], fig.kinetic_energy)
+            print(f"| {force:g} N | {envelope} | {worst['v']:.2f} | {worst['tcp']:.2f} | {worst['margin']:+.3f} | "
+                  f"{worst['ke']:.1f} | {emptied}/{runs} | {refused}/{runs} | {'; '.join(scaled) or '–'} | "
+                  f"{'; '.join(sorted(unholdable)) or '–'} |",
+                  flush=True)  # fmt: skip
+            print(f"  ({time.time() - t0:.0f} s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
