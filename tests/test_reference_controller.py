@@ -50,6 +50,12 @@ ref = _load_bench("reference_controller")
 smooth_trajectory = _load_bench("trajectory")
 
 
+def spec_controller(**params: Any) -> nsb.Controller:
+    """An ``nsb.Controller`` of spec §4–§7, what the reference implements: the paper's books and
+    no safety envelope (§8) unless ``params`` says otherwise."""
+    return nsb.Controller(**{"books": "paper", "envelope": "off", **params})
+
+
 def assert_close(actual: Array, expected: Array, rtol: float, what: str) -> None:
     """``‖a − b‖ ≤ rtol · max(1, ‖b‖)``."""
     err = float(np.linalg.norm(actual - expected))
@@ -148,7 +154,7 @@ CASES = {
 )
 def test_controller_agrees_with_reference(variant: str, tank_share: str, case: str) -> None:
     measured, scale = CASES[case]
-    ours = nsb.Controller(variant=variant, tank_share=tank_share)
+    ours = spec_controller(variant=variant, tank_share=tank_share)
     theirs = ref.ReferenceController(variant=variant, tank_share=tank_share)
     fired: set[str] = set()
     max_dtau, tau_scale = 0.0, 0.0
@@ -184,7 +190,7 @@ def test_controller_agrees_with_reference(variant: str, tank_share: str, case: s
 
 def beta_flips(steps: Iterable[tuple[Array, Array, Array]], tank_share: str, books: str) -> list[int]:
     """The steps where β goes from 0 to > 0 or back while σ = 1 (this step and the last)."""
-    ours = nsb.Controller(variant="bypass", tank_share=tank_share, books=books)
+    ours = spec_controller(variant="bypass", tank_share=tank_share, books=books)
     flips, last = [], None
     for k, (q, dq, wrench) in enumerate(steps):
         ours.step(q, dq, wrench)
@@ -235,7 +241,7 @@ BENT = np.array([0.2, -0.3, 0.1, -0.6, 0.1, 0.8, 0.3])
 def singular_pass(variant: str) -> tuple[float, int]:
     """Moves BENT → STRETCHED → BENT (cosine blend, 1 s, observer estimate); returns the largest
     torque difference and the number of singular steps, checking flags and finiteness."""
-    ours = nsb.Controller(variant=variant)
+    ours = spec_controller(variant=variant)
     theirs = ref.ReferenceController(variant=variant)
     n, max_dtau, n_singular = 1000, 0.0, 0
     for k in range(n):
@@ -267,7 +273,7 @@ def test_run_started_singular(variant: str, start: str) -> None:
     length). Spec §7: it starts with Z = 0, then leaves the singularity (half a cosine to BENT,
     0.5 s, then held): the reference agrees to 1e-8 N·m and on every report."""
     q0 = STRETCHED if start == "stretched" else np.full(7, 2.2761049764310223e-159)
-    ours = nsb.Controller(variant=variant)
+    ours = spec_controller(variant=variant)
     theirs = ref.ReferenceController(variant=variant)
     n, max_dtau, n_singular = 500, 0.0, 0
     for k in range(800):
@@ -290,7 +296,7 @@ def test_beta_cap_and_w1_zero(variant: str) -> None:
     and w2 is lowered to β_max² w1), then exactly at q_d (w1 = 0: β keeps its value)."""
     q_d = np.array([0.0, 0.0, 0.0, -0.5 * np.pi, 0.0, 0.8 * np.pi, 0.0])
     q0 = np.array([0.3, -0.4, 0.2, -1.9, 0.2, 2.2, 0.4])
-    ours = nsb.Controller(variant=variant)
+    ours = spec_controller(variant=variant)
     theirs = ref.ReferenceController(variant=variant)
     fired: set[str] = set()
     dq = np.zeros(7)

@@ -4,7 +4,10 @@
 //! effort limits (and within the rate limit of a previous torque that was within them); every
 //! `Ok` report has β ∈ [0, β_max] (bypass), α ∈ [0, 1], w2 ≥ 0, and E_t ≤ E_t,max when it started
 //! there; every `Err` leaves `state()` unchanged. Both book modes (`books`), with and without
-//! a measured period (any `f64`, valid or not).
+//! a measured period (any `f64`, valid or not). The safety envelope (spec §8) in each of its
+//! modes with arbitrary parameters, on a model whose joint limits may be edited to 0, ∞ or any
+//! number (limits of 0, limits at infinity), from poses at and past the position limits: its
+//! report fields finite, its dissipation non-negative, its band potential non-negative.
 #![no_main]
 
 #[path = "common.rs"]
@@ -52,6 +55,39 @@ struct FuzzParams {
     gains: [FuzzGain; 7],
     scalars: [Option<Num>; 6],
     q_desired: Option<[Num; DOF]>,
+    /// `envelope`: robot (the default), off, reduced.
+    envelope: u8,
+    /// `tcp_speed_limit`, `tcp_angular_speed_limit`, `envelope_onset`, `position_band`,
+    /// `tank_empty_damping`.
+    envelope_scalars: [Option<Num>; 5],
+}
+
+/// A joint limit of the model replaced (spec §8's edge cases: 0, ∞, any number).
+#[derive(Arbitrary, Debug)]
+enum FuzzLimit {
+    Zero,
+    Infinite,
+    Value(Num),
+}
+
+impl FuzzLimit {
+    fn get(&self) -> f64 {
+        match self {
+            FuzzLimit::Zero => 0.0,
+            FuzzLimit::Infinite => f64::INFINITY,
+            FuzzLimit::Value(v) => v.get(),
+        }
+    }
+}
+
+/// Edits of joint `joint % 7`'s limits: velocity, effort, lower, upper.
+#[derive(Arbitrary, Debug)]
+struct FuzzModelEdit {
+    joint: u8,
+    velocity: Option<FuzzLimit>,
+    effort: Option<FuzzLimit>,
+    lower: Option<FuzzLimit>,
+    upper: Option<FuzzLimit>,
 }
 
 impl FuzzParams {
@@ -81,8 +117,43 @@ impl FuzzParams {
         if let Some(q) = &self.q_desired {
             p.q_desired = q.map(Num::get);
         }
+        let envelopes = nsb_core::envelope::Envelope::ALL;
+        p.envelope = envelopes[self.envelope as usize % envelopes.len()];
+        let fields: [&mut f64; 5] = [
+            &mut p.tcp_speed_limit,
+            &mut p.tcp_angular_speed_limit,
+            &mut p.envelope_onset,
+            &mut p.position_band,
+            &mut p.tank_empty_damping,
+        ];
+        for (field, value) in fields.into_iter().zip(&self.envelope_scalars) {
+            if let Some(v) = value {
+                *field = v.get();
+            }
+        }
         p
     }
+}
+
+/// The bundled Panda with `edits` to its joint limits (the loader's own checks are not run: the
+/// controller must cope with whatever limits a `Model` holds).
+fn edited_model(edits: &[FuzzModelEdit]) -> Model {
+    let mut model = model().clone();
+    for edit in edits.iter().take(4) {
+        let joint = &mut model.joints[edit.joint as usize % DOF];
+        let fields = [
+            (&edit.velocity, &mut joint.velocity_limit),
+            (&edit.effort, &mut joint.effort_limit),
+            (&edit.lower, &mut joint.lower),
+            (&edit.upper, &mut joint.upper),
+        ];
+        for (value, field) in fields {
+            if let Some(v) = value {
+                *field = v.get();
+            }
+        }
+    }
+    model
 }
 
 /// Changes to a state taken from a real first step.
@@ -188,6 +259,8 @@ struct Input {
     warm_up: bool,
     state: Option<FuzzState>,
     steps: Vec<FuzzStep>,
+    /// Edits of the model's joint limits.
+    model_edits: Vec<FuzzModelEdit>,
 }
 
 fn q_of(q: &FuzzQ, model: &Model, params: &Params) -> [f64; DOF] {
@@ -213,7 +286,8 @@ fn q_of(q: &FuzzQ, model: &Model, params: &Params) -> [f64; DOF] {
 }
 
 fuzz_target!(|input: Input| {
-    let model = model();
+    let edited = edited_model(&input.model_edits);
+    let model = &edited;
     let mut params = input.params.build();
     if input.sampled {
         params.books = nsb_core::books::BookKeeping::Sampled;
@@ -310,6 +384,18 @@ fuzz_target!(|input: Input| {
                         report.tank_energy,
                         params.tank_max
                     );
+                }
+                assert!(report.envelope_torque.iter().all(|t| t.is_finite()), "τ_env = {:?}", report.envelope_torque);
+                assert!(report.band_potential >= 0.0, "V_band = {}", report.band_potential);
+                // −dqᵀτ_d = dqᵀB dq ≥ 0 and D_sat ≥ 0, up to rounding.
+                let scale: f64 = report.envelope_torque.iter().zip(&dq).map(|(t, v)| (t * v).abs()).sum();
+                assert!(
+                    report.envelope_dissipation >= -1e-9 * (scale + report.power_dissipation.abs()),
+                    "envelope dissipation {}",
+                    report.envelope_dissipation
+                );
+                if params.envelope == nsb_core::envelope::Envelope::Off {
+                    assert!(report.envelope_torque.iter().all(|t| *t == 0.0), "envelope off, τ_env = {:?}", report.envelope_torque);
                 }
                 if report.tank_empty {
                     assert!(report.power_task == 0.0 && report.power_nullspace == 0.0 && report.power_external == 0.0);
