@@ -27,6 +27,9 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 N="${N:-200}"
 K="${K:-1000}"
 TANK_SHARE="${TANK_SHARE:-paper}"  # the parameter tank_share (paper | implicit, spec §5c)
+BOOKS="${BOOKS:-paper}"            # the parameter books (paper | sampled, spec §5b)
+ENVELOPE="${ENVELOPE:-robot}"      # the parameter envelope (robot | off | reduced, spec §8; builds
+                                   # from before it ignore the flag)
 
 cargo build --quiet --release -p nsb-core --example replay
 BIN="$CARGO_TARGET_DIR/release/examples/replay"
@@ -52,7 +55,7 @@ ir() {
     local extra=()
     if [ -n "$toggle" ]; then extra=(--toggle-collect="$toggle"); fi
     valgrind --tool=callgrind --callgrind-out-file="$out" "${extra[@]}" \
-        "$BIN" --variant "$variant" --code-path "$CODE_PATH" --tank-share "$TANK_SHARE" < "$input" > "$WORK/torques.txt" 2> "$WORK/vg.log"
+        "$BIN" --variant "$variant" --code-path "$CODE_PATH" --tank-share "$TANK_SHARE" --books "$BOOKS" --envelope "$ENVELOPE" < "$input" > "$WORK/torques.txt" 2> "$WORK/vg.log"
     if grep -q '^error' "$WORK/torques.txt"; then
         echo "replay rejected a step" >&2
         exit 1

@@ -172,7 +172,8 @@ def simulate_case(case: S.ClosedCase, variant: str) -> tuple[Recording, Plant]:
     the zero-order-hold work that drives it is what the tolerance charges; so the books are
     checked over the steps before the divergence."""
     dt = case.params["dt"]
-    c = nsb.Controller(variant=variant, **case.params)
+    # The paper's books, whose balance this is (the sampled books': tests/test_sampled_books.py).
+    c = nsb.Controller(**{"variant": variant, "books": "paper", **case.params})
     p = plant(dt)
     try:
         rec = simulate(c, p, actor(case, dt), duration=case.duration, q0=case.start)
@@ -204,12 +205,14 @@ def test_regression_rate_limited_wrist_diverges() -> None:
     """Found by the property in CI: a 100 N·m/s torque rate limit against a null-space damping
     of 10 N·m·s/rad at 1 ms is an unstable sampled loop (the wrist, M₇₇ ≈ 0.007 kg·m², winds
     up to 10× its velocity limit at t ≈ 0.93 s; at 1000 N·m/s it stays under 0.3 rad/s). The
-    DivergenceError carries the run, and the books hold over it."""
+    DivergenceError carries the run, and the books hold over it. That is the controller of spec
+    §4 alone (``envelope="off"``, the paper's books); with the safety envelope (spec §8) the same
+    loop stays within every velocity limit."""
     params = {
         "virtual_mass": 1.0, "virtual_damping": 1.0, "observer_gain": 1.0,
         "task_velocity_gain": 1.0, "task_position_gain": (1.0,) * 6, "nullspace_stiffness": 1.0,
         "nullspace_damping": 10.0, "tank_max": 1.0, "tank_initial": 1.0, "beta_max": 1.0,
-        "dt": 0.001, "torque_rate_max": 100.0,
+        "dt": 0.001, "torque_rate_max": 100.0, "envelope": "off", "books": "paper",
     }  # fmt: skip
     start = S.LOWER + np.asarray((0.5, 0.625, 0.5, 0.5, 0.25, 0.5, 0.5)) * (S.UPPER - S.LOWER)
     case = S.ClosedCase(params, start, S.Shove(S.Push("smooth", 1.0, seed=0), 1.0), 1.0)
@@ -218,3 +221,7 @@ def test_regression_rate_limited_wrist_diverges() -> None:
     assert 900 < len(rec) < 1000
     assert np.abs(rec.dq_end).max() > 26.0  # what the controller refused
     check_balance(case, "constant", rec)
+    enveloped = S.ClosedCase({**params, "envelope": "robot"}, start, case.actor, 1.0)
+    rec, _ = simulate_case(enveloped, "constant")
+    assert not rec.meta["diverged"]
+    assert np.max(np.abs(rec.dq) / S.ROBOT.velocity_limits) <= 1.0

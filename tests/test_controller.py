@@ -158,7 +158,6 @@ def controller() -> nsb.Controller:
         # Beyond the velocity policy (issue 12 item 18): velocity_limit_factor × the URDF limit.
         ({"dq": [1e200] * 7}, nsb.InputError, "dq"),
         ({"dq": [0, 0, 0, 1000.0, 0, 0, 0]}, nsb.InputError, "dq"),
-        ({"wrench": [1e200] * 6}, nsb.NumericalError, "controller state|torque|mass_matrix"),
     ],
 )
 def test_bad_step_input_raises_and_leaves_the_state(
@@ -173,6 +172,22 @@ def test_bad_step_input_raises_and_leaves_the_state(
     after = controller.report.as_dict()
     for key, value in report_before.items():
         np.testing.assert_array_equal(after[key], value)
+
+
+def test_an_absurd_wrench_overflows_without_the_envelope_only() -> None:
+    """1e200 N: the plain controller's admittance model overflows (NumericalError, state kept);
+    the safety envelope saturates ``v_d`` (spec §8.1), so the step is finite and accepted."""
+    plain = nsb.Controller(envelope="off")
+    plain.step(Q0, np.zeros(7))
+    before = plain.state()
+    with pytest.raises(nsb.NumericalError, match="`(controller state|torque|mass_matrix)`"):
+        plain.step(Q0, np.zeros(7), wrench=[1e200] * 6)
+    assert plain.state() == before
+    enveloped = nsb.Controller()
+    enveloped.step(Q0, np.zeros(7))
+    torque = enveloped.step(Q0, np.zeros(7), wrench=[1e200] * 6)
+    assert np.all(np.isfinite(torque)) and enveloped.report.admittance_saturated
+    assert np.linalg.norm(enveloped.report.desired_twist[:3]) <= 0.3 * 1.7 * (1 + 1e-12)
 
 
 def test_strided_inputs_are_read_correctly(controller: nsb.Controller) -> None:

@@ -204,13 +204,16 @@ def test_keys_switch_and_reset_in_new_log_segments(tmp_path: Path) -> None:
 
 
 HARD_PULL = {"duration": 3.0, "pulls": [{"time": 0.2, "body": "panda_link7", "wrench": [0, 15, 0, 0, 0, 0]}]}
+"""A pull that the controller without its safety envelope (``envelope="off"``) lets run away: the
+fault tests need a refused step, which the envelope (spec §8) prevents."""
 
 
 def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "hard.json"
     path.write_text(json.dumps(HARD_PULL))
     log_path = tmp_path / "hard.mcap"
-    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log_path)]) == 1
+    argv = ["guide", "--headless", "--script", str(path), "--log", str(log_path), "--param", "envelope=off"]
+    assert cli.main(argv) == 1
     summary = json.loads(capsys.readouterr().out)
     # Refused about 1 s in (0.96 s measured), not at the end of the script.
     assert "velocity_limit_factor" in summary["fault"], summary
@@ -221,7 +224,7 @@ def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_after_a_fault_the_other_controller_holds_the_arm(tmp_path: Path) -> None:
-    session = guide.Session("bypass", log=tmp_path / "s.mcap")
+    session = guide.Session("bypass", log=tmp_path / "s.mcap", params={"envelope": "off"})
     pulls = [guide.Pull(p["time"], p["body"], tuple(p["wrench"])) for p in HARD_PULL["pulls"]]
     summary = guide.run_script(session, pulls, 3.0)
     assert session.stopped is not None and session.faults == [session.stopped]

@@ -61,7 +61,9 @@ class Run:
 
 
 def controller(case: S.Case, variant: str) -> nsb.Controller:
-    return nsb.Controller(variant=variant, **case.params)
+    """The case's controller with the paper's books, whose invariants these are (the sampled
+    books': tests/test_sampled_books.py); the safety envelope on, as by default."""
+    return nsb.Controller(**{"variant": variant, "books": "paper", **case.params})
 
 
 def run(case: S.Case, variant: str) -> Run:

@@ -327,7 +327,7 @@ closed = st.builds(
 
 
 def run_closed(case: AdversaryCase, variant: str, books: str = "sampled") -> dict[str, np.ndarray]:
-    loop = ClosedLoop(nsb.Controller(variant=variant, books=books, **case.params), Q0)
+    loop = ClosedLoop(nsb.Controller(**{"variant": variant, "books": books, **case.params}), Q0)
     rng = np.random.default_rng(case.adversary.seed)
     a = case.adversary
     direction = rng.uniform(-1, 1, 6) * np.array([1, 1, 1, 0.01, 0.01, 0.01])
@@ -375,21 +375,23 @@ def test_regression_sampled_books_hold_up_to_a_divergence() -> None:
     The step at which it diverges depends on rounding, so on the CPU: on an AMD EPYC with the
     pinned MuJoCo the constant-gain run is refused at step 277 (0.51 s), six steps after a 0.5 s
     run ends, where the machines before refused it within 0.5 s. Hence 2 s (the
-    bypass run stays stable throughout, 1,125 steps)."""
+    bypass run stays stable throughout, 1,125 steps). That is the controller of spec §4 alone: with
+    the safety envelope (spec §8, the default) neither run diverges, and the books are exact too."""
     params = {
         "virtual_mass": 1.0, "virtual_damping": 10.0, "observer_gain": 10.0,
         "task_velocity_gain": 63.095734448019336, "task_position_gain": 10.0,
         "nullspace_stiffness": 5.762354670738739, "nullspace_damping": 2.0, "tank_max": 10.0,
         "tank_initial": 10.0, "beta_max": 1.0,
     }  # fmt: skip
-    case = AdversaryCase(params, Adversary("sines", 1.0, 0), 2.0, True)
-    diverged = []
-    for variant in VARIANTS:
-        rec = run_closed(case, variant)
-        diverged.append(bool(rec["diverged"]))
-        assert len(rec["q"]) > 10
-        check_sampled(rec["q"], rec["tau"], rec["h"], rec["sigma"], rec["u"], variant)
-    assert any(diverged)
+    for envelope, diverges in (("off", True), ("robot", False)):
+        case = AdversaryCase({**params, "envelope": envelope}, Adversary("sines", 1.0, 0), 2.0, True)
+        diverged = []
+        for variant in VARIANTS:
+            rec = run_closed(case, variant)
+            diverged.append(bool(rec["diverged"]))
+            assert len(rec["q"]) > 10
+            check_sampled(rec["q"], rec["tau"], rec["h"], rec["sigma"], rec["u"], variant)
+        assert any(diverged) == diverges, envelope
 
 
 SHOVES = AdversaryCase(dict(TABLE_I, tank_max=20.0, tank_initial=10.0), Adversary("shoves", 40.0, 3), 1.0, False)
@@ -450,8 +452,8 @@ def test_jitter_and_a_late_cycle(timing: str, books: str) -> None:
 
 
 def test_the_books_parameter() -> None:
-    assert nsb.Controller().params["books"] == "paper"
-    assert nsb.Controller(books="sampled").params["books"] == "sampled"
+    assert nsb.Controller().params["books"] == "sampled"
+    assert nsb.Controller(books="paper").params["books"] == "paper"
     with pytest.raises(nsb.ParameterError, match="`books`"):
         nsb.Controller(books="exact")
     with pytest.raises(nsb.ParameterError, match="`books`"):

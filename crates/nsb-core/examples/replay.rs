@@ -25,11 +25,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
     let model = nsb_core::urdf::model_from_urdf_file(path, nsb_core::urdf::PANDA_TCP)?;
     let books = match args.iter().position(|a| a == "--books").and_then(|i| args.get(i + 1)) {
-        None => nsb_core::books::BookKeeping::Paper,
+        None => Params::default().books,
         Some(name) => nsb_core::books::BookKeeping::from_name(name).ok_or(format!("unknown books {name:?}"))?,
     };
     let tank_share = match args.iter().position(|a| a == "--tank-share").and_then(|i| args.get(i + 1)) {
-        None => nsb_core::books::TankShare::Paper,
+        None => Params::default().tank_share,
         Some(name) => nsb_core::books::TankShare::from_name(name).ok_or(format!("unknown tank share {name:?}"))?,
     };
     let envelope = match args.iter().position(|a| a == "--envelope").and_then(|i| args.get(i + 1)) {
