@@ -7,7 +7,9 @@ controller share one set of kinematic and inertial parameters; any other MuJoCo 
 
 Torques are applied through ``qfrc_applied`` (no actuators, no joint damping or friction unless
 the model has them) and held constant over each :meth:`Plant.step` (zero-order hold), while
-MuJoCo integrates the step with its own integrator (RK4 by default).
+MuJoCo integrates the step with its own integrator (RK4 by default). With ``friction``
+(``Plant(friction="gaz2019")``: the Panda's identified joint friction, :mod:`nsb.sim.friction`)
+the friction torque at the step's start velocity is added to the same hold.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 import nsb
+from nsb.sim.friction import JointFriction, friction_model
 
 if TYPE_CHECKING:
     from nsb.sim.loop import Recording
@@ -189,6 +192,17 @@ class Plant:
     :attr:`dq` are copies into preallocated arrays, refreshed after every :meth:`reset` and :meth:`step`, as are the TCP
     pose (:attr:`tcp_position`, :attr:`tcp_rotation`) and Jacobian (:attr:`jacobian`, 6×n,
     rows ``[v; ω]`` in world axes at the site, from ``mj_jacSite``).
+
+    ``friction`` (default None: none) is a joint friction model, a :class:`JointFriction` or a
+    name (``"gaz2019"``, the Panda's, :mod:`nsb.sim.friction`). Each :meth:`step` applies
+    ``−τ_f(q̇)`` at the step's start velocity on top of the commanded torque, held over the step
+    like the controller's torque, and keeps it in :attr:`friction_torque` (``τ_f``, the torque the
+    motors would supply). It goes through ``qfrc_applied`` rather than MuJoCo's passive-force
+    callback because that callback is process-wide (it would act on every other model, e.g.
+    frictionless plants of the same process) and a Python call in each RK4 stage; evaluating it
+    once per 1 ms step is stable with a wide margin: dt × the steepest slope (φ1 φ2 / 4) over the
+    joint's inertia is at most 0.22 on the bundled Panda (joint 7, the hand: 1.46 N·m·s/rad over
+    0.0067 kg·m²), against the explicit limit 2.
     """
 
     def __init__(
@@ -202,6 +216,7 @@ class Plant:
         base: str | None = None,
         locked: Mapping[str, float] | None = None,
         gravity: Sequence[float] | None = None,
+        friction: JointFriction | str | None = None,
     ) -> None:
         if urdf is None and base is None and locked is None and gravity is None:
             model = compile_urdf(urdf, tcp, timestep=timestep, integrator=integrator)
@@ -225,20 +240,29 @@ class Plant:
                 gravity=list(robot.gravity_vector), locked=everything, base=robot.base,
             )  # fmt: skip
             joint_names = robot.joint_names if joint_names is None else joint_names
-        self._setup(model, TCP_SITE, joint_names)
+        self._setup(model, TCP_SITE, joint_names, friction)
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None = None) -> Plant:
+    def from_model(
+        cls,
+        model: mujoco.MjModel,
+        site: str,
+        joint_names: Sequence[str] | None = None,
+        friction: JointFriction | str | None = None,
+    ) -> Plant:
         """A plant on a user's MuJoCo ``model`` whose TCP is the site named ``site``.
 
         ``joint_names`` orders the controlled joints (default: every hinge joint of the model,
         in model order). Other degrees of freedom, if any, stay uncontrolled and unforced.
+        ``friction`` acts on the controlled joints, in that order.
         """
         plant = cls.__new__(cls)
-        plant._setup(model, site, joint_names)
+        plant._setup(model, site, joint_names, friction)
         return plant
 
-    def _setup(self, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None) -> None:
+    def _setup(
+        self, model: mujoco.MjModel, site: str, joint_names: Sequence[str] | None, friction: JointFriction | str | None
+    ) -> None:
         self.model = model
         self.data = mujoco.MjData(model)
         self.site_id = int(model.site(site).id)
@@ -266,6 +290,10 @@ class Plant:
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._tau = np.zeros(model.nv)
+        self.friction = friction_model(friction, self.dof)
+        """The joint friction model, or None."""
+        self.friction_torque = np.zeros(self.dof)
+        """``τ_f`` of the last step (zero without friction), N·m: the arm felt its negative."""
         self.limit_steps = 0
         """Steps on which a joint-limit constraint was active (``nefc > 0``)."""
         # MuJoCo's counters of the divergence warnings (a view: read every step, cheaply).
@@ -313,6 +341,9 @@ class Plant:
             self._tau[:] = 0.0
             self._tau[self.vadr] = tau
             d.qfrc_applied[:] = self._tau
+        if self.friction is not None:
+            self.friction.torque(self.dq, out=self.friction_torque)
+            d.qfrc_applied[self.vadr] -= self.friction_torque
         mujoco.mj_step(self.model, d)
         if d.nefc:
             self.limit_steps += 1
