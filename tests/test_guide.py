@@ -2,11 +2,15 @@
 
 - Headless, a scripted 5 N pull on the hand along +y for 2 s moves the TCP along +y (the TCP
   path is recomputed from the logged joint angles with nsb's kinematics; without the pull the
-  TCP stays within 1 mm), the controller's observer estimates the pull (~5 N along +y at the
-  TCP) although only the plant received it, the MCAP log holds every step of the session, and
-  the tank stays above zero.
+  TCP stays within 1 mm), the MCAP log holds every step of the session, and the tank stays above
+  zero. The plant has the Panda's joint friction by default (nsb.sim.friction), which the
+  controller does not model: its observer reads the pull's joint torque minus the friction
+  (``J_comᵀF − τ_f(q̇)``, from MuJoCo's body Jacobian and tests/test_friction.py's closed form),
+  as on a real arm; with ``--no-friction`` it reads the pull itself (~5 N along +y at the TCP),
+  although only the plant received it.
 - Bad scripts are rejected with a message that names the pull.
-- A 15 N pull on the wrist drives joint 3 past ``velocity_limit_factor`` × its limit: the
+- A 20 N pull on the wrist (15 N suffice without friction) drives joint 3 past
+  ``velocity_limit_factor`` × its limit: the
   controller refuses the step, and the session stops the arm like a reflex (braked, no step
   taken, the log ends with the fault) instead of ending; after F9 the other controller holds the
   braked arm.
@@ -26,11 +30,13 @@ import sys
 import time
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
+from test_friction import oracle
 
 import nsb
-from nsb import cli, guide
+from nsb import cli, guide, sim
 
 PULL = {
     "duration": 3.0,
@@ -41,11 +47,13 @@ PULL = {
 }
 
 
-def _guide(tmp_path: Path, script: dict, capsys: pytest.CaptureFixture[str], name: str) -> tuple[dict, nsb.log.Log]:
+def _guide(
+    tmp_path: Path, script: dict, capsys: pytest.CaptureFixture[str], name: str, *extra: str
+) -> tuple[dict, nsb.log.Log]:
     path = tmp_path / f"{name}.json"
     path.write_text(json.dumps(script))
     log = tmp_path / f"{name}.mcap"
-    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log)]) == 0
+    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log), *extra]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["logs"] == [str(log)]
     return summary, nsb.read_log(log)
@@ -65,17 +73,54 @@ def test_scripted_pull_moves_the_tcp(tmp_path: Path, capsys: pytest.CaptureFixtu
     d = p1 - p0
     assert d[1] > 0.05, d
     assert d[1] > 0.8 * np.linalg.norm(d), d
-    # The controller only estimated the pull (the plant got it through xfrc_applied):
-    # mid-pull (1–2 s), its observer reads about 5 N along +y at the TCP (within 1 N: the
-    # arm accelerates, and the observer has a finite bandwidth; observed ~0.7 N off).
-    f = log.vector("external_wrench")[1000:2000, :3].mean(axis=0)
-    assert np.linalg.norm(f - [0.0, 5.0, 0.0]) < 1.0, f
+    # The controller only estimated the pull (the plant got it through xfrc_applied) and the
+    # friction it does not model: mid-pull (1–2 s) its observer's external joint torque is, on
+    # average, the pull's minus the friction (within 0.25 N·m: the arm accelerates, and the
+    # observer has a finite bandwidth; observed 0.12 N·m off), and the friction is felt (the
+    # pull alone is further off than that).
+    pull, friction = _pull_and_friction_torques(log, "panda_hand", np.array([0.0, 5.0, 0.0]), 1000, 2000)
+    observed = log.vector("external_torque")[1000:2000].mean(axis=0)
+    assert np.max(np.abs(observed - (pull - friction))) < 0.25, (observed, pull - friction)
+    assert np.max(np.abs(observed - pull)) > 0.25, (observed, pull)
     # The tank never empties.
     assert log.tank_energy.min() > 0.0 and summary["tank_min"] > 0.0
-    # Without the pull the arm holds its TCP.
-    _, still = _guide(tmp_path, {"duration": 3.0, "pulls": []}, capsys, "still")
-    drift = robot.tcp_pose(still.q[k1])[0] - robot.tcp_pose(still.q[k0])[0]
-    assert np.linalg.norm(drift) < 1e-3, drift
+    # Without the pull the arm holds its TCP: within 1 mm on a frictionless arm; with friction
+    # within 1 cm (4.8 mm measured): the null-space motion toward q_d rubs the joints, and the
+    # observer reads that friction as a push (~0.04 N) that the admittance follows.
+    for extra, bound in (((), 1e-2), (("--no-friction",), 1e-3)):
+        _, still = _guide(tmp_path, {"duration": 3.0, "pulls": []}, capsys, "still", *extra)
+        drift = robot.tcp_pose(still.q[k1])[0] - robot.tcp_pose(still.q[k0])[0]
+        assert np.linalg.norm(drift) < bound, (extra, drift)
+
+
+def _pull_and_friction_torques(
+    log: nsb.log.Log, body: str, force: np.ndarray, k0: int, k1: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over steps ``k0:k1`` of the joint torque of ``force`` at ``body``'s centre of mass
+    (MuJoCo's ``mj_jacBodyCom`` at the logged q) and of the friction ``τ_f`` at the logged q̇."""
+    model = sim.Plant().model
+    data = mujoco.MjData(model)
+    jac = np.zeros((3, model.nv))
+    b = model.body(body).id
+    pull, friction = [], []
+    for k in range(k0, k1):
+        data.qpos[:] = log.q[k]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        mujoco.mj_jacBodyCom(model, data, jac, None, b)
+        pull.append(jac.T @ force)
+        friction.append(oracle(list(log.dq[k])))
+    return np.mean(pull, axis=0), np.mean(friction, axis=0)
+
+
+def test_frictionless_observer_reads_the_pull(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Without friction the observer reads the pull itself: about 5 N along +y at the TCP
+    mid-pull (within 1 N: the arm accelerates, and the observer has a finite bandwidth; observed
+    ~0.7 N off)."""
+    summary, log = _guide(tmp_path, PULL, capsys, "frictionless", "--no-friction")
+    assert summary["friction"] is None and len(log) == 3000
+    f = log.vector("external_wrench")[1000:2000, :3].mean(axis=0)
+    assert np.linalg.norm(f - [0.0, 5.0, 0.0]) < 1.0, f
 
 
 @pytest.mark.parametrize(
@@ -203,7 +248,7 @@ def test_keys_switch_and_reset_in_new_log_segments(tmp_path: Path) -> None:
     assert session.applied[0].wrench[1] == 5.0
 
 
-HARD_PULL = {"duration": 3.0, "pulls": [{"time": 0.2, "body": "panda_link7", "wrench": [0, 15, 0, 0, 0, 0]}]}
+HARD_PULL = {"duration": 3.0, "pulls": [{"time": 0.2, "body": "panda_link7", "wrench": [0, 20, 0, 0, 0, 0]}]}
 
 
 def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -212,7 +257,7 @@ def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixtur
     log_path = tmp_path / "hard.mcap"
     assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log_path)]) == 1
     summary = json.loads(capsys.readouterr().out)
-    # Refused about 1 s in (0.96 s measured), not at the end of the script.
+    # Refused about 1 s in (0.93 s measured), not at the end of the script.
     assert "velocity_limit_factor" in summary["fault"], summary
     assert 200 < summary["steps"] < 3000
     log = nsb.read_log(log_path)
@@ -221,7 +266,10 @@ def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_after_a_fault_the_other_controller_holds_the_arm(tmp_path: Path) -> None:
-    session = guide.Session("bypass", log=tmp_path / "s.mcap")
+    # Frictionless: the hold below is the controller's alone (with friction the switched
+    # controller's null-space motion at the braked pose rubs the joints, and the TCP creeps
+    # 3 cm in 1 s, as in test_scripted_pull_moves_the_tcp's hold).
+    session = guide.Session("bypass", log=tmp_path / "s.mcap", friction=None)
     pulls = [guide.Pull(p["time"], p["body"], tuple(p["wrench"])) for p in HARD_PULL["pulls"]]
     summary = guide.run_script(session, pulls, 3.0)
     assert session.stopped is not None and session.faults == [session.stopped]

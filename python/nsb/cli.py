@@ -16,19 +16,41 @@ Subcommands:
 
 ``experiment``, ``plot`` and ``guide`` need the ``sim`` extra; without it they say so in one line
 (which ``pip install`` to run) and exit with status 2. Progress bars are drawn on a terminal only.
+
+Every argument is checked as it is parsed (numbers finite and in range, counts positive whole
+numbers, no ``true`` where a number is expected). An error is one line on stderr and a non-zero
+status: 2 for bad arguments (as argparse), 1 for a run that failed; ``--debug`` (before or after
+the subcommand) shows the traceback instead. The JSON the commands print or write is strict (no
+``NaN``/``Infinity``: a figure that is not finite is written as ``null``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import os
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
 
 import numpy as np
 
 import nsb
-from nsb.experiment_config import NAMED_PARAMS, Config
+from nsb.experiment_config import DURATION_MAX, NAMED_PARAMS, SWEEP_POINTS_MAX, Config
+
+GUIDE_DURATION_MAX = 86_400.0
+"""Longest headless guide run and window timeout, s (a day: the guide streams its log)."""
+WORKERS_MAX = 1024
+"""Most worker processes of ``nsb sweep``."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors in one line (no usage block): ``nsb sweep: error: ...``."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -78,11 +100,11 @@ def _lock(text: str) -> tuple[str, float]:
     """``NAME=VALUE`` of ``--lock`` → ``(name, value)``."""
     name, sep, value = text.partition("=")
     try:
-        if not sep or not name.strip():
+        if not sep or not name.strip() or not math.isfinite(float(value)):
             raise ValueError
         return name.strip(), float(value)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected JOINT=VALUE (a number), got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected JOINT=VALUE (a finite number), got {text!r}") from None
 
 
 def _vector7(text: str) -> tuple[float, ...]:
@@ -91,8 +113,8 @@ def _vector7(text: str) -> tuple[float, ...]:
         values = tuple(float(v) for v in text.replace(",", " ").split())
     except ValueError:
         values = ()
-    if len(values) != 7:
-        raise argparse.ArgumentTypeError(f"expected 7 numbers separated by commas, got {text!r}")
+    if len(values) != 7 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected 7 finite numbers separated by commas, got {text!r}")
     return values
 
 
@@ -113,11 +135,9 @@ class _ProgressBar:
 
 
 def _param(text: str) -> tuple[str, object]:
-    """``name=value`` with ``value`` a number or a JSON list (of lists) of numbers →
-    ``(name, value)``; anything else (``true``, ``null``, a string) is an argument error, except
-    for the parameters whose values are names (``books=sampled``, ``tank_share=implicit``)."""
-    import json
-
+    """``name=value`` with ``value`` a finite number or a JSON list (of lists) of them →
+    ``(name, value)``; anything else (``true``, ``null``, ``NaN``, a string) is an argument error,
+    except for the parameters whose values are names (``books=sampled``, ``tank_share=implicit``)."""
     name, sep, value = text.partition("=")
     name = name.strip()
     if not sep or not name:
@@ -131,28 +151,45 @@ def _param(text: str) -> tuple[str, object]:
             parsed = json.loads(value)
         except json.JSONDecodeError:
             raise argparse.ArgumentTypeError(f"{name}: value {value!r} is neither a number nor JSON") from None
-
-    def numeric(v: object) -> bool:
-        if isinstance(v, list):
-            return all(numeric(x) for x in v)
-        return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-    if not numeric(parsed):
-        raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a number or a list of numbers")
+    if not _numeric(parsed):
+        raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a finite number or a list of them")
     return name, parsed
 
 
-def _number(minimum: float, strict: bool) -> Callable[[str], float]:
-    """An argparse type: a finite float ``> minimum`` (``strict``) or ``≥ minimum``."""
+def _numeric(v: object) -> bool:
+    """A finite number (not a bool) or a list (of lists) of them."""
+    if isinstance(v, list):
+        return all(_numeric(x) for x in v)
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _number(minimum: float, strict: bool, maximum: float = math.inf) -> Callable[[str], float]:
+    """An argparse type: a finite float ``> minimum`` (``strict``) or ``≥ minimum``, ``≤ maximum``."""
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-        if not math.isfinite(value) or value < minimum or (strict and value == minimum):
+        if not math.isfinite(value) or value < minimum or (strict and value == minimum) or value > maximum:
             bound = f"> {minimum:g}" if strict else f"≥ {minimum:g}"
-            raise argparse.ArgumentTypeError(f"must be finite and {bound}, got {text!r}")
+            top = "" if math.isinf(maximum) else f" and ≤ {maximum:g}"
+            raise argparse.ArgumentTypeError(f"must be finite, {bound}{top}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _integer(minimum: int, maximum: int) -> Callable[[str], int]:
+    """An argparse type: a whole number in ``[minimum, maximum]``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if not minimum <= value <= maximum:
+            raise argparse.ArgumentTypeError(f"must be within [{minimum}, {maximum}], got {text!r}")
         return value
 
     return parse
@@ -160,12 +197,41 @@ def _number(minimum: float, strict: bool) -> Callable[[str], float]:
 
 _POSITIVE = _number(0.0, strict=True)
 _NON_NEGATIVE = _number(0.0, strict=False)
+_DURATION = _number(0.0, strict=True, maximum=DURATION_MAX)
+_GUIDE_SECONDS = _number(0.0, strict=True, maximum=GUIDE_DURATION_MAX)
+
+
+def _strict_json(doc: Any, **dumps: Any) -> str:
+    """``doc`` as strict JSON: a float that is not finite becomes ``null`` (``NaN`` and
+    ``Infinity`` are not JSON; a reader such as ``jq`` refuses them)."""
+
+    def clean(x: Any) -> Any:
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+
+    return json.dumps(clean(doc), allow_nan=False, **dumps)
+
+
+def _unwritable(folder: Path) -> str | None:
+    """Why files cannot be created in the existing folder ``folder``, or None: a probe file is
+    created and removed (permissions alone miss read-only mounts and /proc)."""
+    probe = folder / ".nsb-write-test"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        return f"cannot write there: {error.strerror or error}"
+    return None
 
 
 def _experiment(args: argparse.Namespace) -> int:
     """Runs the paper's experiment (nsb.experiment), writes its outputs, prints the summary."""
     import time
-    from pathlib import Path
 
     if args.video is not None:
         from nsb import video
@@ -213,14 +279,20 @@ def _experiment(args: argparse.Namespace) -> int:
         print(f"nsb experiment: {error}", file=sys.stderr)
         return 2
     try:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".nsb-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        problem = _unwritable(Path(args.out))
     except OSError as error:
-        print(f"nsb experiment: --out {args.out}: cannot write there: {error.strerror or error}", file=sys.stderr)
+        problem = f"cannot write there: {error.strerror or error}"
+    if problem is not None:
+        print(f"nsb experiment: --out {args.out}: {problem}", file=sys.stderr)
         return 1
+    # The video is written after the runs (minutes): its place is checked before them.
+    target = None if args.video is None else Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
+    if target is not None:
+        problem = _video_problem(target)
+        if problem is not None:
+            print(f"nsb experiment: --video {target}: {problem}", file=sys.stderr)
+            return 1
     # Progress frames (\r-redrawn) only on a terminal: in a pipe or a CI log they would pile up.
     progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
@@ -240,10 +312,7 @@ def _experiment(args: argparse.Namespace) -> int:
         print(f"figures: {', '.join(pngs)}")
     raws = sorted(str(p) for name, p in paths.items() if name.endswith((".mcap", ".npz")))
     print(f"raw recordings: {', '.join(raws)}")
-    if args.video is not None:
-        from pathlib import Path
-
-        target = Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
+    if target is not None:
         bar = _ProgressBar() if not args.quiet and sys.stderr.isatty() else None
         start = time.perf_counter()
         written = experiment.render(result, target, progress=None if bar is None else (lambda d, n: bar("video", d, n)))
@@ -251,10 +320,19 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _video_problem(target: Path) -> str | None:
+    """Why the video cannot be written at ``target``, or None."""
+    if target.is_dir():
+        return "is a folder (name the .mp4 file)"
+    folder = target.parent
+    if not folder.is_dir():
+        return f"its folder {folder} does not exist"
+    return _unwritable(folder)
+
+
 def _contact_interval(metadata: dict[str, object]) -> tuple[float, float] | None:
     """The contact interval of an experiment run, from its log's ``experiment_config``."""
     import dataclasses
-    import json
 
     from nsb import experiment
 
@@ -272,8 +350,6 @@ def _contact_interval(metadata: dict[str, object]) -> tuple[float, float] | None
 
 def _plot(args: argparse.Namespace) -> int:
     """Draws the controller plots of MCAP logs (nsb.read_log) into ``args.out``."""
-    from pathlib import Path
-
     from nsb import plots
 
     logs: dict[str, nsb.log.Log] = {}
@@ -307,13 +383,24 @@ def _plot(args: argparse.Namespace) -> int:
 
 def _guide(args: argparse.Namespace) -> int:
     """Hand-guiding session (nsb.guide): MuJoCo's viewer, or a scripted pull with --headless."""
-    import json
-    from pathlib import Path
-
     if args.headless and args.timeout is not None:
         print("nsb guide: --timeout is for the window; --headless runs for --duration", file=sys.stderr)
         return 2
+    if not args.headless and _no_display():
+        print(
+            "nsb guide: no display for the viewer's window (neither DISPLAY nor WAYLAND_DISPLAY is set): "
+            "run without a window with --headless --script FILE, or in a virtual display: xvfb-run nsb guide ...",
+            file=sys.stderr,
+        )
+        return 1
     from nsb import guide
+
+    if not args.headless:
+        try:
+            guide.require_display()
+        except guide.DisplayError as error:
+            print(f"nsb guide: {error}", file=sys.stderr)
+            return 1
 
     pulls: list[guide.Pull] = []
     duration = args.duration
@@ -328,7 +415,11 @@ def _guide(args: argparse.Namespace) -> int:
     if args.headless and duration is None:
         print("nsb guide: --headless needs --duration or a --script", file=sys.stderr)
         return 2
-    session = guide.Session(args.variant, log=args.log, params=dict(args.param))
+    try:
+        session = guide.Session(args.variant, log=args.log, params=dict(args.param), friction=args.friction)
+    except ValueError as error:
+        print(f"nsb guide: {error}", file=sys.stderr)
+        return 2
     try:
         if args.headless:
             bar = _ProgressBar() if sys.stderr.isatty() else None
@@ -346,9 +437,15 @@ def _guide(args: argparse.Namespace) -> int:
         summary["script"] = str(script)
     summary["logs"] = [str(p) for p in logs]
     summary["session_time"] = session.time
-    print(json.dumps(summary, indent=1))
+    summary["friction"] = args.friction
+    print(_strict_json(summary, indent=1))
     # A scripted run that a fault stopped did not do what the script asked (the summary says why).
     return 1 if args.headless and session.stopped is not None else 0
+
+
+def _no_display() -> bool:
+    """On Linux (X11 or Wayland), no display to open a window on."""
+    return sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _name_of(name: str, value: str) -> str:
@@ -361,9 +458,8 @@ def _name_of(name: str, value: str) -> str:
 
 def _axis(text: str) -> tuple[str, list[object]]:
     """``name=v1,v2,...`` (numbers; JSON lists allowed with ``;`` between them, e.g. for q0;
-    names for the parameters whose values are names, e.g. ``tank_share=paper,implicit``)."""
-    import json
-
+    names for the parameters whose values are names, e.g. ``tank_share=paper,implicit``); every
+    number finite."""
     name, sep, values = text.partition("=")
     if not sep or not name.strip() or not values.strip():
         raise argparse.ArgumentTypeError(f"expected name=v1,v2,..., got {text!r}")
@@ -373,22 +469,30 @@ def _axis(text: str) -> tuple[str, list[object]]:
     parsed: list[object] = []
     for part in parts:
         try:
-            parsed.append(json.loads(part) if "[" in part else float(part))
+            value = json.loads(part) if "[" in part else float(part)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name}: value {part!r} is not a number") from None
+            value = None
+        if not _numeric(value):
+            raise argparse.ArgumentTypeError(f"{name}: value {part!r} is not a finite number (or a list of them)")
+        parsed.append(value)
+    if len(parsed) > SWEEP_POINTS_MAX:
+        raise argparse.ArgumentTypeError(f"{name}: {len(parsed)} values, more than the limit of {SWEEP_POINTS_MAX}")
     return name.strip(), parsed
 
 
 def _range(text: str) -> tuple[str, tuple[float, float]]:
-    """``name=low:high`` → ``(name, (low, high))``."""
+    """``name=low:high`` → ``(name, (low, high))``, finite, ``low ≤ high``."""
     name, sep, values = text.partition("=")
     low, colon, high = values.partition(":")
     try:
-        if not sep or not colon:
+        if not sep or not colon or not name.strip():
             raise ValueError
-        return name.strip(), (float(low), float(high))
+        bounds = float(low), float(high)
+        if not all(math.isfinite(b) for b in bounds) or bounds[0] > bounds[1]:
+            raise ValueError
+        return name.strip(), bounds
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected name=low:high, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected name=low:high (finite, low ≤ high), got {text!r}") from None
 
 
 DEFAULT_SWEEP = {
@@ -412,7 +516,11 @@ def _sweep(args: argparse.Namespace) -> int:
         axes = [name for name, _ in args.range]
     else:
         axes_values = dict(args.grid) if args.grid else DEFAULT_SWEEP
-        points = sweep.grid(axes_values)
+        try:
+            points = sweep.grid(axes_values)
+        except ValueError as error:  # too many points: checked before they are made
+            print(f"nsb sweep: --{error}", file=sys.stderr)
+            return 2
         axes = list(axes_values)
     base = experiment.Config(
         duration=args.duration,
@@ -428,6 +536,9 @@ def _sweep(args: argparse.Namespace) -> int:
             points, args.out, base, workers=args.workers, ray=ray,
             progress=None if bar is None else (lambda done, total: bar("runs", done, total)),
         )  # fmt: skip
+    except sweep.PointError as error:  # before any run
+        print(f"nsb sweep: {error}", file=sys.stderr)
+        return 2
     except ImportError as error:
         print(f"nsb sweep: {error}", file=sys.stderr)
         return 1
@@ -442,10 +553,16 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _parser() -> argparse.ArgumentParser:
     """The argument parser of :func:`main`."""
-    parser = argparse.ArgumentParser(prog="nsb", description="Null-space bypass admittance control (Rust core).")
+    parser = _Parser(prog="nsb", description="Null-space bypass admittance control (Rust core).")
     parser.add_argument("--version", action="version", version=f"nsb {nsb.__version__}")
+    parser.add_argument("--debug", action="store_true", help="on an error, show the traceback")
+    # --debug after the subcommand too; SUPPRESS keeps a subcommand from resetting the top's.
+    common = _Parser(add_help=False)
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="on an error, show the traceback"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
-    info = sub.add_parser("info", help="print a summary of the robot model")
+    info = sub.add_parser("info", parents=[common], help="print a summary of the robot model")
     info.add_argument("--urdf", help="URDF file (default: the bundled Panda)")
     info.add_argument("--tcp", help="TCP link name (required with --urdf)")
     info.add_argument("--base", help="base link of --urdf (default: its root)")
@@ -456,6 +573,7 @@ def _parser() -> argparse.ArgumentParser:
     info.set_defaults(func=_info)
     experiment = sub.add_parser(
         "experiment",
+        parents=[common],
         help="run the paper's experiment in simulation",
         description="The paper's experiment (Yun et al. §III) in MuJoCo: a simulated person "
         "pulls the Panda's TCP along two hexagons, once with the constant-gain controller and "
@@ -463,7 +581,7 @@ def _parser() -> argparse.ArgumentParser:
         "raw recordings (.mcap logs and .npz) into --out, and prints the summary table.",
     )
     experiment.add_argument(
-        "--duration", type=_POSITIVE, default=Config.duration, help="length of each run, s (default: %(default)s)"
+        "--duration", type=_DURATION, default=Config.duration, help="length of each run, s (default: %(default)s)"
     )
     experiment.add_argument("--out", default="./out/experiment", help="output folder (default: %(default)s)")
     experiment.add_argument(
@@ -528,6 +646,7 @@ def _parser() -> argparse.ArgumentParser:
     experiment.set_defaults(func=_experiment)
     plot = sub.add_parser(
         "plot",
+        parents=[common],
         help="redraw the controller plots from MCAP logs",
         description="Reads MCAP logs written by nsb.Logger (e.g. the constant.mcap and "
         "bypass.mcap of `nsb experiment`; a crashed log is read up to its last complete chunk) "
@@ -539,6 +658,7 @@ def _parser() -> argparse.ArgumentParser:
     plot.set_defaults(func=_plot)
     sweep = sub.add_parser(
         "sweep",
+        parents=[common],
         help="run the experiment over a grid or random sample of parameters",
         description="Runs the paper's experiment (both controllers) at every point of a grid "
         "(--grid, repeatable) or of a random sample (--random N with --range, repeatable) over "
@@ -547,20 +667,28 @@ def _parser() -> argparse.ArgumentParser:
         "...), in worker processes (every core by default) or on Ray (--ray). Writes "
         "OUT/table.csv (one row per run, every summary figure; a rerun skips finished rows) and "
         "heatmaps / line plots of the drawdown ratio, stored-energy swing, β min and joint-limit "
-        "steps. Without --grid or --random: nullspace_stiffness × hand_stiffness, 5 × 5.",
+        "steps. Without --grid or --random: nullspace_stiffness × hand_stiffness, 5 × 5. Every "
+        "point is checked before the first run. A point that sets tank_max without tank_initial "
+        "(neither swept nor a --param) starts the tank half full, as the paper's 10 J of 20 J: "
+        "tank_initial = tank_max / 2, written in the table's tank_initial column. A rerun over a "
+        f"killed sweep reruns the row it cut. At most {SWEEP_POINTS_MAX} points.",
     )
     sweep.add_argument(
         "--grid", type=_axis, action="append", default=[], metavar="NAME=V1,V2,...",
         help="a swept axis and its values (repeatable; q0 values as JSON lists separated by ;; "
         f"names for {', '.join(NAMED_PARAMS)}, e.g. tank_share={','.join(nsb.TANK_SHARES)})",
     )  # fmt: skip
-    sweep.add_argument("--random", type=int, metavar="N", help="N random points instead of a grid")
+    sweep.add_argument(
+        "--random", type=_integer(1, SWEEP_POINTS_MAX), metavar="N", help="N random points instead of a grid"
+    )
     sweep.add_argument(
         "--range", type=_range, action="append", default=[], metavar="NAME=LOW:HIGH",
         help="a uniformly sampled axis of --random (repeatable)",
     )  # fmt: skip
-    sweep.add_argument("--seed", type=int, default=0, help="seed of --random (default: %(default)s)")
-    sweep.add_argument("--duration", type=float, default=30.0, help="length of each run, s (default: %(default)s)")
+    sweep.add_argument("--seed", type=_integer(0, 2**63 - 1), default=0, help="seed of --random (default: %(default)s)")
+    sweep.add_argument(
+        "--duration", type=_DURATION, default=Config.duration, help="length of each run, s (default: %(default)s)"
+    )
     sweep.add_argument(
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="a fixed controller parameter for every point (repeatable), as for nsb experiment",
@@ -568,7 +696,7 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--variant", choices=nsb.VARIANTS, action="append",
                        help="run only this controller (repeatable; default: both)")  # fmt: skip
     sweep.add_argument("--out", default="./out/sweep", help="output folder (default: %(default)s)")
-    sweep.add_argument("--workers", type=int, help="worker processes (default: one per core)")
+    sweep.add_argument("--workers", type=_integer(1, WORKERS_MAX), help="worker processes (default: one per core)")
     sweep.add_argument(
         "--ray", nargs="?", const="", default=None, metavar="ADDRESS",
         help="run the points as Ray tasks: on the cluster at ADDRESS, or without one where "
@@ -579,13 +707,16 @@ def _parser() -> argparse.ArgumentParser:
     sweep.set_defaults(func=_sweep)
     guide = sub.add_parser(
         "guide",
+        parents=[common],
         help="guide the simulated arm by hand in MuJoCo's viewer",
         description="The bundled Panda in MuJoCo's viewer, held by an nsb controller at 1 kHz "
-        "(simulated time paced to the wall clock). Pull the arm with Ctrl + right-drag on a "
+        "(simulated time paced to the wall clock), with the Panda's identified joint friction "
+        "(--no-friction: none). Pull the arm with Ctrl + right-drag on a "
         "link (the viewer's perturbation: the force reaches the plant through xfrc_applied, the "
         "controller only estimates it). F9 switches bypass/constant, F10 resets. "
         "On exit the session's MCAP log and its pulls (LOG.script.json) are written. "
-        "--headless --script FILE replays pulls without a window.",
+        "--headless --script FILE replays pulls without a window. The window needs a display "
+        "(on a machine without one: xvfb-run nsb guide ..., or --headless).",
     )
     guide.add_argument("--variant", choices=nsb.VARIANTS, default="bypass",
                        help="controller to start with (default: %(default)s)")  # fmt: skip
@@ -597,8 +728,13 @@ def _parser() -> argparse.ArgumentParser:
         help='JSON pulls: [{"time": s, "body": name, "wrench": [fx, fy, fz, mx, my, mz]}, ...] '
         '(or {"duration": s, "pulls": [...]}); each holds until its body\'s next pull',
     )  # fmt: skip
-    guide.add_argument("--duration", type=float, help="simulated seconds (headless; default: the script's)")
-    guide.add_argument("--timeout", type=float, help="close the window after this many wall-clock seconds")
+    guide.add_argument("--duration", type=_GUIDE_SECONDS, help="simulated seconds (headless; default: the script's)")
+    guide.add_argument("--timeout", type=_GUIDE_SECONDS, help="close the window after this many wall-clock seconds")
+    guide.add_argument(
+        "--no-friction", dest="friction", action="store_const", const=None, default="gaz2019",
+        help="a frictionless arm (default: the Panda's identified joint friction, Gaz et al. 2019, "
+        "nsb.sim.friction, which the controller does not model)",
+    )  # fmt: skip
     guide.add_argument(
         "--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
         help="controller parameter (repeatable), as for nsb experiment",
@@ -628,8 +764,9 @@ def _missing_extra(command: str, modules: Sequence[str]) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``nsb`` command; returns the exit status: 0 on success, 1 when the
-    work failed (an nsb error, a file that cannot be read or written, a diverged simulation),
-    2 for bad arguments, 130 when interrupted (Ctrl-C). Failures print one line, no traceback."""
+    work failed (an nsb error, a file that cannot be read or written, a diverged simulation,
+    any other error), 2 for bad arguments, 130 when interrupted (Ctrl-C). Failures print one
+    line, no traceback (``--debug``: the traceback)."""
     import importlib.util
 
     args = _parser().parse_args(argv)
@@ -638,25 +775,36 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _missing_extra(args.command, missing)
     try:
         status: int = args.func(args)
-    except nsb.NsbError as error:
-        print(f"nsb {args.command}: {error}", file=sys.stderr)
-        return 1
-    except ModuleNotFoundError as error:
-        # An optional module imported by a command that NEEDS does not list yet.
-        module = (error.name or "").partition(".")[0]
-        if module not in EXTRAS:
-            raise
-        return _missing_extra(args.command, [module])
-    except OSError as error:
-        where = f"{error.filename}: " if error.filename else ""
-        print(f"nsb {args.command}: {where}{error.strerror or error}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt:
         # Files written so far are whole (written atomically); a log left by the interrupted
         # run is finished with the end status "interrupted: KeyboardInterrupt".
         print(f"nsb {args.command}: interrupted", file=sys.stderr)
         return 130
+    except ModuleNotFoundError as error:
+        # An optional module imported by a command that NEEDS does not list yet.
+        module = (error.name or "").partition(".")[0]
+        if module not in EXTRAS or args.debug:
+            raise
+        return _missing_extra(args.command, [module])
+    except Exception as error:
+        if args.debug:
+            raise
+        print(f"nsb {args.command}: {_one_line(error)}", file=sys.stderr)
+        return 1
     return status
+
+
+def _one_line(error: Exception) -> str:
+    """The message of a failed run in one line: the error's own for the expected kinds (nsb's,
+    a bad value, a file), with its type for anything else (a bug: ``--debug`` shows where)."""
+    if isinstance(error, OSError):
+        where = f"{error.filename}: " if error.filename else ""
+        text = f"{where}{error.strerror or error}"
+    elif isinstance(error, (nsb.NsbError, ValueError)):
+        text = str(error)
+    else:
+        text = f"{type(error).__name__}: {error} (an internal error; --debug shows the traceback)"
+    return " ".join(text.split())
 
 
 if __name__ == "__main__":

@@ -33,6 +33,14 @@ NAMED_PARAMS: dict[str, tuple[str, ...]] = {"books": nsb.BOOKS, "tank_share": ns
 lists, :data:`nsb.BOOKS` and :data:`nsb.TANK_SHARES`): ``nsb experiment --param``, ``nsb sweep
 --grid`` and :func:`nsb.sweep.plot` read them from here."""
 
+DURATION_MAX = 600.0
+"""Longest run, s (20 × the paper's 30 s): a run records every 1 kHz step in memory, about
+0.8 kB a step and variant, so 600 s is about 1 GB for the two variants."""
+
+SWEEP_POINTS_MAX = 100_000
+"""Most points of one sweep (``nsb sweep``, :func:`nsb.sweep.grid`): each runs the experiment
+(seconds), so more is a mistake, and a grid of 10⁸ points would not fit in memory."""
+
 PATH_SIDES = 12
 """Sides of the path: two hexagons (:data:`nsb.sim.HEXAGON_A` + :data:`nsb.sim.HEXAGON_B`)."""
 
@@ -77,12 +85,14 @@ class Config:
 
     def validate(self) -> None:
         """Raises ``ValueError`` naming the first setting that cannot make an experiment: a
-        non-finite or non-positive length or time, a negative or non-finite hand gain, a run
-        that ends before the contact starts (its figures are taken over the contact), an unknown
-        variant."""
+        non-finite or non-positive length or time (or a bool), a negative or non-finite hand
+        gain, a run longer than :data:`DURATION_MAX`, a run that ends before the contact starts
+        (its figures are taken over the contact), an unknown variant."""
 
         def finite(name: str, minimum: float, strict: bool) -> float:
             value = getattr(self, name)
+            if isinstance(value, bool):
+                raise ValueError(f"{name}: expected a number, got {value!r}")
             try:
                 v = float(value)
             except (TypeError, ValueError):
@@ -93,6 +103,8 @@ class Config:
             return v
 
         duration = finite("duration", 0.0, True)
+        if duration > DURATION_MAX:
+            raise ValueError(f"duration: at most {DURATION_MAX:g} s (DURATION_MAX), got {self.duration!r}")
         for name in ("side_length", "side_time"):
             finite(name, 0.0, True)
         for name in ("hand_stiffness", "hand_damping", "hand_rotational_stiffness", "hand_rotational_damping"):
@@ -103,7 +115,7 @@ class Config:
                 f"duration: {duration:g} s ends before the contact starts ({start:g} s); the "
                 "experiment's figures are taken over the contact interval"
             )
-        if len(self.q0) != 7 or not all(math.isfinite(float(v)) for v in self.q0):
+        if len(self.q0) != 7 or not all(_finite_number(v) for v in self.q0):
             raise ValueError(f"q0: expected 7 finite joint positions, got {self.q0!r}")
         for v in self.variants:
             if v not in VARIANTS:
@@ -135,3 +147,8 @@ class Config:
         """``[start, end]`` of the contact, clipped to the run."""
         end = self.contact_start + PATH_SIDES * self.side_time
         return self.contact_start, min(end, self.duration)
+
+
+def _finite_number(value: Any) -> bool:
+    """A finite int or float, not a bool."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)

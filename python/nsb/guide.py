@@ -1,8 +1,10 @@
 """Guiding the simulated arm by hand (``nsb guide``): the controller against the MuJoCo plant,
 pulled by the user's mouse in MuJoCo's viewer, or by a scripted pull without a window.
 
-- :class:`Session`: the bundled Panda (the plant, with its meshes), an nsb controller at the
-  plant's 1 kHz and the MCAP log. Every :meth:`Session.step` is one control step: the
+- :class:`Session`: the bundled Panda (the plant, with its meshes, and by default the Panda's
+  identified joint friction, :mod:`nsb.sim.friction`, which the controller does not model: its
+  observer reads it as part of the external torque, as on the real arm), an nsb controller at
+  the plant's 1 kHz and the MCAP log. Every :meth:`Session.step` is one control step: the
   controller sees only ``(q, dq)`` and estimates the person's wrench with its momentum
   observer; the person's wrench reaches the plant only, through ``xfrc_applied`` (a Cartesian
   force and torque at a body's centre of mass, as MuJoCo's viewer applies its mouse
@@ -13,7 +15,8 @@ pulled by the user's mouse in MuJoCo's viewer, or by a scripted pull without a w
 
 A script is JSON: a list of pulls ``{"time": s, "body": name, "wrench": [fx, fy, fz, mx, my,
 mz]}`` (N, N·m, world axes), each holding for its body until the body's next pull (a zero
-wrench ends it); or ``{"duration": s, "pulls": [...]}``. The interactive session writes the
+wrench ends it); or ``{"duration": s, "pulls": [...]}``. Every number must be finite and a
+number (``true`` is refused), times ≥ 0, the duration > 0. The interactive session writes the
 mouse's pulls in this form next to its log (``<log>.script.json``), so ``nsb guide --headless
 --script`` replays them.
 
@@ -46,7 +49,7 @@ import numpy as np
 import numpy.typing as npt
 
 import nsb
-from nsb.sim import DivergenceError, Plant
+from nsb.sim import DivergenceError, JointFriction, Plant
 
 Array = npt.NDArray[np.float64]
 
@@ -81,6 +84,8 @@ def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]
     if isinstance(doc, dict):
         duration = doc.get("duration")
         doc = doc.get("pulls", [])
+    if duration is not None and not (_is_number(duration) and duration > 0):
+        raise ValueError(f"script: {path}: duration must be a finite number > 0, got {duration!r}")
     if not isinstance(doc, list):
         raise ValueError(f"script: {path}: expected a list of pulls")
     pulls = []
@@ -90,19 +95,22 @@ def read_script(path: str | os.PathLike[str]) -> tuple[list[Pull], float | None]
                 t, body, wrench = entry["time"], entry.get("body", HAND), entry["wrench"]
             else:
                 t, body, wrench = entry
-            w = tuple(float(x) for x in wrench)
-            if len(w) != 6 or not all(math.isfinite(x) for x in (*w, float(t))) or float(t) < 0:
+            if not (_is_number(t) and t >= 0 and len(wrench) == 6 and all(_is_number(x) for x in wrench)):
                 raise ValueError
+            w = tuple(float(x) for x in wrench)
         except (KeyError, TypeError, ValueError):
             raise ValueError(
                 f'script: {path}: pull {i} must be {{"time": t ≥ 0, "body": name, '
                 f'"wrench": [6 finite numbers]}}, got {entry!r}'
             ) from None
         pulls.append(Pull(float(t), str(body), w))
-    if duration is not None and not (isinstance(duration, (int, float)) and duration > 0):
-        raise ValueError(f"script: {path}: duration must be a positive number")
     pulls.sort(key=lambda p: p.time)
     return pulls, None if duration is None else float(duration)
+
+
+def _is_number(x: Any) -> bool:
+    """A finite JSON number: an int or a float, not a bool (``true`` is no duration)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 @dataclass(frozen=True)
@@ -124,13 +132,16 @@ class Session:
     log: str | os.PathLike[str] | None = None
     params: dict[str, Any] = field(default_factory=dict)
     q0: Sequence[float] = Q0
+    friction: JointFriction | str | None = "gaz2019"
+    """The plant's joint friction (:class:`nsb.sim.Plant`'s ``friction``): the Panda's identified
+    model by default, None for a frictionless arm."""
 
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"variant: {self.variant!r} is not one of {VARIANTS}")
         self.robot = nsb.Robot()
         probe = nsb.Controller(self.robot, variant=self.variant, **self.params)
-        self.plant = Plant(timestep=float(probe.dt))
+        self.plant = Plant(timestep=float(probe.dt), friction=self.friction)
         self.dt = self.plant.dt
         self.logs: list[Path] = []
         self.applied: list[Pull] = []
@@ -270,7 +281,7 @@ class Session:
             "duration": round(self.time, 6),
             "pulls": [{"time": p.time, "body": p.body, "wrench": list(p.wrench)} for p in self.applied],
         }
-        path.write_text(json.dumps(doc, indent=1) + "\n")
+        path.write_text(json.dumps(doc, indent=1, allow_nan=False) + "\n")
         return path
 
 
@@ -301,11 +312,14 @@ def run_script(
 ) -> dict[str, Any]:
     """Runs ``session`` for ``duration`` s without a window, applying ``pulls`` on time, or until
     a fault stops the arm; returns a summary (steps taken, the fault's message or None, TCP start
-    and end, tank minimum)."""
+    and end, tank minimum over the steps taken: None if none was). A duration that is not finite
+    or shorter than one step is a ``ValueError``."""
+    if not (_is_number(duration) and duration >= session.dt):
+        raise ValueError(f"duration: must be finite and at least one control step ({session.dt:g} s), got {duration!r}")
     n = int(round(duration / session.dt))
     apply = _schedule(session, pulls)
     p_start = session.plant.tcp_position.copy()
-    tank_min = math.inf
+    tank_min: float | None = None
     steps = 0
     for k in range(n):
         apply(session.time)
@@ -313,7 +327,8 @@ def run_script(
         steps += session.step()
         if session.stopped is not None:
             break
-        tank_min = min(tank_min, session.controller.report.tank_energy)
+        tank = session.controller.report.tank_energy
+        tank_min = tank if tank_min is None else min(tank_min, tank)
         if progress is not None and ((k + 1) % 500 == 0 or k + 1 == n):
             progress(k + 1, n)
     return {
@@ -327,6 +342,30 @@ def run_script(
     }
 
 
+class DisplayError(RuntimeError):
+    """The viewer's window cannot open (no display that GLFW can use)."""
+
+
+def require_display() -> None:
+    """Initializes GLFW (what the viewer's window needs) or raises :class:`DisplayError` saying
+    what to do instead. Done before the viewer: when the viewer's own thread fails to initialize
+    GLFW, MuJoCo's error handler ends the process (``ERROR: could not initialize GLFW``, status
+    1), which nothing can catch. Once initialized, the viewer's call is a no-op."""
+    import warnings
+
+    import glfw
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ready = glfw.init()
+    if not ready:
+        why = "; ".join(str(w.message) for w in caught) or "GLFW could not initialize"
+        raise DisplayError(
+            f"cannot open the viewer's window ({why}): check DISPLAY, run in a virtual display "
+            "(xvfb-run nsb guide ...), or without a window (--headless --script FILE)"
+        )
+
+
 def run_viewer(
     session: Session,
     *,
@@ -335,20 +374,21 @@ def run_viewer(
     max_lag: float = 0.1,
 ) -> dict[str, Any]:
     """The interactive session in MuJoCo's passive viewer until the window closes (or
-    ``timeout`` s of wall time after it opened). Simulated time follows the wall clock; when the simulation
-    falls more than ``max_lag`` s behind it slows down instead of catching up. ``pulls`` (a
-    script) are applied on time on top of the mouse's. Returns a summary (steps, real-time
-    factor)."""
-    import mujoco.viewer
-
+    ``timeout`` s of wall time after it opened); :class:`DisplayError` when no window opens.
+    Simulated time follows the wall clock; when the simulation falls more than ``max_lag`` s
+    behind it slows down instead of catching up. ``pulls`` (a script) are applied on time on top
+    of the mouse's. Returns a summary (steps, real-time factor)."""
     keys: list[int] = []
     apply = _schedule(session, pulls)
     model, data = session.plant.model, session.plant.data
     steps = 0
+    import mujoco.viewer
+
     from nsb import video
 
     video.light(model)  # visual settings only
     before = set(threading.enumerate())
+    require_display()
     with mujoco.viewer.launch_passive(
         model, data, key_callback=keys.append, show_left_ui=False, show_right_ui=False
     ) as viewer:

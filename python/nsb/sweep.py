@@ -9,9 +9,18 @@ worker processes (every core by default) or on a Ray cluster, into a tidy CSV ta
 - :func:`run_point` runs the experiment at one point and returns its row: the point's values,
   then every figure of the summary, flattened (``bypass.non_passive_energy``,
   ``between.non_passive_ratio``, ...).
-- :func:`sweep` runs every point not already in the table (resume: a rerun skips the finished
-  rows, matched by the ``point`` column, the point as JSON), appends each row to ``table.csv``
-  as it finishes, and returns the whole table in point order. The executor is
+- :func:`sweep` first checks every point (:func:`validate_points`: the experiment's settings
+  and the controller parameters of each variant, as :class:`nsb.Controller` takes them), so a
+  bad point is an error before anything runs; then it runs every point not already in the table
+  (resume: a rerun skips the finished rows, matched by the ``point`` column, the point as JSON;
+  a last row cut by a killed sweep is dropped and its point rerun), appends each row to
+  ``table.csv`` as it finishes, and returns the whole table in point order.
+- The tank rule: a point that sets ``tank_max`` while neither it nor the fixed parameters set
+  ``tank_initial`` starts the tank at the default fill fraction (the paper's 10 J of 20 J, one
+  half): ``tank_initial = tank_max × 10 / 20`` (:func:`derived_params`). Without it a sweep
+  over ``tank_max`` would keep 10 J, which no tank below 10 J holds and which is a different
+  fill level at every other size. The value used is written in the row's ``tank_initial``
+  column. The executor is
   ``concurrent.futures.ProcessPoolExecutor`` or, with ``ray=True``/an address, Ray tasks; both
   go through the same submit → future → row path (no scheduler of our own).
 - :func:`plot` draws heatmaps (two swept axes) and line plots (each axis) of the drawdown ratio,
@@ -24,6 +33,8 @@ from __future__ import annotations
 
 import concurrent.futures
 import csv
+import functools
+import io
 import itertools
 import json
 import math
@@ -36,8 +47,9 @@ from typing import Any
 
 import numpy as np
 
+import nsb
 from nsb import experiment
-from nsb.experiment_config import NAMED_PARAMS
+from nsb.experiment_config import NAMED_PARAMS, SWEEP_POINTS_MAX
 
 SETTINGS = tuple(f.name for f in fields(experiment.Config) if f.name not in ("params", "variants", "locked"))
 """Axes that are experiment settings (fields of :class:`nsb.experiment.Config`); any other
@@ -60,14 +72,37 @@ Progress = Callable[[int, int], None]
 """``progress(runs_done, runs_total)`` as the points finish (resumed ones count as done)."""
 
 
+class PointError(ValueError):
+    """A point of a sweep that cannot make an experiment (raised before any run)."""
+
+
+class TableError(ValueError):
+    """An existing ``table.csv`` that a sweep cannot resume from (not a sweep table, or damaged
+    other than by a cut last row)."""
+
+
+def _check_count(count: int, what: str) -> None:
+    if count > SWEEP_POINTS_MAX:
+        raise ValueError(f"{what}: {count} points, more than the limit of {SWEEP_POINTS_MAX} (SWEEP_POINTS_MAX)")
+
+
 def grid(axes: Mapping[str, Sequence[Any]]) -> list[Point]:
-    """Every combination of the axes' values (the last axis varies fastest)."""
+    """Every combination of the axes' values (the last axis varies fastest); more than
+    :data:`~nsb.experiment_config.SWEEP_POINTS_MAX` points is a ``ValueError`` (checked before
+    any point is made)."""
     names = list(axes)
+    _check_count(math.prod(len(axes[n]) for n in names), "grid")
     return [dict(zip(names, values)) for values in itertools.product(*(axes[n] for n in names))]
 
 
 def random_points(ranges: Mapping[str, tuple[float, float]], n: int, seed: int = 0) -> list[Point]:
     """``n`` points drawn uniformly from ``ranges`` (``{axis: (low, high)}``), reproducibly."""
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"random: the number of points must be a positive integer, got {n!r}")
+    _check_count(n, "random")
+    for name, (low, high) in ranges.items():
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            raise ValueError(f"range {name}: expected finite low ≤ high, got {low!r}:{high!r}")
     rng = np.random.default_rng(seed)
     draws = {name: rng.uniform(low, high, n) for name, (low, high) in ranges.items()}
     return [{name: float(draws[name][i]) for name in ranges} for i in range(n)]
@@ -80,11 +115,55 @@ def point_key(point: Mapping[str, Any]) -> str:
 
 def config_at(point: Mapping[str, Any], base: experiment.Config | None = None) -> experiment.Config:
     """``base`` (default: the experiment's defaults without the books comparison) with the
-    point's settings and controller parameters."""
+    point's settings and controller parameters, and :func:`derived_params`."""
     base = base or experiment.Config(compare_books=False)
     settings = {k: _setting(k, v) for k, v in point.items() if k in SETTINGS}
     params = {k: v for k, v in point.items() if k not in SETTINGS}
-    return replace(base, **settings, params={**base.params, **params})
+    return replace(base, **settings, params={**base.params, **params, **derived_params(point, base)})
+
+
+def derived_params(point: Mapping[str, Any], base: experiment.Config | None = None) -> dict[str, Any]:
+    """The controller parameters a point implies without setting them: ``tank_initial`` at the
+    default fill fraction of a ``tank_max`` the point sets (the module docstring's tank rule)."""
+    fixed = {} if base is None else base.params
+    if "tank_max" not in point or "tank_initial" in point or "tank_initial" in fixed:
+        return {}
+    try:
+        tank_max = float(point["tank_max"])
+    except (TypeError, ValueError):
+        return {}  # not a number: validate_points names it
+    return {"tank_initial": tank_max * _tank_fill()}
+
+
+@functools.cache
+def _tank_fill() -> float:
+    """The core's default ``tank_initial / tank_max`` (10 J / 20 J, the paper's)."""
+    params = nsb.Controller(nsb.Robot()).params
+    return float(params["tank_initial"]) / float(params["tank_max"])
+
+
+def validate_points(points: Sequence[Point], base: experiment.Config | None = None) -> None:
+    """Raises :class:`PointError` naming the first point (its index and value) whose experiment
+    settings (:meth:`nsb.experiment.Config.validate`) or controller parameters (an
+    :class:`nsb.Controller` of each variant on the point's robot) are refused; runs nothing.
+    Each distinct parameter set is checked once."""
+    robots: dict[tuple[Any, ...], nsb.Robot] = {}
+    checked: set[str] = set()
+    for i, point in enumerate(points):
+        try:
+            config = config_at(point, base)
+            config.validate()
+            params_key = json.dumps([_plain(config.params), config.variants, config.urdf, config.tcp,
+                                     config.base, sorted(config.locked.items())], sort_keys=True)  # fmt: skip
+            if params_key in checked:
+                continue
+            where = (config.urdf, config.tcp, config.base, tuple(sorted(config.locked.items())))
+            robot = robots.get(where) or robots.setdefault(where, config.robot())
+            for variant in config.variants:
+                nsb.Controller(robot, variant=variant, **config.params)
+            checked.add(params_key)
+        except (nsb.NsbError, ValueError, TypeError) as error:
+            raise PointError(f"point {i + 1} of {len(points)} ({point_key(point)}): {error}") from None
 
 
 def _setting(name: str, value: Any) -> Any:
@@ -98,6 +177,7 @@ def run_point(point: Mapping[str, Any], base: experiment.Config | None = None) -
     result = experiment.run(config, log=False)
     row: Row = {"point": point_key(point)}
     row.update({k: _cell(v) for k, v in point.items()})
+    row.update({k: _cell(v) for k, v in derived_params(point, base).items()})
     row.update(flatten_summary(result.summary))
     return row
 
@@ -113,12 +193,64 @@ def flatten_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def read_table(path: str | Path) -> list[Row]:
-    """The rows of a sweep table (numbers as float, other cells as text)."""
-    path = Path(path)
+    """The rows of a sweep table (numbers as float, other cells as text); a last row cut by a
+    killed sweep is left out. A file that is not a sweep table, or damaged otherwise, is a
+    :class:`TableError`."""
+    _, rows, _ = _read_records(Path(path))
+    return [{k: _parse(v) for k, v in row.items()} for row in rows]
+
+
+def _read_records(path: Path) -> tuple[list[str], list[dict[str, str]], bool]:
+    """The header and the complete rows (cells as text) of the table at ``path``, and whether a
+    cut last line was left out. Rows are appended whole, each ending in a newline: only the last
+    line of a table whose sweep was killed mid-write can lack it."""
     if not path.exists():
-        return []
-    with path.open(newline="") as f:
-        return [{k: _parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+        return [], [], False
+    move = "move it away or choose another --out"
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError:
+        raise TableError(f"{path}: not a sweep table (not UTF-8 text); {move}") from None
+    cut = bool(text) and not text.endswith("\n")
+    if cut:
+        text = text[: text.rfind("\n") + 1]
+    try:
+        records = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as error:
+        raise TableError(f"{path}: not a sweep table ({error}); {move}") from None
+    if not records:
+        return [], [], cut
+    header, body = records[0], records[1:]
+    if "point" not in header:
+        raise TableError(f"{path}: not a sweep table (no 'point' column in its header); {move}")
+    for line, record in enumerate(body, 2):
+        if len(record) != len(header):
+            raise TableError(
+                f"{path}: line {line} has {len(record)} cells, the header {len(header)}: damaged "
+                f"(only a cut last row is recovered); {move}"
+            )
+    return header, [dict(zip(header, record)) for record in body], cut
+
+
+def _resume(table: Path, points: Sequence[Point]) -> dict[str, Row]:
+    """The finished rows of ``table`` by point key, for :func:`sweep`: a cut last row is removed
+    from the file (its point runs again); a table of another sweep (an axis the header lacks) is
+    a :class:`TableError`."""
+    header, rows, cut = _read_records(table)
+    if cut:
+        kept = io.StringIO(newline="")
+        writer = csv.writer(kept)
+        if header:
+            writer.writerow(header)
+            writer.writerows([[row[k] for k in header] for row in rows])
+        experiment._atomic_write(table, lambda f: f.write(kept.getvalue().encode()))
+    missing = sorted({axis for p in points for axis in p} - set(header)) if header else []
+    if missing:
+        raise TableError(
+            f"{table}: holds another sweep (no column for the axes {', '.join(missing)}); move it away or "
+            "choose another --out"
+        )
+    return {row["point"]: {k: _parse(v) for k, v in row.items()} for row in rows}
 
 
 def sweep(
@@ -137,14 +269,17 @@ def sweep(
     tasks on the cluster ``ray.init()`` finds (or a new local one; an already initialized Ray
     is used as it is), a string is the cluster's address.
     """
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    table = folder / TABLE
-    done = {str(row["point"]): row for row in read_table(table)}
     keys = [point_key(p) for p in points]
     if len(set(keys)) != len(keys):
         raise ValueError("points: the same point appears twice")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers: expected a positive integer, got {workers!r}")
+    folder = Path(out)
+    table = folder / TABLE
+    done = _resume(table, points)
     todo = [p for p, k in zip(points, keys) if k not in done]
+    validate_points(todo, base)
+    folder.mkdir(parents=True, exist_ok=True)
     total = len(points)
     if progress is not None:
         progress(total - len(todo), total)
