@@ -278,21 +278,11 @@ def _experiment(args: argparse.Namespace) -> int:
     except (nsb.NsbError, ValueError, TypeError) as error:
         print(f"nsb experiment: {error}", file=sys.stderr)
         return 2
-    try:
-        Path(args.out).mkdir(parents=True, exist_ok=True)
-        problem = _unwritable(Path(args.out))
-    except OSError as error:
-        problem = f"cannot write there: {error.strerror or error}"
-    if problem is not None:
-        print(f"nsb experiment: --out {args.out}: {problem}", file=sys.stderr)
-        return 1
-    # The video is written after the runs (minutes): its place is checked before them.
     target = None if args.video is None else Path(args.video) if args.video else Path(args.out) / "experiment.mp4"
-    if target is not None:
-        problem = _video_problem(target)
-        if problem is not None:
-            print(f"nsb experiment: --video {target}: {problem}", file=sys.stderr)
-            return 1
+    problem = _output_problem(Path(args.out), target)
+    if problem is not None:
+        print(f"nsb experiment: {problem}", file=sys.stderr)
+        return 1
     # Progress frames (\r-redrawn) only on a terminal: in a pipe or a CI log they would pile up.
     progress = None if args.quiet or not sys.stderr.isatty() else _ProgressBar()
     start = time.perf_counter()
@@ -320,14 +310,26 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def _video_problem(target: Path) -> str | None:
-    """Why the video cannot be written at ``target``, or None."""
-    if target.is_dir():
-        return "is a folder (name the .mp4 file)"
-    folder = target.parent
-    if not folder.is_dir():
-        return f"its folder {folder} does not exist"
-    return _unwritable(folder)
+def _output_problem(out: Path, video: Path | None) -> str | None:
+    """Why the outputs cannot be written (the folder ``out``, created if need be, and the
+    ``video`` file, if any), or None; checked before the runs, as the video is written after
+    them (minutes later)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        problem = _unwritable(out)
+    except OSError as error:
+        problem = f"cannot write there: {error.strerror or error}"
+    if problem is not None:
+        return f"--out {out}: {problem}"
+    if video is None:
+        return None
+    if video.is_dir():
+        problem = "is a folder (name the .mp4 file)"
+    elif not video.parent.is_dir():
+        problem = f"its folder {video.parent} does not exist"
+    else:
+        problem = _unwritable(video.parent)
+    return None if problem is None else f"--video {video}: {problem}"
 
 
 def _contact_interval(metadata: dict[str, object]) -> tuple[float, float] | None:
