@@ -5,7 +5,8 @@ before the first run (issue 27, item 13).
   only, and the table ends with whole rows equal to an uninterrupted sweep's. Cut at several
   places (mid-number, mid-point-JSON, just before the line end, the header itself).
 - A table that is not a sweep's (a foreign CSV, random bytes, a damaged middle row, another
-  sweep's table): an error naming the file, before anything runs; the file is left as it was.
+  sweep's table, one without the tank rule's column): an error naming the file, before anything
+  runs; the file is left as it was.
 - The tank rule: a point that sets ``tank_max`` alone gets ``tank_initial = tank_max / 2`` (the
   core's default fill, 10 J of 20 J, read from a fresh controller here), written in the row; a
   fixed or swept ``tank_initial`` wins. The README's random sweep (20 points, ``tank_max`` from
@@ -81,7 +82,7 @@ def test_cut_header_starts_a_new_table(finished: tuple[bytes, list[dict[str, obj
         (b"name,value\r\nx,1\r\n", "no 'point' column"),
         (bytes(range(256)) * 8, "not UTF-8 text"),
         (b'point,a,b\r\n"{}",1\r\n"{}",1,2\r\n', "line 2 has 2 cells, the header 3"),
-        (b'point,beta_max\r\n"{""beta_max"": 2.0}",2.0\r\n', "no column for the axes nullspace_stiffness"),
+        (b'point,beta_max\r\n"{""beta_max"": 2.0}",2.0\r\n', "no column for nullspace_stiffness"),
     ],
     ids=["foreign-csv", "random-bytes", "damaged-middle-row", "another-sweep"],
 )
@@ -93,6 +94,17 @@ def test_foreign_or_damaged_table_is_refused_untouched(content: bytes, message: 
         sweep.sweep(POINTS, tmp_path, BASE, workers=1, progress=lambda d, t: calls.append((d, t)))
     assert str(table) in str(caught.value) and "choose another --out" in str(caught.value)
     assert calls == [] and table.read_bytes() == content
+
+
+def test_table_without_the_derived_column_is_refused(tmp_path: Path) -> None:
+    """A table written before the tank rule (a tank_max axis, no tank_initial column): its rows
+    would not take the new ones; refused before any run."""
+    table = tmp_path / sweep.TABLE
+    content = b'point,tank_max,bypass.tank_end\r\n"{""tank_max"": 20.0}",20.0,1.0\r\n'
+    table.write_bytes(content)
+    with pytest.raises(sweep.TableError, match="no column for tank_initial"):
+        sweep.sweep(sweep.grid({"tank_max": [20.0, 30.0]}), tmp_path, BASE, workers=1)
+    assert table.read_bytes() == content
 
 
 def _default_fill() -> float:

@@ -158,7 +158,9 @@ def validate_points(points: Sequence[Point], base: experiment.Config | None = No
             if params_key in checked:
                 continue
             where = (config.urdf, config.tcp, config.base, tuple(sorted(config.locked.items())))
-            robot = robots.get(where) or robots.setdefault(where, config.robot())
+            if where not in robots:
+                robots[where] = config.robot()
+            robot = robots[where]
             for variant in config.variants:
                 nsb.Controller(robot, variant=variant, **config.params)
             checked.add(params_key)
@@ -232,10 +234,10 @@ def _read_records(path: Path) -> tuple[list[str], list[dict[str, str]], bool]:
     return header, [dict(zip(header, record)) for record in body], cut
 
 
-def _resume(table: Path, points: Sequence[Point]) -> dict[str, Row]:
+def _resume(table: Path, points: Sequence[Point], base: experiment.Config | None) -> dict[str, Row]:
     """The finished rows of ``table`` by point key, for :func:`sweep`: a cut last row is removed
-    from the file (its point runs again); a table of another sweep (an axis the header lacks) is
-    a :class:`TableError`."""
+    from the file (its point runs again); a table of another sweep (an axis or a derived
+    parameter the header lacks) is a :class:`TableError`."""
     header, rows, cut = _read_records(table)
     if cut:
         kept = io.StringIO(newline="")
@@ -244,10 +246,11 @@ def _resume(table: Path, points: Sequence[Point]) -> dict[str, Row]:
             writer.writerow(header)
             writer.writerows([[row[k] for k in header] for row in rows])
         experiment._atomic_write(table, lambda f: f.write(kept.getvalue().encode()))
-    missing = sorted({axis for p in points for axis in p} - set(header)) if header else []
+    columns = {name for p in points for name in (*p, *derived_params(p, base))}
+    missing = sorted(columns - set(header)) if header else []
     if missing:
         raise TableError(
-            f"{table}: holds another sweep (no column for the axes {', '.join(missing)}); move it away or "
+            f"{table}: holds another sweep (its header has no column for {', '.join(missing)}); move it away or "
             "choose another --out"
         )
     return {row["point"]: {k: _parse(v) for k, v in row.items()} for row in rows}
@@ -276,9 +279,9 @@ def sweep(
         raise ValueError(f"workers: expected a positive integer, got {workers!r}")
     folder = Path(out)
     table = folder / TABLE
-    done = _resume(table, points)
+    done = _resume(table, points, base)
+    validate_points(points, base)
     todo = [p for p, k in zip(points, keys) if k not in done]
-    validate_points(todo, base)
     folder.mkdir(parents=True, exist_ok=True)
     total = len(points)
     if progress is not None:
