@@ -198,6 +198,7 @@ def test_sweep_point_refused_before_the_first_run(tmp_path: Path, capsys: pytest
         ([{"time": 0, "wrench": [0, True, 0, 0, 0, 0]}], "pull 0"),
         ([{"time": 0, "wrench": [0, math.nan, 0, 0, 0, 0]}], "pull 0"),
         ({"duration": 0.0001, "pulls": []}, "at least one control step"),
+        ({"duration": 1e300, "pulls": []}, "duration over 86400 s"),
     ],
 )
 def test_bad_guide_script_is_one_line_and_status_2(

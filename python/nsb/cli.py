@@ -414,6 +414,11 @@ def _guide(args: argparse.Namespace) -> int:
             return 2
         if duration is None:
             duration = script_duration or (pulls[-1].time + 1.0 if pulls else None)
+        if duration is not None and duration > GUIDE_DURATION_MAX:
+            print(
+                f"nsb guide: {args.script}: duration over {GUIDE_DURATION_MAX:g} s, got {duration:g}", file=sys.stderr
+            )
+            return 2
     if args.headless and duration is None:
         print("nsb guide: --headless needs --duration or a --script", file=sys.stderr)
         return 2
