@@ -38,10 +38,7 @@ PHI3 = [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526]
 
 def oracle(dq: list[float]) -> list[float]:
     """τ_f of Gaz et al. 2019 in closed form, joint by joint."""
-    return [
-        a / (1 + math.exp(-k * (v + s))) - a / (1 + math.exp(-k * s))
-        for v, a, k, s in zip(dq, PHI1, PHI2, PHI3)
-    ]
+    return [a / (1 + math.exp(-k * (v + s))) - a / (1 + math.exp(-k * s)) for v, a, k, s in zip(dq, PHI1, PHI2, PHI3)]
 
 
 VELOCITIES = [-3.0, -0.8, -0.1, -0.01, -1e-4, 1e-4, 0.01, 0.1, 0.8, 3.0]

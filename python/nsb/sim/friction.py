@@ -48,7 +48,7 @@ class JointFriction:
     """
 
     def __init__(self, phi1: Sequence[float], phi2: Sequence[float], phi3: Sequence[float], name: str = "") -> None:
-        arrays = [np.array(p, dtype=float) for p in (phi1, phi2, phi3)]
+        arrays: list[Array] = [np.array(p, dtype=np.float64) for p in (phi1, phi2, phi3)]
         if not all(a.ndim == 1 and a.shape == arrays[0].shape for a in arrays):
             raise ValueError("friction: phi1, phi2, phi3 must be 1-D, one value per joint each")
         for label, a in zip(("phi1", "phi2", "phi3"), arrays):
