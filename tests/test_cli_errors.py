@@ -139,6 +139,23 @@ def test_bad_argument_is_one_line_and_status_2(
     assert not out.exists()
 
 
+def test_inf_only_where_the_core_takes_it() -> None:
+    """``tcp_speed_limit=inf`` means no limit (spec §8.2): let through, for those parameters only;
+    NaN and -inf never. The names of ``envelope`` are names, like ``books``."""
+    parser = cli._parser()
+    for name in ("tcp_speed_limit", "tcp_angular_speed_limit"):
+        assert dict(parser.parse_args(["experiment", "--param", f"{name}=inf"]).param) == {name: math.inf}
+        assert dict(parser.parse_args(["sweep", "--grid", f"{name}=1,inf"]).grid) == {name: [1.0, math.inf]}
+        for bad in ("nan", "-inf"):
+            with pytest.raises(SystemExit):
+                parser.parse_args(["experiment", "--param", f"{name}={bad}"])
+    with pytest.raises(SystemExit):  # any other parameter: refused (and in the table above)
+        parser.parse_args(["experiment", "--param", "beta_max=inf"])
+    assert dict(parser.parse_args(["experiment", "--param", "envelope=off"]).param) == {"envelope": "off"}
+    with pytest.raises(SystemExit):
+        parser.parse_args(["experiment", "--param", "envelope=bogus"])
+
+
 def test_the_limits_are_the_documented_ones() -> None:
     """The bounds the table above runs into are the constants, so the help's numbers hold."""
     from nsb.experiment_config import DURATION_MAX, SWEEP_POINTS_MAX

@@ -9,8 +9,9 @@
   as on a real arm; with ``--no-friction`` it reads the pull itself (~5 N along +y at the TCP),
   although only the plant received it.
 - Bad scripts are rejected with a message that names the pull.
-- A 20 N pull on the wrist (15 N suffice without friction) drives joint 3 past
-  ``velocity_limit_factor`` × its limit: the
+- With the safety envelope off and the paper's books (the controller of spec §4 alone; the
+  envelope, on by default, holds this pull), a 20 N pull on the wrist (15 N suffice without
+  friction) drives joint 3 past ``velocity_limit_factor`` × its limit: the
   controller refuses the step, and the session stops the arm like a reflex (braked, no step
   taken, the log ends with the fault) instead of ending; after F9 the other controller holds the
   braked arm.
@@ -249,13 +250,16 @@ def test_keys_switch_and_reset_in_new_log_segments(tmp_path: Path) -> None:
 
 
 HARD_PULL = {"duration": 3.0, "pulls": [{"time": 0.2, "body": "panda_link7", "wrench": [0, 20, 0, 0, 0, 0]}]}
+RUNAWAY = {"envelope": "off", "books": "paper"}
+"""The controller that lets HARD_PULL run away (the envelope, spec §8, would hold it)."""
 
 
 def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "hard.json"
     path.write_text(json.dumps(HARD_PULL))
     log_path = tmp_path / "hard.mcap"
-    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log_path)]) == 1
+    params = [arg for name, value in RUNAWAY.items() for arg in ("--param", f"{name}={value}")]
+    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(log_path), *params]) == 1
     summary = json.loads(capsys.readouterr().out)
     # Refused about 1 s in (0.93 s measured), not at the end of the script.
     assert "velocity_limit_factor" in summary["fault"], summary
@@ -263,13 +267,16 @@ def test_refused_step_stops_the_arm(tmp_path: Path, capsys: pytest.CaptureFixtur
     log = nsb.read_log(log_path)
     assert not log.complete and log.end_status == f"fault: {summary['fault']}"
     assert len(log) == summary["steps"]
+    # With the default envelope the same pull is held: no fault, status 0.
+    assert cli.main(["guide", "--headless", "--script", str(path), "--log", str(tmp_path / "held.mcap")]) == 0
+    assert json.loads(capsys.readouterr().out)["fault"] is None
 
 
 def test_after_a_fault_the_other_controller_holds_the_arm(tmp_path: Path) -> None:
     # Frictionless: the hold below is the controller's alone (with friction the switched
     # controller's null-space motion at the braked pose rubs the joints, and the TCP creeps
     # 3 cm in 1 s, as in test_scripted_pull_moves_the_tcp's hold).
-    session = guide.Session("bypass", log=tmp_path / "s.mcap", friction=None)
+    session = guide.Session("bypass", log=tmp_path / "s.mcap", friction=None, params=RUNAWAY)
     pulls = [guide.Pull(p["time"], p["body"], tuple(p["wrench"])) for p in HARD_PULL["pulls"]]
     summary = guide.run_script(session, pulls, 3.0)
     assert session.stopped is not None and session.faults == [session.stopped]

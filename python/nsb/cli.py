@@ -38,7 +38,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 import nsb
-from nsb.experiment_config import DURATION_MAX, NAMED_PARAMS, SWEEP_POINTS_MAX, Config
+from nsb.experiment_config import DURATION_MAX, NAMED_PARAMS, SWEEP_POINTS_MAX, UNBOUNDED_PARAMS, Config
 
 GUIDE_DURATION_MAX = 86_400.0
 """Longest headless guide run and window timeout, s (a day: the guide streams its log)."""
@@ -137,7 +137,8 @@ class _ProgressBar:
 def _param(text: str) -> tuple[str, object]:
     """``name=value`` with ``value`` a finite number or a JSON list (of lists) of them →
     ``(name, value)``; anything else (``true``, ``null``, ``NaN``, a string) is an argument error,
-    except for the parameters whose values are names (``books=sampled``, ``tank_share=implicit``)."""
+    except for the parameters whose values are names (``books=sampled``, ``tank_share=implicit``)
+    and ``inf`` for those that take it (:data:`~nsb.experiment_config.UNBOUNDED_PARAMS`)."""
     name, sep, value = text.partition("=")
     name = name.strip()
     if not sep or not name:
@@ -151,16 +152,19 @@ def _param(text: str) -> tuple[str, object]:
             parsed = json.loads(value)
         except json.JSONDecodeError:
             raise argparse.ArgumentTypeError(f"{name}: value {value!r} is neither a number nor JSON") from None
-    if not _numeric(parsed):
+    if not _numeric(parsed, name):
         raise argparse.ArgumentTypeError(f"{name}: value {value!r} is not a finite number or a list of them")
     return name, parsed
 
 
-def _numeric(v: object) -> bool:
-    """A finite number (not a bool) or a list (of lists) of them."""
+def _numeric(v: object, name: str) -> bool:
+    """A finite number (not a bool) or a list (of lists) of them; ``inf`` too for a parameter of
+    :data:`~nsb.experiment_config.UNBOUNDED_PARAMS`."""
     if isinstance(v, list):
-        return all(_numeric(x) for x in v)
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+        return all(_numeric(x, name) for x in v)
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    return math.isfinite(v) or (v == math.inf and name in UNBOUNDED_PARAMS)
 
 
 def _number(minimum: float, strict: bool, maximum: float = math.inf) -> Callable[[str], float]:
@@ -479,7 +483,7 @@ def _axis(text: str) -> tuple[str, list[object]]:
             value = json.loads(part) if "[" in part else float(part)
         except ValueError:
             value = None
-        if not _numeric(value):
+        if not _numeric(value, name.strip()):
             raise argparse.ArgumentTypeError(f"{name}: value {part!r} is not a finite number (or a list of them)")
         parsed.append(value)
     if len(parsed) > SWEEP_POINTS_MAX:

@@ -28,10 +28,18 @@ BOOKS: tuple[str, ...] = nsb.BOOKS
 """The ways to keep the energy books (the controller parameter ``books``, spec §5b): the core's
 list (:data:`nsb.BOOKS`)."""
 
-NAMED_PARAMS: dict[str, tuple[str, ...]] = {"books": nsb.BOOKS, "tank_share": nsb.TANK_SHARES}
+NAMED_PARAMS: dict[str, tuple[str, ...]] = {
+    "books": nsb.BOOKS,
+    "tank_share": nsb.TANK_SHARES,
+    "envelope": nsb.ENVELOPES,
+}
 """The controller parameters whose values are names, with the names the core accepts (its
-lists, :data:`nsb.BOOKS` and :data:`nsb.TANK_SHARES`): ``nsb experiment --param``, ``nsb sweep
---grid`` and :func:`nsb.sweep.plot` read them from here."""
+lists, :data:`nsb.BOOKS`, :data:`nsb.TANK_SHARES` and :data:`nsb.ENVELOPES`): ``nsb experiment
+--param``, ``nsb sweep --grid`` and :func:`nsb.sweep.plot` read them from here."""
+
+UNBOUNDED_PARAMS = ("tcp_speed_limit", "tcp_angular_speed_limit")
+"""The controller parameters that take ``inf`` (no limit, ``docs/spec/controller.md`` §8.2): the
+command line lets ``inf`` through for these only (NaN and ``-inf`` never)."""
 
 DURATION_MAX = 600.0
 """Longest run, s (20 × the paper's 30 s): a run records every 1 kHz step in memory, about
