@@ -1,11 +1,12 @@
 """The safety envelope against steady pulls (``docs/spec/controller.md`` §8): the table of firm
 pulls, with the envelope off (the controller of spec §4 alone) and on (the default).
 
-For each force (default 5, 10, 20, 40, 80 N) and each of 8 start poses (the experiment's start,
-the paper's ``q_d`` and six random poses inside the limits, seed 0), a pull in a random direction
-(seed per pose, ``nsb.sim.random_wrench``) at the TCP of the bundled Panda in MuJoCo (RK4, 1 ms, no joint friction), rising
-over 0.1 s and held for 3 s, scaled to what the arm can hold at the start pose (its static torque
-within 80 % of every effort limit; where that scale is below 1 the row says so), both variants and
+For each force (default 5, 10, 20, 40, 80 N) and each of 8 start poses (the experiment's start
+and seven random poses inside the limits, ``nsb.sim.start_poses``, seed 0), a pull in a random
+direction (seed per pose, ``nsb.sim.random_wrench``) at the TCP of the bundled Panda in MuJoCo
+(RK4, 1 ms, no joint friction), rising over 0.1 s and held for 3 s, scaled to what the arm can
+hold at the start pose (its static torque within 80 % of every effort limit; where that scale is
+below 1 the row says so), both variants and
 both books. Where the pull can no longer be held at the pose the arm has reached (the static
 torque ``|g − Jᵀw|`` above an effort limit, ``nsb.sim.unholdable_step``: then no controller can keep
 the arm still), the figures stop and the row says where. Prints, per force and envelope, the worst
@@ -58,7 +59,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     robot, plant = nsb.Robot(), Plant()
     starts = start_poses(robot, 8, seed=0, q_start=Q_START)
-    print("| force | envelope | max q̇/v̄ | TCP m/s | margin rad | kinetic J | tank emptied | refused | scaled at start | past holding |")
+    columns = ["force", "envelope", "max q̇/v̄", "TCP m/s", "margin rad", "kinetic J", "tank emptied", "refused",
+               "scaled at start", "past holding"]  # fmt: skip
+    print("| " + " | ".join(columns) + " |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for force in (float(f) for f in args.forces.split(",")):
         for envelope in args.envelopes.split(","):

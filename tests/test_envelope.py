@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import event, given, settings
 from hypothesis import strategies as st
+from test_sampled_books import check_sampled
 
 import nsb
 from nsb.sim import (
@@ -29,7 +30,6 @@ from nsb.sim import (
     start_poses,
     unholdable_step,
 )
-from test_sampled_books import check_sampled
 
 ROBOT = nsb.Robot()
 PLANT = Plant()

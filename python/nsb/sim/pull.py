@@ -71,8 +71,8 @@ def holdable_scale(robot: nsb.Robot, q: npt.ArrayLike, wrench: npt.ArrayLike, fr
 
 
 def start_poses(robot: nsb.Robot, count: int = 8, seed: int = 0, q_start: npt.ArrayLike | None = None) -> list[Array]:
-    """``count`` start poses: ``q_start`` (if given) first, then random poses at least 0.3 rad inside every limit with a manipulability
-    ``√det(J Jᵀ)`` of at least 0.05 (seeded, reproducible)."""
+    """``count`` start poses: ``q_start`` (if given) first, then random poses at least 0.3 rad
+    inside every limit with a manipulability ``√det(J Jᵀ)`` of at least 0.05 (seeded)."""
     rng = np.random.default_rng(seed)
     out = [] if q_start is None else [np.asarray(q_start, dtype=float)]
     lower, upper = robot.lower_limits + 0.3, robot.upper_limits - 0.3
