@@ -7,10 +7,20 @@ Runs the daemon binary (built with the `franka` feature) as a user would, and re
 logs back with the `mcap` package and `nsb.read_log`:
 
 * argument and configuration errors: `--duration -1 / nan / inf`, `duration = nan`, `dt` not
-  the loop period, an absurd `log_queue`, missing SCHED_FIFO rights (as `nobody`);
+  the loop period, an absurd `log_queue`, missing SCHED_FIFO rights (as `nobody`); every key of
+  `[daemon]`, `[simulation]`, `[realtime]` and `[franka]` out of its bound (and a parameter):
+  exit 2, the key and its bound named, no log written;
 * stop signals on the simulated Panda: SIGINT, SIGTERM, SIGHUP each stop it cleanly, with a
-  stop message and a finished log;
-* a NaN state (test hook `--inject-nan-at`) on both backends: a fault, the safe torque, exit 1;
+  stop message and a finished log whose end status says `interrupted`;
+* every phase (setup, starting, running, stopping; connecting on franka-sim) against SIGINT,
+  SIGTERM and its time limit (test hook `--hold PHASE SECONDS`: the phase blocks, deaf to
+  signals, as a call to a frozen robot would): a bounded exit and a log whose end status says
+  how and in which phase the run ended;
+* every way a run ends, and its log's end status: complete, interrupted, fault (a NaN state,
+  test hook `--inject-nan-at`; a state the controller refuses after a hard push);
+* a NaN state on both backends: a fault, the safe torque, exit 1;
+* franka-sim frozen (SIGSTOP) before the daemon connects, while it starts, and mid-run: a
+  fault within the time limits, a log that says so, no allocation in the loop's steady state;
 * end to end against franka-sim (FCI v10, FR3) on 127.0.0.1, communication and motion-limit
   checks on, a simulated hand pushing the arm: cycles served, no reflex or error, the log
   complete, tank, β and passivity plausible; then franka-sim killed mid-run.
@@ -123,6 +133,41 @@ def read_complete(path: Path):
     return log
 
 
+def read_ended(path: Path, status: str):
+    """The log at `path`, whose end status must start with `status` (`complete` exactly)."""
+    import nsb
+
+    log = nsb.read_log(str(path))
+    ok = log.end_status == status if status == "complete" else (log.end_status or "").startswith(status)
+    assert ok, f"{path}: end status {log.end_status!r}, expected {status!r}"
+    assert log.complete == (status == "complete"), (path, log.complete, log.end_status)
+    return log
+
+
+def run_and_signal(command: list, wait_for: str, sig: signal.Signals | None, timeout: float = 30.0, count: int = 1):
+    """Starts `command`, waits (bounded) for `wait_for` on its stderr, sends `sig` `count` times
+    0.2 s apart (None: none) and waits for the exit; returns (exit code, stdout, stderr, seconds
+    from the last signal to the exit)."""
+    process = subprocess.Popen([str(c) for c in command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen, deadline = "", time.monotonic() + timeout
+        while wait_for not in seen:
+            line = process.stderr.readline()
+            assert line or process.poll() is None, (command, seen)
+            assert time.monotonic() < deadline, (command, "never printed", wait_for, seen)
+            seen += line
+        for k in range(count if sig is not None else 0):
+            time.sleep(0.2 if k else 0.0)
+            process.send_signal(sig)
+        sent = time.monotonic()
+        stdout, stderr = process.communicate(timeout=timeout)
+        return process.returncode, stdout, seen + stderr, time.monotonic() - sent
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait(timeout=10)
+
+
 # ---------------------------------------------------------------------------------------------
 # Argument and configuration errors (issue 12 items 2, 8, 9).
 
@@ -178,6 +223,165 @@ def realtime_rights(daemon, tmp):
     assert r.returncode == 0 and "SCHED_FIFO priority 80" in r.stdout and "mlockall" in r.stdout, (r.stdout, r.stderr)
 
 
+HAND_TORQUE = "[20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0]"
+HAND_FORCE = "[20.0, 20.0, 20.0, 25.0, 25.0, 25.0]"
+# (base config, key, values out of bounds, what the error names) for every key the daemon reads.
+BOUNDS = [
+    (SIM_CONFIG, "daemon.period_us", ["0", "2000000"], "[daemon] period_us must be in 1 ..= 1000000"),
+    (SIM_CONFIG, "daemon.spin_us", ["1001"], "[daemon] spin_us must be in 0 ..= period_us"),
+    (SIM_CONFIG, "daemon.duration", ["1e10", "-0.5"], "[daemon] duration must be a finite number of seconds in 0 ..="),
+    (SIM_CONFIG, "daemon.q_start", ["[0.0, 0.0, 0.0, -2.2, 0.0, 2.0, nan]"], "[daemon] q_start components must"),
+    (SIM_CONFIG, "daemon.q_start", ["[3.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785]"], "[daemon] q_start[0] must be within"),
+    (SIM_CONFIG, "daemon.log_queue", ["0", "300000"], "[daemon] log_queue must be in 1 ..= 262144"),
+    (SIM_CONFIG, "daemon.start_timeout", ["0.0", "nan", "1e9"], "[daemon] start_timeout must be in 0.1 ..= 300"),
+    (SIM_CONFIG, "daemon.cycle_timeout", ["0.005", "nan", "100.0"], "[daemon] cycle_timeout must be in 0.01 ..= 60"),
+    (SIM_CONFIG, "daemon.stop_timeout", ["0.0", "inf"], "[daemon] stop_timeout must be in 0.1 ..= 300"),
+    (SIM_CONFIG, "daemon.variant", ['"nope"'], "unknown variant `nope`"),
+    (SIM_CONFIG, "daemon.backend", ['"nope"'], "unknown variant `nope`"),
+    (SIM_CONFIG, "daemon.urdf", ['"missing.urdf"'], "[daemon] urdf, tcp"),
+    (SIM_CONFIG, "daemon.tcp", ['"no_such_link"'], "[daemon] urdf, tcp"),
+    (SIM_CONFIG, "daemon.no_such_key", ["1"], "unknown field `no_such_key`"),
+    (SIM_CONFIG, "simulation.substeps", ["0", "100000000"], "[simulation] substeps must be in 1 ..= 1000"),
+    (SIM_CONFIG, "simulation.damping", ["nan", "-1.0", "1e6"], "[simulation] damping must be in 0 ..= 10"),
+    (SIM_CONFIG, "realtime.fifo_priority", ["100", "-1"], "[realtime] fifo_priority must be 0 (off) or 1 ..= 99"),
+    (SIM_CONFIG, "realtime.cpu", ["5000"], "[realtime] cpu must be in 0 ..= 1023"),
+    (FRANKA_CONFIG, "franka.address", ['""', '"127.0.0.1:0"', '"127.0.0.1:99999"'], "[franka] address must be"),
+    (FRANKA_CONFIG, "franka.realtime", ['"maybe"'], "[franka] realtime must be `ignore` or `enforce`"),
+    (
+        FRANKA_CONFIG,
+        "franka.collision_torque",
+        [f"[[nan, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], {HAND_TORQUE}]", f"[{HAND_TORQUE}, [-1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]]"],
+        "[franka] collision_torque values must be in 0 ..= 1000",
+    ),
+    (
+        FRANKA_CONFIG,
+        "franka.collision_force",
+        [f"[{HAND_FORCE}, [1e9, 1.0, 1.0, 1.0, 1.0, 1.0]]"],
+        "[franka] collision_force values must be in 0 ..= 1000",
+    ),
+    (FRANKA_CONFIG, "franka.connect_timeout", ["0.0", "nan", "1000.0"], "[franka] connect_timeout must be in 0.1 ..= 300"),
+    (SIM_CONFIG, "virtual_mass", ["-1.0", "nan"], "virtual_mass"),
+]
+# (push key, value out of bounds, what the error names): one [[simulation.push]] entry each.
+PUSH_BOUNDS = [
+    ("start", "nan", "[simulation] push[2].start must be in 0 ..="),
+    ("start", "-1.0", "[simulation] push[2].start must be in 0 ..="),
+    ("duration", "0.0", "[simulation] push[2].duration must be in (0,"),
+    ("force", "[1e9, 0.0, 0.0]", "[simulation] push[2].force components must be finite with |v| ≤ 1000"),
+    ("moment", "[nan, 0.0, 0.0]", "[simulation] push[2].moment components must be finite with |v| ≤ 100"),
+]
+
+
+@check("every configuration key out of its bound: exit 2, the key and its bound named, no log")
+def config_bounds(daemon, tmp):
+    log = tmp / "bounds.mcap"
+    cases = 0
+
+    def refused(config: Path, what: str, needle: str):
+        r = run_daemon(daemon, "--config", config, "--duration", "0.2", "--log", log, timeout=20)
+        assert r.returncode == 2, (what, r.returncode, r.stdout, r.stderr)
+        assert needle in r.stderr, (what, needle, r.stderr)
+        assert not log.exists(), (what, "a configuration error wrote a log")
+
+    for base, key, values, needle in BOUNDS:
+        for value in values:
+            refused(write_config(tmp, "bounds.toml", base, {key: value}), f"{key} = {value}", needle)
+            cases += 1
+    for key, value, needle in PUSH_BOUNDS:
+        config = write_config(tmp, "push.toml", SIM_CONFIG, {})
+        push = {"start": "1.0", "duration": "1.0", key: value}
+        entry = "".join(f"{k} = {v}\n" for k, v in push.items())
+        config.write_text(config.read_text() + f"\n[[simulation.push]]\n{entry}")
+        refused(config, f"push {key} = {value}", needle)
+        cases += 1
+    print(f"  {cases} out-of-bound values refused", flush=True)
+
+
+def hold_and_signal(daemon, tmp, name, phase, sig, extra=(), hold=20.0, config=SIM_CONFIG, wait_for=None):
+    """Runs the daemon held in `phase` (test hook), signals it there (sig None: waits for the
+    time limit); returns (exit code, stdout, stderr, seconds to exit, log path)."""
+    log = tmp / f"{name}.mcap"
+    command = [daemon, "--config", config, "--log", log, "--hold", phase, hold, *extra]
+    code, out, err, took = run_and_signal(command, wait_for or f"holding in {phase}", sig)
+    return code, out, err, took, log
+
+
+# What a stop signal in each phase of the simulation ends with (the daemon held there, deaf).
+PHASE_SIGNAL = {
+    "setup": ("interrupted: {sig} while setting up", 0),
+    "starting": ("interrupted: {sig} while starting", 0),
+    "running": ("interrupted: {sig}", 0),
+}
+
+
+@check("a stop signal in every phase: a bounded exit, a log whose end status names it")
+def phase_signals(daemon, tmp):
+    for phase, (status, steps) in PHASE_SIGNAL.items():
+        for sig in [signal.SIGINT, signal.SIGTERM]:
+            hold = 1.0 if phase == "running" else 20.0  # a running cycle answers once it ends
+            code, out, err, took, log = hold_and_signal(
+                daemon, tmp, f"{phase}_{sig.name}", phase, sig, ["--duration", "0"], hold
+            )
+            assert code == 0 and took < hold / 2 + 2.0, (phase, sig.name, code, took, err)
+            back = read_ended(log, status.format(sig=sig.name))
+            assert len(back) == steps and stop_record(log)["phase"] == phase, (phase, len(back))
+    # Stopping: one signal lets the safe stop finish (the run had completed); a second cuts it short.
+    for sig in [signal.SIGINT, signal.SIGTERM]:
+        code, out, err, took, log = hold_and_signal(
+            daemon, tmp, f"stopping_{sig.name}", "stopping", sig, ["--duration", "0.3"], 1.0
+        )
+        assert code == 0 and "a stop signal came while stopping" in out, (code, out, err)
+        assert "motion finished" in stop_record(log)["safe_stop"] and len(read_ended(log, "complete")) == 300
+        log = tmp / f"stopping_twice_{sig.name}.mcap"
+        command = [daemon, "--config", SIM_CONFIG, "--log", log, "--hold", "stopping", 20, "--duration", "0.3"]
+        code, out, err, took = run_and_signal(command, "holding in stopping", sig, count=2)
+        assert code == 0 and took < 1.0, (code, took, err)
+        assert len(read_ended(log, f"interrupted: {sig.name} while stopping")) == 300
+
+
+# Each phase held past its time limit: the fault names the phase and the key.
+PHASE_TIMEOUT = {
+    "setup": ("daemon.start_timeout", "fault: setup did not end within 1 s ([daemon] start_timeout)"),
+    "starting": ("daemon.start_timeout", "fault: starting did not end within 1 s ([daemon] start_timeout)"),
+    "running": ("daemon.cycle_timeout", "fault: control cycle 0 did not end within 1 s ([daemon] cycle_timeout)"),
+    "stopping": (
+        "daemon.stop_timeout",
+        "fault: stopping did not end within 1 s ([daemon] stop_timeout) (the run had stopped: duration reached)",
+    ),
+}
+
+
+@check("a phase stuck past its time limit: a fault (exit 1) within the limit, a log that says so")
+def phase_timeouts(daemon, tmp):
+    for phase, (key, status) in PHASE_TIMEOUT.items():
+        config = write_config(tmp, f"timeout_{phase}.toml", SIM_CONFIG, {key: "1.0"})
+        code, out, err, took, log = hold_and_signal(
+            daemon, tmp, f"timeout_{phase}", phase, None, ["--duration", "0.3"], config=config
+        )
+        assert code == 1 and took < 3.0, (phase, code, took, err)
+        assert f"FAULT: {status.removeprefix('fault: ')}" in err, (phase, err)
+        read_ended(log, status)
+
+
+@check("every way a run ends, and its log's end status (simulation)")
+def run_endings(daemon, tmp):
+    log = tmp / "complete.mcap"
+    r = run_daemon(daemon, "--config", SIM_CONFIG, "--duration", "0.5", "--log", log)
+    assert r.returncode == 0 and len(read_ended(log, "complete")) == 500, (r.returncode, r.stderr)
+    assert stop_record(log)["kind"] == "duration"
+    # A state the controller refuses (a hard push drives a joint past its velocity bound).
+    config = write_config(tmp, "shove.toml", SIM_CONFIG, {})
+    shove = "\n[[simulation.push]]\nstart = 0.1\nduration = 5.0\nforce = [0.0, 900.0, 0.0]\n"
+    config.write_text(config.read_text() + shove)
+    log = tmp / "refused.mcap"
+    r = run_daemon(daemon, "--config", config, "--duration", "5", "--log", log)
+    assert r.returncode == 1 and "FAULT: controller step" in r.stderr, (r.returncode, r.stderr)
+    back = read_ended(log, "fault: controller step")
+    assert "velocity" in back.end_reason and 100 < len(back) < 5000, back.end_status
+    # (interrupted: `signals`; a NaN state: `nan_state_simulation`; configuration errors, which
+    # write no log: `config_bounds`.)
+
+
 # ---------------------------------------------------------------------------------------------
 # Signals and faults on the simulated Panda (issue 12 items 5 and 18).
 
@@ -204,7 +408,7 @@ def signals(daemon, tmp):
         stop = stop_record(log)
         assert stop["kind"] == "signal" and sig.name in stop["reason"], stop
         assert "motion finished" in stop["safe_stop"], stop
-        assert len(read_complete(log).t) == int(stop["steps"]) > 500
+        assert len(read_ended(log, f"interrupted: {sig.name}").t) == int(stop["steps"]) > 500
 
 
 @check("a NaN state is a fault: safe torque, reason logged, exit 1 (simulation)")
@@ -216,7 +420,8 @@ def nan_state_simulation(daemon, tmp):
     assert "safe torque (gravity only) reached" in r.stderr, r.stderr
     stop = stop_record(log)
     assert stop["kind"] == "fault" and "refused the state" in stop["reason"], stop
-    assert len(read_complete(log).t) == 700
+    assert len(read_ended(log, "fault: controller step 700 refused the state").t) == 700
+    assert "allocations in the control loop: 0 (steady state; the faulting cycle" in r.stdout, r.stdout
 
 
 # ---------------------------------------------------------------------------------------------
@@ -391,7 +596,7 @@ def franka_nan_state(daemon, tmp, python):
     assert not REFLEX.search(server), server
     stop = stop_record(log)
     assert stop["kind"] == "fault", stop
-    assert len(read_complete(log).t) == 1500
+    assert len(read_ended(log, "fault: controller step 1500 refused the state").t) == 1500
 
 
 @check("franka-sim killed mid-run: a communication fault, a clear message, exit 1, log readable")
@@ -432,9 +637,104 @@ def franka_server_killed(daemon, tmp, python):
     assert "FAULT: communication" in stderr, stderr
     stop = stop_record(log)
     assert stop["kind"] == "fault" and "communication" in stop["reason"], stop
-    steps = len(read_complete(log).t)
+    steps = len(read_ended(log, "fault: communication").t)
     assert steps == int(stop["steps"]) > 100, (steps, stop)
     TIMING["killed"] = f"daemon stopped {reaction:.2f} s after the server was killed: {stderr.strip().splitlines()[-1]}"
+
+
+def franka_run(daemon, python, tmp, name, port, wait_for, action, extra=(), edits=None):
+    """franka-sim on `port`, then the daemon against it; once its stderr (or, with `wait_for`
+    starting with `sim:`, the server's output) shows `wait_for`, `action(sim, process)` runs.
+    Returns (exit code, stdout, stderr, seconds from the action to the exit, log)."""
+    log = tmp / f"{name}.mcap"
+    config = write_config(tmp, f"{name}.toml", FRANKA_CONFIG, edits or {})
+    command = [daemon, "--config", config, "--address", f"127.0.0.1:{port}", "--log", log, *extra]
+    with FrankaSim(python, tmp, port) as sim:
+        if wait_for == "frozen":
+            os.kill(sim.process.pid, signal.SIGSTOP)
+        try:
+            process = subprocess.Popen([str(c) for c in command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            try:
+                deadline = time.monotonic() + 60
+                if wait_for.startswith("sim:"):
+                    while wait_for[4:] not in sim.output():
+                        assert time.monotonic() < deadline and process.poll() is None, sim.output()[-2000:]
+                        time.sleep(0.05)
+                    time.sleep(1.0)
+                elif wait_for != "frozen":
+                    seen = ""
+                    while wait_for not in seen:
+                        seen += process.stderr.readline()
+                        assert time.monotonic() < deadline and (process.poll() is None), seen
+                action(sim, process)
+                acted = time.monotonic()
+                stdout, stderr = process.communicate(timeout=30)
+                return process.returncode, stdout, stderr, time.monotonic() - acted, log
+            finally:
+                if process.poll() is None:
+                    process.kill()
+                    process.wait(timeout=10)
+        finally:
+            os.kill(sim.process.pid, signal.SIGCONT)
+
+
+def freeze(sim, process):
+    os.kill(sim.process.pid, signal.SIGSTOP)
+
+
+def send(sig):
+    return lambda sim, process: process.send_signal(sig)
+
+
+@check("franka-sim frozen (SIGSTOP) before the daemon connects: a fault at connect_timeout, or a signal")
+def franka_frozen_connect(daemon, tmp, python):
+    edits = {"franka.connect_timeout": "2.0"}
+    code, out, err, took, log = franka_run(
+        daemon, python, tmp, "frozen_connect", 13374, "frozen", lambda sim, p: None, ["--duration", "5"], edits
+    )
+    assert code == 1 and 1.5 < took < 4.0, (code, took, err)
+    assert "FAULT: connecting did not end within 2 s ([franka] connect_timeout)" in err, err
+    assert len(read_ended(log, "fault: connecting did not end within 2 s")) == 0
+    for port, sig in [(13375, signal.SIGINT), (13376, signal.SIGTERM)]:
+        def later(sim, process, sig=sig):
+            time.sleep(0.5)
+            process.send_signal(sig)
+
+        code, out, err, took, log = franka_run(
+            daemon, python, tmp, f"frozen_connect_{sig.name}", port, "frozen", later, ["--duration", "5"], edits
+        )
+        assert code == 0 and took < 1.5, (sig.name, code, took, err)
+        read_ended(log, f"interrupted: {sig.name} while connecting")
+
+
+@check("franka-sim frozen while the daemon starts, runs or stops: a fault within the time limits")
+def franka_frozen_phases(daemon, tmp, python):
+    cases = [
+        ("starting", 13377, ["--hold", "starting", "1", "--duration", "5"], "daemon: holding in starting", "fault: starting: "),
+        ("running", 13378, ["--duration", "30"], "sim:torque control started", "fault: communication: "),
+        ("stopping", 13379, ["--hold", "stopping", "1", "--duration", "2"], "daemon: holding in stopping",
+         "fault: the safe stop failed (after: duration reached)"),
+    ]  # fmt: skip
+    for phase, port, extra, wait_for, status in cases:
+        code, out, err, took, log = franka_run(daemon, python, tmp, f"frozen_{phase}", port, wait_for, freeze, extra)
+        assert code == 1 and took < 5.0, (phase, code, took, err)
+        back = read_ended(log, status)
+        assert stop_record(log)["phase"] == ("running" if phase == "stopping" else phase), stop_record(log)
+        if phase != "starting":
+            assert "allocations in the control loop: 0" in out, out
+            assert len(back) > 100, len(back)
+        TIMING[f"frozen_{phase}"] = f"a fault {took:.2f} s after franka-sim froze: {back.end_status}"
+
+
+@check("franka: SIGINT and SIGTERM mid-run stop the arm (motion finished) and say interrupted")
+def franka_signals(daemon, tmp, python):
+    for port, sig in [(13380, signal.SIGINT), (13381, signal.SIGTERM)]:
+        code, out, err, took, log = franka_run(
+            daemon, python, tmp, f"franka_{sig.name}", port, "sim:torque control started", send(sig), ["--duration", "0"]
+        )
+        assert code == 0 and took < 5.0, (sig.name, code, took, err)
+        assert "motion finished" in stop_record(log)["safe_stop"], stop_record(log)
+        assert len(read_ended(log, f"interrupted: {sig.name}")) > 100
 
 
 def main() -> int:
@@ -465,11 +765,22 @@ def main() -> int:
             duration_config,
             dt_mismatch,
             log_queue,
+            config_bounds,
             realtime_rights,
             signals,
+            phase_signals,
+            phase_timeouts,
+            run_endings,
             nan_state_simulation,
         ]
-        franka = [franka_end_to_end, franka_nan_state, franka_server_killed]
+        franka = [
+            franka_end_to_end,
+            franka_nan_state,
+            franka_server_killed,
+            franka_frozen_connect,
+            franka_frozen_phases,
+            franka_signals,
+        ]
         for fn in simulation:
             if args.only in fn.__qualname__:
                 fn(args.daemon, tmp)

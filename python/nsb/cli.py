@@ -289,8 +289,7 @@ def _plot(args: argparse.Namespace) -> int:
         if key in logs:
             key = f"{key} ({Path(name).name})"
         logs[key] = log
-        state = "" if log.complete else " (no footer: read up to the last complete chunk)"
-        print(f"{name}: {len(log)} steps, {log.t[-1]:.3f} s, variant {log.variant or '?'}{state}")
+        print(f"{name}: {len(log)} steps, {log.t[-1]:.3f} s, variant {log.variant or '?'}, {plots.describe_end(log)}")
     first = next(iter(logs.values()))
     interval = _contact_interval(first.metadata)
     out = Path(args.out)

@@ -27,16 +27,23 @@ refuses the plant's state (:class:`nsb.InputError`, e.g. a joint past ``velocity
 velocities zero, time kept), the segment's log ends with the status ``fault: <message>``, the
 fault is listed in :attr:`Session.faults`, and no step is taken until a reset (F10) or a switch
 (F9, the other controller at the braked pose) starts a new segment.
+
+A stop signal ends a session the same way whether it runs in the window or headless: SIGINT
+(Ctrl-C) and SIGTERM raise :class:`Stopped` (a ``KeyboardInterrupt``) in the main thread, and
+the segment's log ends with the status ``interrupted: SIGINT`` (or ``SIGTERM``) before it
+propagates.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import signal
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -114,6 +121,36 @@ class Fault:
     variant: str
     message: str
     """The controller's refusal or the plant's divergence, as raised."""
+
+
+class Stopped(KeyboardInterrupt):
+    """A stop signal (SIGINT or SIGTERM) ended the session; ``signal`` is its name."""
+
+    def __init__(self, signum: int) -> None:
+        self.signal = signal.Signals(signum).name
+        super().__init__(self.signal)
+
+
+@contextlib.contextmanager
+def _stop_signals(session: Session) -> Iterator[None]:
+    """While the session runs: SIGINT and SIGTERM raise :class:`Stopped` (in the main thread;
+    elsewhere signals cannot be handled), and a ``KeyboardInterrupt`` of any origin ends the
+    open log segment as interrupted; the previous handlers come back after."""
+    previous: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+
+        def stop(signum: int, frame: object) -> None:
+            raise Stopped(signum)
+
+        previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    except KeyboardInterrupt as interrupt:
+        session.interrupt(interrupt.signal if isinstance(interrupt, Stopped) else "SIGINT")
+        raise
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 @dataclass
@@ -204,6 +241,10 @@ class Session:
         self.faults.append(fault)
         self.stopped = fault
         self._finish_log(status=f"fault: {message}")
+
+    def interrupt(self, why: str) -> None:
+        """Ends the open log segment with the status ``interrupted: <why>`` (a stop signal)."""
+        self._finish_log(status=f"interrupted: {why}")
 
     def pull(self, body: str, wrench: Sequence[float] | Array) -> None:
         """Sets the wrench on ``body`` (held until changed)."""
@@ -307,15 +348,16 @@ def run_script(
     p_start = session.plant.tcp_position.copy()
     tank_min = math.inf
     steps = 0
-    for k in range(n):
-        apply(session.time)
-        session.note_pulls()
-        steps += session.step()
-        if session.stopped is not None:
-            break
-        tank_min = min(tank_min, session.controller.report.tank_energy)
-        if progress is not None and ((k + 1) % 500 == 0 or k + 1 == n):
-            progress(k + 1, n)
+    with _stop_signals(session):
+        for k in range(n):
+            apply(session.time)
+            session.note_pulls()
+            steps += session.step()
+            if session.stopped is not None:
+                break
+            tank_min = min(tank_min, session.controller.report.tank_energy)
+            if progress is not None and ((k + 1) % 500 == 0 or k + 1 == n):
+                progress(k + 1, n)
     return {
         "steps": steps,
         "fault": None if session.stopped is None else session.stopped.message,
@@ -349,7 +391,7 @@ def run_viewer(
 
     video.light(model)  # visual settings only
     before = set(threading.enumerate())
-    with mujoco.viewer.launch_passive(
+    with _stop_signals(session), mujoco.viewer.launch_passive(
         model, data, key_callback=keys.append, show_left_ui=False, show_right_ui=False
     ) as viewer:
         with viewer.lock():

@@ -51,7 +51,8 @@ class Log:
     :mod:`nsb.plots` draws logs and recordings alike). ``metadata`` is the ``nsb`` record with
     ``params`` parsed from JSON and ``dof``/``start_time_ns`` as ints. ``complete`` is False for
     a file without footer (a crash, :meth:`nsb.Logger.abort`, a cut), which was read up to its
-    last complete chunk, and for a finished run whose ``end_status`` says it was cut short.
+    last complete chunk, for a file with a damaged chunk skipped, and for a finished run whose
+    ``end_status`` says it was cut short (interrupted, or a fault).
     """
 
     path: Path
@@ -76,8 +77,28 @@ class Log:
     damaged bytes there can make it wrong in either direction (a chunk of schemas and channels
     only reads as one step)."""
     end_status: str | None = None
-    """How the run ended (the ``nsb_end`` metadata): ``"complete"``, e.g. ``"interrupted:
-    KeyboardInterrupt"``, or None (no such record: a crash, or an older file)."""
+    """How the run ended: ``"complete"``, ``"interrupted: <why>"`` (e.g. ``"interrupted:
+    KeyboardInterrupt"``, ``"interrupted: SIGTERM"``) or ``"fault: <why>"``, from the ``nsb_end``
+    metadata (for an older daemon log, whose ``nsb_end`` said ``complete`` whatever happened, from
+    its ``nsb.stop`` record); None when the file has no end record (a crash or a cut, see
+    :attr:`damage`, or a file older than the record)."""
+    stop: dict[str, str] | None = None
+    """The daemon's ``nsb.stop`` record (``kind``, ``reason``, ``phase``, ``safe_stop``, ``steps``,
+    …), or None (not a daemon log, or one cut before its end)."""
+
+    @property
+    def end_kind(self) -> str:
+        """How the run ended, in one word: ``"complete"``, ``"interrupted"`` or ``"fault"`` (the
+        part of :attr:`end_status` before ``":"``), ``"cut"`` (no footer: the file ends after its
+        last complete chunk) or ``"unknown"`` (a finished file without an end record)."""
+        if self.end_status is not None:
+            return self.end_status.partition(":")[0].strip()
+        return "cut" if self.damage is not None else "unknown"
+
+    @property
+    def end_reason(self) -> str:
+        """The part of :attr:`end_status` after ``"kind: "`` (``""`` if none)."""
+        return (self.end_status or "").partition(":")[2].strip()
 
     def __len__(self) -> int:
         return len(self.t)
@@ -158,8 +179,14 @@ _MAGIC = b"\x89MCAP0\r\n"
 
 END_METADATA_NAME = "nsb_end"
 """Name of the metadata record the logger writes last: how the run ended (``status``)."""
+STOP_METADATA_NAME = "nsb.stop"
+"""Name of the daemon's record of how its run ended (``kind``: duration, signal or fault)."""
 STATUS_COMPLETE = "complete"
 """The ``status`` of a run that ended normally."""
+STATUS_INTERRUPTED = "interrupted"
+"""The kind of status (``interrupted: <why>``) of a run stopped on request."""
+STATUS_FAULT = "fault"
+"""The kind of status (``fault: <why>``) of a run ended by an error."""
 
 MAX_CHUNK_BYTES = 1 << 30
 """Largest uncompressed chunk :func:`read_log` decompresses (the logger writes at most 256 MiB
@@ -212,9 +239,14 @@ class _Scan:
     schemas: dict[int, Any] = field(default_factory=dict)
     channels: dict[int, Any] = field(default_factory=dict)
     messages: dict[str, list[tuple[int, bytes]]] = field(default_factory=dict)
+    stop: dict[str, str] | None = None
     footer: bool = False
     damage: str | None = None
     cut_chunk_end_time: int | None = None
+    skipped: list[Any] = field(default_factory=list)
+    """The summary's ``ChunkIndex`` of each damaged chunk skipped."""
+    statistics: Any = None
+    """The summary's ``Statistics``, once read for a skip."""
 
 
 def _records(data: bytes, start: int, end: int) -> Iterator[tuple[int, int, bytes]]:
@@ -259,6 +291,40 @@ def _decompress(chunk: Any) -> bytes:
     if crc != chunk.uncompressed_crc:
         raise _Damaged(f"chunk CRC mismatch (stored {chunk.uncompressed_crc:#010x}, computed {crc:#010x})")
     return records
+
+
+# A footer record: opcode, length, summary start, summary offset start, summary CRC.
+_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4
+
+
+def _summary_index(data: bytes) -> tuple[dict[int, Any], Any] | None:
+    """The summary's chunk index (chunk start offset → ``ChunkIndex``) and ``Statistics``, if
+    the file ends with its footer and magic and the summary's CRC is set and matches (so the
+    index can be trusted to find the chunks after a damaged one); else None."""
+    import zlib
+
+    from mcap.opcode import Opcode
+    from mcap.records import ChunkIndex, Statistics
+
+    footer = len(data) - len(_MAGIC) - _FOOTER_BYTES
+    if footer <= len(_MAGIC) or data[footer + _FOOTER_BYTES :] != _MAGIC or data[footer] != Opcode.FOOTER:
+        return None
+    start = int.from_bytes(data[footer + 9 : footer + 17], "little")
+    crc = int.from_bytes(data[footer + 25 : footer + 29], "little")
+    if crc == 0 or not len(_MAGIC) < start <= footer or zlib.crc32(data[start : footer + 25]) != crc:
+        return None
+    chunks: dict[int, Any] = {}
+    statistics = None
+    try:
+        for _, opcode, body in _records(data, start, footer):
+            if opcode == Opcode.CHUNK_INDEX:
+                index = ChunkIndex.read(_exact_stream_class()(body))
+                chunks[index.chunk_start_offset] = index
+            elif opcode == Opcode.STATISTICS:
+                statistics = Statistics.read(_exact_stream_class()(body))
+    except (_Damaged, ValueError, KeyError):
+        return None
+    return chunks, statistics
 
 
 def _scan(data: bytes) -> _Scan:
@@ -328,6 +394,23 @@ def _scan(data: bytes) -> _Scan:
             raise _Damaged(f"{type(record).__name__} record has {stream.remaining()} stray bytes")
         return record
 
+    summary: list[tuple[dict[int, Any], Any] | None] = []  # read once, at the first damaged chunk
+
+    def skip_damaged_chunk(pos: int, why: str) -> int | None:
+        """The offset after the damaged chunk at ``pos``, from the summary's chunk index (None
+        if the summary cannot vouch for it); notes the skip."""
+        if not summary:
+            summary.append(_summary_index(data))
+        found = summary[0]
+        index = None if found is None else found[0].get(pos)
+        if index is None or not 9 <= index.chunk_length <= len(data) - pos:
+            return None
+        scan.statistics = found[1] if found is not None else None
+        scan.skipped.append(index)
+        note = f"chunk at byte {pos} damaged ({why}): skipped through the summary's chunk index"
+        scan.damage = note if scan.damage is None else f"{scan.damage}; {note}"
+        return int(pos + index.chunk_length)
+
     pos = len(_MAGIC)
     in_summary = False
     while True:
@@ -340,6 +423,11 @@ def _scan(data: bytes) -> _Scan:
         opcode = data[pos]
         length = int.from_bytes(data[pos + 1 : pos + 9], "little")
         end = pos + 9 + length
+        if end > len(data) and opcode == Opcode.CHUNK and scan.header:
+            after = skip_damaged_chunk(pos, f"its length {length} runs past the end of the file")
+            if after is not None:
+                pos = after
+                continue
         if end > len(data):
             name = Opcode(opcode).name if opcode in Opcode._value2member_map_ else f"{opcode:#04x}"
             scan.damage = f"cut inside a {name} record at byte {pos} ({end - len(data)} bytes missing)"
@@ -353,7 +441,11 @@ def _scan(data: bytes) -> _Scan:
         try:
             record = parse(opcode, body, inside_chunk=False)
         except _Damaged as e:
-            raise _Damaged(f"record at byte {pos}: {e}") from None
+            after = skip_damaged_chunk(pos, str(e)) if opcode == Opcode.CHUNK else None
+            if after is None:
+                raise _Damaged(f"record at byte {pos}: {e}") from None
+            pos = after
+            continue
         if isinstance(record, Header):
             if scan.header:
                 raise _Damaged(f"a second header at byte {pos}")
@@ -363,6 +455,8 @@ def _scan(data: bytes) -> _Scan:
                 scan.metadata = dict(record.metadata)
             elif record.name == END_METADATA_NAME:
                 scan.end = dict(record.metadata)
+            elif record.name == STOP_METADATA_NAME:
+                scan.stop = dict(record.metadata)
         elif isinstance(record, (Schema, Channel)):
             target = scan.schemas if isinstance(record, Schema) else scan.channels
             target.setdefault(record.id, record)
@@ -384,13 +478,18 @@ def _scan(data: bytes) -> _Scan:
                 if inner_end != len(records):
                     raise _Damaged("its records do not fill it")
             except _Damaged as e:
-                raise _Damaged(f"chunk at byte {pos}: {e}") from None
+                after = skip_damaged_chunk(pos, str(e))
+                if after is None:
+                    raise _Damaged(f"chunk at byte {pos}: {e}") from None
+                pos = after
+                continue
             # The whole chunk is good: commit its messages.
             for topic, items in staged.items():
                 scan.messages[topic].extend(items)
         elif isinstance(record, DataEnd):
             crc = zlib.crc32(data[:pos])
-            if record.data_section_crc not in (0, crc):
+            # A skipped chunk explains a mismatch (the chunks read are each CRC-checked).
+            if record.data_section_crc not in (0, crc) and not scan.skipped:
                 raise _Damaged(
                     f"data section CRC mismatch (stored {record.data_section_crc:#010x}, computed {crc:#010x})"
                 )
@@ -428,7 +527,15 @@ def read_log(path: str | Path) -> Log:
     record, does one cover the records outside chunks, the ``nsb`` metadata among them: there
     only the chunks' messages are checked.) A finished file whose run was cut short
     (``with Logger(...)`` left by an exception) has the end status ``Log.end_status`` (e.g.
-    ``"interrupted: KeyboardInterrupt"``) and is not ``complete`` either.
+    ``"interrupted: KeyboardInterrupt"``; the daemon's: ``"interrupted: SIGTERM"``, ``"fault:
+    <why>"``) and is not ``complete`` either; :attr:`Log.end_kind` names the ending in one word.
+
+    A damaged chunk (a CRC mismatch, a malformed or absurd length) in a file whose footer and
+    summary are intact (the summary's CRC matches) is skipped: the summary's chunk index says
+    where the next record starts, the reading goes on from there, ``Log.damage`` says which
+    chunk was skipped, ``Log.complete`` is False and ``Log.lost_steps`` counts its steps (a gap
+    in the step indices, or, before the first or after the last step read, from the index's
+    times). Without an intact summary such damage raises :class:`nsb.LogError` as before.
 
     Checks that the three topics hold the same steps (same log times), with strictly
     increasing step indices (in file order, no duplicates; gaps are dropped steps).
@@ -504,8 +611,9 @@ def _read(path: Path, data: bytes) -> Log:
         last = int(log_time[-1]) if n else start - int(round(dt_ns))
         if dt_ns > 0 and scan.cut_chunk_end_time > last:
             cut_chunk_steps = int(round((scan.cut_chunk_end_time - last) / dt_ns))
-    end_status = None if scan.end is None else scan.end.get("status")
-    complete = scan.footer and end_status in (None, STATUS_COMPLETE)
+    lost += _skipped_outside(scan, log_time, dt_ns=float(metadata.get("params", {}).get("dt", 0.0)) * 1e9)
+    end_status = _end_status(scan)
+    complete = scan.footer and not scan.skipped and end_status in (None, STATUS_COMPLETE)
 
     return Log(
         path=path,
@@ -521,13 +629,60 @@ def _read(path: Path, data: bytes) -> Log:
         lost_steps=lost,
         cut_chunk_steps=cut_chunk_steps,
         end_status=end_status,
+        stop=scan.stop,
     )
+
+
+def _end_status(scan: _Scan) -> str | None:
+    """The run's end status: the ``nsb_end`` record's, unless an older daemon's ``nsb.stop``
+    record says the run did not complete (that daemon wrote ``complete`` whatever happened)."""
+    status = None if scan.end is None else scan.end.get("status")
+    stop = scan.stop or {}
+    if status == STATUS_COMPLETE and stop.get("kind") in ("fault", "signal"):
+        reason = stop.get("reason", "").removeprefix("fault: ")
+        kind = STATUS_FAULT if stop["kind"] == "fault" else STATUS_INTERRUPTED
+        return f"{kind}: {reason}" if reason else kind
+    return status
+
+
+def _skipped_outside(scan: _Scan, log_time: Array, dt_ns: float) -> int:
+    """Steps of skipped chunks before the first or after the last step read (one between them
+    shows as a gap in the step indices): from the CRC-checked chunk index's times and the step
+    period (the steps' own, else the metadata's ``dt``), at most the steps the summary's
+    statistics say the file holds beyond those read."""
+    indexes = [i for i in scan.skipped if i.message_index_offsets]  # a chunk with messages
+    if not indexes:
+        return 0
+    if len(log_time) >= 2:
+        dt_ns = float(np.median(np.diff(log_time)))
+    first, last = (int(log_time[0]), int(log_time[-1])) if len(log_time) else (None, None)
+    steps = 0
+    for index in indexes:
+        start, end = int(index.message_start_time), int(index.message_end_time)
+        if dt_ns <= 0:
+            break
+        if first is None or last is None:
+            steps += int(round((end - start) / dt_ns)) + 1
+            continue
+        if start < first:
+            steps += int(round((min(end, first - dt_ns) - start) / dt_ns)) + 1
+        if end > last:
+            steps += int(round((end - max(start, last + dt_ns)) / dt_ns)) + 1
+    if scan.statistics is not None:
+        channel = next((c.id for c in scan.channels.values() if c.topic == TOPIC_CONTROLLER), None)
+        in_file = scan.statistics.channel_message_counts.get(channel)
+        if in_file is not None:
+            steps = min(steps, max(0, int(in_file) - len(log_time)))
+    return max(0, steps)
 
 
 __all__ = [
     "END_METADATA_NAME",
     "Log",
     "STATUS_COMPLETE",
+    "STATUS_FAULT",
+    "STATUS_INTERRUPTED",
+    "STOP_METADATA_NAME",
     "TOPICS",
     "TOPIC_COMMAND",
     "TOPIC_CONTROLLER",

@@ -56,6 +56,26 @@ class Run(Protocol):
         ...
 
 
+def describe_end(log: Any) -> str:
+    """How the run of an :class:`nsb.log.Log` ended, in words: its end status, and what the
+    file lost (no footer, a damaged chunk skipped, steps missing)."""
+    status = log.end_status or {"cut": "no end record", "unknown": "no end record (an older log)"}[log.end_kind]
+    parts = [f"end status: {status}"]
+    if log.damage:
+        parts.append(f"damaged: {log.damage}")
+    if log.lost_steps:
+        parts.append(f"{log.lost_steps} steps lost")
+    return "; ".join(parts)
+
+
+def _label(variant: str, run: Run) -> str:
+    """The legend label of a run: its variant's, and how it ended if it did not complete (a
+    log's end kind; a :class:`~nsb.sim.Recording` has none)."""
+    label = LABELS.get(variant, variant)
+    kind = getattr(run, "end_kind", "complete")
+    return label if kind in ("complete", "unknown") else f"{label} ({kind})"
+
+
 def _figure() -> tuple[Figure, Axes]:
     fig = Figure(figsize=(7.0, 3.6), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
@@ -80,7 +100,7 @@ def _time_plot(
     for variant, y in series.items():
         rec = recordings[variant]
         ax.plot(rec.t, y, color=COLORS.get(variant), lw=WIDTHS.get(variant, 1.2), alpha=0.85,
-                label=LABELS.get(variant, variant))  # fmt: skip
+                label=_label(variant, rec))  # fmt: skip
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(title)
@@ -123,7 +143,7 @@ def joint_error(recordings: Mapping[str, Run], interval: tuple[float, float] | N
     for variant, rec in recordings.items():
         e = np.linalg.norm(rec.vector("joint_error"), axis=1)
         ax.plot(rec.t, e, color=COLORS.get(variant), lw=WIDTHS.get(variant, 1.2), alpha=0.85,
-                label=f"‖q_d − q‖, {LABELS.get(variant, variant)}")  # fmt: skip
+                label=f"‖q_d − q‖, {_label(variant, rec)}")  # fmt: skip
         if variant == "bypass":
             ax.plot(rec.t, rec["beta"] * e, color="tab:green", lw=1.2, ls="--",
                     label="β‖q_d − q‖, null-space bypass")  # fmt: skip

@@ -31,6 +31,40 @@ pub struct FrankaOptions {
     pub collision_torque: [[f64; DOF]; 2],
     /// Cartesian force/moment thresholds of the collision reflex (lower, upper), N / N·m.
     pub collision_force: [[f64; 6]; 2],
+    /// Connecting (the FCI handshake, the reflex thresholds, the URDF) must be done within this
+    /// many s: franka-rs, like libfranka, waits for each TCP answer without a limit.
+    pub connect_timeout: f64,
+}
+
+/// Bounds of `[franka] connect_timeout`, s.
+pub const CONNECT_TIMEOUT_RANGE: (f64, f64) = (0.1, 300.0);
+/// The largest collision threshold, N·m or N (the FR3's joint torque limits are ≤ 87 N·m).
+const MAX_COLLISION_THRESHOLD: f64 = 1000.0;
+
+impl FrankaOptions {
+    /// Checks each setting against its bounds; the error names the key and the bound.
+    pub fn check(&self) -> Result<(), String> {
+        let (host, port) = match self.address.rsplit_once(':') {
+            Some((host, port)) => (host, Some(port)),
+            None => (self.address.as_str(), None),
+        };
+        if host.is_empty() || port.is_some_and(|p| !matches!(p.parse::<u16>(), Ok(1..))) {
+            return Err(format!(
+                "[franka] address must be HOST or HOST:PORT (port 1 ..= 65535), not `{}`",
+                self.address
+            ));
+        }
+        if !matches!(self.realtime.as_str(), "ignore" | "enforce") {
+            return Err(format!("[franka] realtime must be `ignore` or `enforce`, not `{}`", self.realtime));
+        }
+        let torque = self.collision_torque.as_flattened();
+        for (key, values) in [("collision_torque", torque), ("collision_force", self.collision_force.as_flattened())] {
+            if let Some(value) = values.iter().find(|v| !(0.0..=MAX_COLLISION_THRESHOLD).contains(*v)) {
+                return Err(format!("[franka] {key} values must be in 0 ..= {MAX_COLLISION_THRESHOLD}, not {value}"));
+            }
+        }
+        crate::config::check_seconds("[franka] connect_timeout", self.connect_timeout, CONNECT_TIMEOUT_RANGE)
+    }
 }
 
 impl Default for FrankaOptions {
@@ -41,6 +75,7 @@ impl Default for FrankaOptions {
             // libfranka's examples' thresholds.
             collision_torque: [[20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0]; 2],
             collision_force: [[20.0, 20.0, 20.0, 25.0, 25.0, 25.0]; 2],
+            connect_timeout: 10.0,
         }
     }
 }
@@ -75,11 +110,8 @@ impl FrankaArm {
     /// Connects to `options.address`, sets the collision reflex thresholds and returns the
     /// robot with the URDF it serves (`GetRobotModel`; FCI v10).
     pub fn connect(options: &FrankaOptions) -> Result<(&'static Robot, Option<String>), String> {
-        let realtime = match options.realtime.as_str() {
-            "ignore" => RealtimeConfig::Ignore,
-            "enforce" => RealtimeConfig::Enforce,
-            other => return Err(format!("[franka] realtime must be `ignore` or `enforce`, not `{other}`")),
-        };
+        // (`FrankaOptions::check` allows these two.)
+        let realtime = if options.realtime == "enforce" { RealtimeConfig::Enforce } else { RealtimeConfig::Ignore };
         let robot = Robot::new(&options.address, realtime)
             .map_err(|e| format!("cannot connect to the robot at {}: {e}", options.address))?;
         let robot: &'static Robot = Box::leak(Box::new(robot));

@@ -19,6 +19,20 @@ pub struct RealtimeOptions {
     pub required: bool,
 }
 
+impl RealtimeOptions {
+    /// Checks each setting against its bounds; the error names the key and the bound.
+    pub fn check(&self) -> Result<(), String> {
+        if !(0..=99).contains(&self.fifo_priority) {
+            return Err(format!("[realtime] fifo_priority must be 0 (off) or 1 ..= 99, not {}", self.fifo_priority));
+        }
+        let cpus = 8 * std::mem::size_of::<libc::cpu_set_t>();
+        if let Some(cpu) = self.cpu.filter(|&cpu| cpu >= cpus) {
+            return Err(format!("[realtime] cpu must be in 0 ..= {} (CPU_SETSIZE − 1), not {cpu}", cpus - 1));
+        }
+        Ok(())
+    }
+}
+
 fn os_error() -> String {
     std::io::Error::last_os_error().to_string()
 }
@@ -38,9 +52,6 @@ pub fn apply(options: &RealtimeOptions) -> Result<Vec<String>, String> {
         }
     };
     if options.fifo_priority != 0 {
-        if !(1..=99).contains(&options.fifo_priority) {
-            return Err(format!("[realtime] fifo_priority must be 0 (off) or 1..=99, not {}", options.fifo_priority));
-        }
         let param = libc::sched_param { sched_priority: options.fifo_priority };
         // SAFETY: plain system call on the calling thread with a valid sched_param.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0 {
@@ -56,14 +67,11 @@ pub fn apply(options: &RealtimeOptions) -> Result<Vec<String>, String> {
     }
     if let Some(cpu) = options.cpu {
         // SAFETY: cpu_set_t is plain data; CPU_SET bounds-checks against its size.
+        // (`check` keeps `cpu` below CPU_SETSIZE.)
         let result = unsafe {
             let mut set: libc::cpu_set_t = std::mem::zeroed();
-            if cpu >= 8 * std::mem::size_of::<libc::cpu_set_t>() {
-                -1
-            } else {
-                libc::CPU_SET(cpu, &mut set);
-                libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-            }
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
         };
         if result == 0 {
             applied.push(format!("pinned to CPU {cpu}"));
@@ -130,14 +138,22 @@ pub fn sleep_until_ns(deadline_ns: u64, spin_ns: u64) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Stop signals: SIGINT, SIGTERM and SIGHUP ask the loop to stop (it ramps the torque down and
-// finishes the log); a second one exits at once.
+// Stop signals: SIGINT, SIGTERM and SIGHUP ask the run to stop (the loop ramps the torque down
+// and finishes the log; in a phase that may block, the watchdog ends the run); a second one
+// while the run is stopping ends it at once (the watchdog still finishes the log); a third
+// exits on the spot, without the log.
+
+use std::sync::atomic::AtomicU32;
 
 static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+static SIGNALS: AtomicU32 = AtomicU32::new(0);
 
 extern "C" fn on_stop_signal(signal: libc::c_int) {
-    if STOP_SIGNAL.swap(signal, Ordering::SeqCst) != 0 {
-        let message = b"daemon: second stop signal, exiting without finishing the log\n";
+    let count = SIGNALS.fetch_add(1, Ordering::SeqCst) + 1;
+    if count == 1 {
+        STOP_SIGNAL.store(signal, Ordering::SeqCst);
+    } else if count >= 3 {
+        let message = b"daemon: third stop signal, exiting without finishing the log\n";
         // SAFETY: write(2) and _exit(2) are async-signal-safe.
         unsafe {
             libc::write(2, message.as_ptr().cast(), message.len());
@@ -146,7 +162,15 @@ extern "C" fn on_stop_signal(signal: libc::c_int) {
     }
 }
 
-/// Installs the handler for SIGINT, SIGTERM and SIGHUP.
+/// How many stop signals arrived.
+#[inline]
+pub fn stop_signals() -> u32 {
+    SIGNALS.load(Ordering::Relaxed)
+}
+
+/// Installs the stop handlers. `SA_RESTART` stays: a blocking call in franka-rs or std retries
+/// on `EINTR` anyway, so no phase relies on a signal interrupting it; the watchdog
+/// (`lifecycle.rs`) is what ends a run stuck in one.
 pub fn install_stop_signals() -> Result<(), String> {
     for signal in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
         // SAFETY: a zeroed sigaction with a valid handler and an empty mask; the handler only

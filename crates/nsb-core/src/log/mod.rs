@@ -91,6 +91,25 @@ pub const END_METADATA_NAME: &str = "nsb_end";
 /// The `status` of a run that ended normally ([`LogWriterHandle::finish`]).
 pub const STATUS_COMPLETE: &str = "complete";
 
+/// The kind of a run stopped on request before its end (a stop signal, Ctrl-C): its status is
+/// `interrupted: <why>` ([`end_status`]).
+pub const STATUS_INTERRUPTED: &str = "interrupted";
+
+/// The kind of a run ended by an error (a refused step, a lost connection, a timeout): its
+/// status is `fault: <why>` ([`end_status`]).
+pub const STATUS_FAULT: &str = "fault";
+
+/// The end status `kind: reason` (or `kind` alone for an empty reason), the form every writer
+/// of [`END_METADATA_NAME`] uses and `nsb.read_log` parses: `kind` is [`STATUS_COMPLETE`],
+/// [`STATUS_INTERRUPTED`] or [`STATUS_FAULT`].
+pub fn end_status(kind: &str, reason: &str) -> String {
+    if reason.is_empty() {
+        kind.to_string()
+    } else {
+        format!("{kind}: {reason}")
+    }
+}
+
 /// Largest [`LogOptions::queue_capacity`]: 2²⁰ steps (~17 min at 1 kHz, ~740 MB of ring).
 /// Bounded so that a typo (`1e12`) is an error, not an allocation that aborts the process.
 pub const MAX_QUEUE_CAPACITY: usize = 1 << 20;
@@ -662,11 +681,16 @@ impl LogWriterHandle {
         self.finish_with(status, None)
     }
 
-    /// [`LogWriterHandle::finish`], writing one more metadata record `name` (after the last
-    /// step, before the summary and the [`END_METADATA_NAME`] record, whose status is
-    /// [`STATUS_COMPLETE`]): how a run ended, say (the daemon's `nsb.stop`).
-    pub fn finish_with_metadata(self, name: &str, entries: BTreeMap<String, String>) -> Result<LogStats, Error> {
-        self.finish_with(STATUS_COMPLETE, Some(mcap::records::Metadata { name: name.into(), metadata: entries }))
+    /// [`LogWriterHandle::finish_with_status`], writing one more metadata record `name` (after
+    /// the last step, before the summary and the [`END_METADATA_NAME`] record with `status`):
+    /// the details of how a run ended, say (the daemon's `nsb.stop`).
+    pub fn finish_with_metadata(
+        self,
+        status: &str,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<LogStats, Error> {
+        self.finish_with(status, Some(mcap::records::Metadata { name: name.into(), metadata: entries }))
     }
 
     /// The one finishing path: hands `status` and `metadata` to the writer thread, then stops it.
