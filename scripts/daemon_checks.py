@@ -710,13 +710,19 @@ def franka_frozen_connect(daemon, tmp, python):
 @check("franka-sim frozen while the daemon starts, runs or stops: a fault within the time limits")
 def franka_frozen_phases(daemon, tmp, python):
     cases = [
-        ("starting", 13377, ["--hold", "starting", "1", "--duration", "5"], "daemon: holding in starting", "fault: starting: "),
+        # The first state read times out (1 s, franka-rs's UDP timeout), or, if a state was
+        # already queued, start_torque_control waits for its answer without a limit: start_timeout.
+        ("starting", 13377, ["--hold", "starting", "1", "--duration", "5"], "daemon: holding in starting",
+         "fault: starting"),
         ("running", 13378, ["--duration", "30"], "sim:torque control started", "fault: communication: "),
         ("stopping", 13379, ["--hold", "stopping", "1", "--duration", "2"], "daemon: holding in stopping",
          "fault: the safe stop failed (after: duration reached)"),
     ]  # fmt: skip
+    edits = {"daemon.start_timeout": "3.0", "daemon.stop_timeout": "3.0"}
     for phase, port, extra, wait_for, status in cases:
-        code, out, err, took, log = franka_run(daemon, python, tmp, f"frozen_{phase}", port, wait_for, freeze, extra)
+        code, out, err, took, log = franka_run(
+            daemon, python, tmp, f"frozen_{phase}", port, wait_for, freeze, extra, edits
+        )
         assert code == 1 and took < 5.0, (phase, code, took, err)
         back = read_ended(log, status)
         assert stop_record(log)["phase"] == ("running" if phase == "stopping" else phase), stop_record(log)

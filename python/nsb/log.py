@@ -262,6 +262,22 @@ def _records(data: bytes, start: int, end: int) -> Iterator[tuple[int, int, byte
         pos += 9 + length
 
 
+def _decompressed(chunk: Any, size: int) -> bytes:
+    """A chunk's data decompressed, at most ``size + 1`` bytes of it."""
+    if chunk.compression == "zstd":
+        import io
+
+        import zstandard
+
+        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data))
+        return bytes(reader.read(size + 1))
+    if chunk.compression == "lz4":
+        import lz4.frame
+
+        return bytes(lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=size + 1))
+    return bytes(chunk.data)
+
+
 def _decompress(chunk: Any) -> bytes:
     """A chunk's records, decompressed with a bounded output and checked against its CRC."""
     import zlib
@@ -269,22 +285,12 @@ def _decompress(chunk: Any) -> bytes:
     size = chunk.uncompressed_size
     if size > MAX_CHUNK_BYTES:
         raise _Damaged(f"chunk claims {size} uncompressed bytes (more than {MAX_CHUNK_BYTES})")
-    if chunk.compression == "":
-        records = bytes(chunk.data)
-    elif chunk.compression == "zstd":
-        import io
-
-        import zstandard
-
-        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(chunk.data))
-        records = reader.read(size + 1)
-    elif chunk.compression == "lz4":
-        import lz4.frame
-
-        decompressor = lz4.frame.LZ4FrameDecompressor()
-        records = decompressor.decompress(chunk.data, max_length=size + 1)
-    else:
+    if chunk.compression not in ("", "zstd", "lz4"):
         raise _Damaged(f"chunk has an unknown compression {chunk.compression!r}")
+    try:
+        records = _decompressed(chunk, size)
+    except Exception as e:  # zstandard's and lz4's own errors: damaged data
+        raise _Damaged(f"chunk does not decompress ({type(e).__name__}: {e})") from None
     if len(records) != size:
         raise _Damaged(f"chunk decompresses to {len(records)} bytes, its header says {size}")
     crc = zlib.crc32(records)
