@@ -250,7 +250,10 @@ BOUNDS = [
     (
         FRANKA_CONFIG,
         "franka.collision_torque",
-        [f"[[nan, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], {HAND_TORQUE}]", f"[{HAND_TORQUE}, [-1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]]"],
+        [
+            f"[[nan, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], {HAND_TORQUE}]",
+            f"[{HAND_TORQUE}, [-1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]]",
+        ],
         "[franka] collision_torque values must be in 0 ..= 1000",
     ),
     (
@@ -259,7 +262,12 @@ BOUNDS = [
         [f"[{HAND_FORCE}, [1e9, 1.0, 1.0, 1.0, 1.0, 1.0]]"],
         "[franka] collision_force values must be in 0 ..= 1000",
     ),
-    (FRANKA_CONFIG, "franka.connect_timeout", ["0.0", "nan", "1000.0"], "[franka] connect_timeout must be in 0.1 ..= 300"),
+    (
+        FRANKA_CONFIG,
+        "franka.connect_timeout",
+        ["0.0", "nan", "1000.0"],
+        "[franka] connect_timeout must be in 0.1 ..= 300",
+    ),
     (SIM_CONFIG, "virtual_mass", ["-1.0", "nan"], "virtual_mass"),
 ]
 # (push key, value out of bounds, what the error names): one [[simulation.push]] entry each.
@@ -653,7 +661,9 @@ def franka_run(daemon, python, tmp, name, port, wait_for, action, extra=(), edit
         if wait_for == "frozen":
             os.kill(sim.process.pid, signal.SIGSTOP)
         try:
-            process = subprocess.Popen([str(c) for c in command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            process = subprocess.Popen(
+                [str(c) for c in command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+            )
             try:
                 deadline = time.monotonic() + 60
                 if wait_for.startswith("sim:"):
@@ -696,6 +706,7 @@ def franka_frozen_connect(daemon, tmp, python):
     assert "FAULT: connecting did not end within 2 s ([franka] connect_timeout)" in err, err
     assert len(read_ended(log, "fault: connecting did not end within 2 s")) == 0
     for port, sig in [(13375, signal.SIGINT), (13376, signal.SIGTERM)]:
+
         def later(sim, process, sig=sig):
             time.sleep(0.5)
             process.send_signal(sig)
@@ -736,7 +747,14 @@ def franka_frozen_phases(daemon, tmp, python):
 def franka_signals(daemon, tmp, python):
     for port, sig in [(13380, signal.SIGINT), (13381, signal.SIGTERM)]:
         code, out, err, took, log = franka_run(
-            daemon, python, tmp, f"franka_{sig.name}", port, "sim:torque control started", send(sig), ["--duration", "0"]
+            daemon,
+            python,
+            tmp,
+            f"franka_{sig.name}",
+            port,
+            "sim:torque control started",
+            send(sig),
+            ["--duration", "0"],
         )
         assert code == 0 and took < 5.0, (sig.name, code, took, err)
         assert "motion finished" in stop_record(log)["safe_stop"], stop_record(log)

@@ -173,7 +173,12 @@ OLD_DAEMON = [
     # (nsb.stop kind, reason) of an older daemon (its nsb_end said "complete") → what reads back
     ("duration", "duration reached", "complete", True),
     ("signal", "SIGTERM received", "interrupted: SIGTERM received", False),
-    ("fault", "fault: controller step 500 refused the state: dq", "fault: controller step 500 refused the state: dq", False),
+    (
+        "fault",
+        "fault: controller step 500 refused the state: dq",
+        "fault: controller step 500 refused the state: dq",
+        False,
+    ),
 ]
 
 

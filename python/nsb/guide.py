@@ -391,9 +391,12 @@ def run_viewer(
 
     video.light(model)  # visual settings only
     before = set(threading.enumerate())
-    with _stop_signals(session), mujoco.viewer.launch_passive(
-        model, data, key_callback=keys.append, show_left_ui=False, show_right_ui=False
-    ) as viewer:
+    with (
+        _stop_signals(session),
+        mujoco.viewer.launch_passive(
+            model, data, key_callback=keys.append, show_left_ui=False, show_right_ui=False
+        ) as viewer,
+    ):
         with viewer.lock():
             video.add_floor(viewer.user_scn)
         viewer.cam.lookat[:] = (0.3, 0.0, 0.4)
