@@ -27,11 +27,11 @@
 //! bound, `daemon/config.rs`) is exit code 2, before anything runs, and writes no log. See
 //! `docs/daemon.md`.
 
+#[path = "daemon/config.rs"]
+mod config;
 #[cfg(feature = "franka")]
 #[path = "daemon/franka.rs"]
 mod franka_backend;
-#[path = "daemon/config.rs"]
-mod config;
 #[path = "daemon/lifecycle.rs"]
 mod lifecycle;
 #[path = "daemon/realtime.rs"]
@@ -245,7 +245,8 @@ fn run_simulation(setup: &Setup) -> Result<i32, String> {
     let (daemon, simulation) = (&setup.config.daemon, &setup.config.simulation);
     let bundled = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/panda/panda.urdf");
     let urdf = urdf_file(setup, Some(bundled.into())).unwrap_or_default();
-    let model = nsb_core::urdf::model_from_urdf_file(&urdf, &daemon.tcp).map_err(|e| format!("[daemon] urdf, tcp: {e}"))?;
+    let model =
+        nsb_core::urdf::model_from_urdf_file(&urdf, &daemon.tcp).map_err(|e| format!("[daemon] urdf, tcp: {e}"))?;
     let q_start = daemon.q_start.unwrap_or(setup.config.params.q_desired);
     config::check_q_start(&q_start, &model)?;
     let controller = controller_for(setup, &model)?;

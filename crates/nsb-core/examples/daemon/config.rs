@@ -131,6 +131,8 @@ pub struct Config {
     pub daemon: DaemonConfig,
     pub simulation: SimulationConfig,
     pub realtime: RealtimeOptions,
+    /// Parsed (and so checked for its syntax) by either build; only the `franka` one uses it.
+    #[cfg_attr(not(feature = "franka"), allow(dead_code))]
     pub franka: FrankaConfig,
     pub base: PathBuf,
 }
@@ -179,7 +181,7 @@ pub fn check_seconds(key: &str, value: f64, (low, high): (f64, f64)) -> Result<(
 
 /// `value`s finite with |v| ≤ `max`; the error names `key` and the bound.
 fn check_magnitudes(key: &str, values: &[f64], max: f64) -> Result<(), String> {
-    match values.iter().find(|v| !(v.abs() <= max)) {
+    match values.iter().find(|v| !(-max..=max).contains(*v)) {
         Some(v) => Err(format!("{key} components must be finite with |v| ≤ {max}, not {v}")),
         None => Ok(()),
     }
@@ -209,7 +211,10 @@ fn check_daemon(daemon: &DaemonConfig, params: &Params) -> Result<(), String> {
         ));
     }
     if daemon.spin_us > daemon.period_us {
-        return Err(format!("[daemon] spin_us must be in 0 ..= period_us ({}), not {}", daemon.period_us, daemon.spin_us));
+        return Err(format!(
+            "[daemon] spin_us must be in 0 ..= period_us ({}), not {}",
+            daemon.period_us, daemon.spin_us
+        ));
     }
     check_duration(daemon.duration, "[daemon] duration")?;
     // dt is the nominal period: the controller is tuned and its limits scaled for it, and each

@@ -142,7 +142,8 @@ impl Stop {
             Stop::Duration => log::STATUS_COMPLETE.to_string(),
             Stop::Signal(s) => {
                 let name = realtime::signal_name(*s);
-                let reason = if phase == Phase::Running { name.to_string() } else { format!("{name} {}", phase.during()) };
+                let reason =
+                    if phase == Phase::Running { name.to_string() } else { format!("{name} {}", phase.during()) };
                 log::end_status(log::STATUS_INTERRUPTED, &reason)
             }
             Stop::Fault(reason) => log::end_status(log::STATUS_FAULT, reason),
@@ -373,11 +374,7 @@ fn due(phase: Phase, cycle_age_ns: u64, cycle_timeout_ns: u64, cycles: u64) -> O
     let deadline = DEADLINE_NS.load(Ordering::SeqCst);
     if deadline != 0 && now_ns() > deadline {
         let seconds = TIMEOUT_MS.load(Ordering::SeqCst) as f64 * 1e-3;
-        return Some(Stop::Fault(format!(
-            "{} did not end within {seconds} s ({})",
-            phase.name(),
-            phase.timeout_key()
-        )));
+        return Some(Stop::Fault(format!("{} did not end within {seconds} s ({})", phase.name(), phase.timeout_key())));
     }
     if phase == Phase::Running && cycle_age_ns > cycle_timeout_ns {
         return Some(Stop::Fault(format!(
@@ -398,7 +395,9 @@ fn end_now(cause: Stop, phase: Phase) -> ! {
         Some(mut ending) => {
             ending.stop = match (ending.stop, cause) {
                 (Stop::Fault(reason), cause) => Stop::Fault(format!("{reason}; then the safe stop: {}", cause.why())),
-                (original, Stop::Fault(reason)) => Stop::Fault(format!("{reason} (the run had stopped: {})", original.why())),
+                (original, Stop::Fault(reason)) => {
+                    Stop::Fault(format!("{reason} (the run had stopped: {})", original.why()))
+                }
                 (_, signal) => signal,
             };
             ending
@@ -414,7 +413,13 @@ fn end_now(cause: Stop, phase: Phase) -> ! {
     if matches!(phase, Phase::Running | Phase::Stopping) {
         ending.safe_stop = "safe stop cut short: the process exits (the robot's reflex stops the arm)".into();
     }
-    println!("daemon: stopped after {} steps {} ({}); {}", ending.steps, phase.during(), ending.stop.why(), ending.safe_stop);
+    println!(
+        "daemon: stopped after {} steps {} ({}); {}",
+        ending.steps,
+        phase.during(),
+        ending.stop.why(),
+        ending.safe_stop
+    );
     let code = finish(&ending);
     std::process::exit(code)
 }
