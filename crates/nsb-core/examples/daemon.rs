@@ -190,11 +190,11 @@ fn run() -> Result<i32, String> {
     }
     config.check()?;
     let setup = Setup { config, config_path, log: cli.log, duration, inject_nan_at: cli.inject_nan_at, hold: cli.hold };
+    // Until the model is known, the log's metadata says what the configuration does.
+    plan_log(&setup, "unknown (no model loaded yet)", "");
     realtime::install_stop_signals()?;
     let watchdog = lifecycle::Watchdog::start(setup.config.daemon.cycle_timeout)?;
     lifecycle::enter(Phase::Setup, Some(setup.config.daemon.start_timeout));
-    // Until the model is known, the log's metadata says what the configuration does.
-    plan_log(&setup, "unknown (no model loaded yet)", "");
     lifecycle::hold(Phase::Setup, setup.hold);
     let code = match setup.config.daemon.backend {
         Backend::Simulation => run_simulation(&setup),

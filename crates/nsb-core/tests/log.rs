@@ -477,3 +477,35 @@ fn seconds_to_ns_is_exact_on_the_millisecond_grid() {
     assert_eq!(seconds_to_ns(f64::NAN), 0);
     assert_eq!(seconds_to_ns(-1.0), 0);
 }
+
+/// Issue 27 item 8: the end status is how the run ended, written with the run's own record
+/// (the daemon's `nsb.stop`) before it; on main `finish_with_metadata` always wrote `complete`.
+#[test]
+fn finish_with_metadata_writes_the_status_given() {
+    use nsb_core::log::{end_status, STATUS_COMPLETE, STATUS_FAULT, STATUS_INTERRUPTED};
+    assert_eq!(end_status(STATUS_COMPLETE, ""), "complete");
+    for status in [
+        end_status(STATUS_COMPLETE, ""),
+        end_status(STATUS_INTERRUPTED, "SIGTERM while connecting"),
+        end_status(STATUS_FAULT, "controller step 3 refused the state"),
+    ] {
+        let path = temp_path("status.mcap");
+        let mut run = Run::new();
+        let (mut producer, writer) = Logger::start(&path, LogMetadata::from_controller(&run.controller)).unwrap();
+        for _ in 0..3 {
+            let (q, dq, report) = run.step();
+            assert!(producer.push(&q, &dq, &report));
+        }
+        let stop = BTreeMap::from([("kind".to_string(), "test".to_string())]);
+        writer.finish_with_metadata(&status, "nsb.stop", stop).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        let records: Vec<_> =
+            summary.metadata_indexes.iter().map(|index| mcap::read::metadata(&bytes, index).unwrap()).collect();
+        let names: Vec<&str> = records.iter().map(|m| m.name.as_str()).collect();
+        assert_eq!(names, [METADATA_NAME, "nsb.stop", nsb_core::log::END_METADATA_NAME]);
+        assert_eq!(records[2].metadata["status"], status);
+        assert_eq!(records[2].metadata["steps"], "3");
+        let _ = std::fs::remove_file(&path);
+    }
+}
