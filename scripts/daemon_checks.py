@@ -659,7 +659,7 @@ def franka_run(daemon, python, tmp, name, port, wait_for, action, extra=(), edit
     command = [daemon, "--config", config, "--address", f"127.0.0.1:{port}", "--log", log, *extra]
     with FrankaSim(python, tmp, port) as sim:
         if wait_for == "frozen":
-            os.kill(sim.process.pid, signal.SIGSTOP)
+            freeze(sim, None)
         try:
             process = subprocess.Popen(
                 [str(c) for c in command], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -685,11 +685,12 @@ def franka_run(daemon, python, tmp, name, port, wait_for, action, extra=(), edit
                     process.kill()
                     process.wait(timeout=10)
         finally:
-            os.kill(sim.process.pid, signal.SIGCONT)
+            os.killpg(sim.process.pid, signal.SIGCONT)
 
 
 def freeze(sim, process):
-    os.kill(sim.process.pid, signal.SIGSTOP)
+    """Stops franka-sim's whole process group (its own session), as a frozen robot."""
+    os.killpg(sim.process.pid, signal.SIGSTOP)
 
 
 def send(sig):
@@ -702,9 +703,12 @@ def franka_frozen_connect(daemon, tmp, python):
     code, out, err, took, log = franka_run(
         daemon, python, tmp, "frozen_connect", 13374, "frozen", lambda sim, p: None, ["--duration", "5"], edits
     )
-    assert code == 1 and 1.5 < took < 4.0, (code, took, err)
-    assert "FAULT: connecting did not end within 2 s ([franka] connect_timeout)" in err, err
-    assert len(read_ended(log, "fault: connecting did not end within 2 s")) == 0
+    assert code == 1 and took < 4.0, (code, took, err)
+    # The handshake's answer never comes (connect_timeout), or came from a part of franka-sim
+    # that had not frozen yet and the first state never does (franka-rs's 1 s UDP timeout).
+    assert "FAULT: connecting" in err, err
+    assert len(read_ended(log, "fault: connecting")) == 0
+    TIMING["frozen_connect"] = f"a fault {took:.2f} s after the daemon started: {err.strip().splitlines()[-1]}"
     for port, sig in [(13375, signal.SIGINT), (13376, signal.SIGTERM)]:
 
         def later(sim, process, sig=sig):

@@ -390,7 +390,6 @@ fn control_loop<R: RobotInterface>(
     let self_paced = robot.paces_the_loop();
     let us = |ns: u64| ns as f64 * 1e-3;
     let (mut deadline, mut last_wake, mut control_time) = (now_ns(), None::<u64>, 0.0f64);
-    let stats = &mut outcome.stats;
     loop {
         if setup.duration > 0.0 && control_time >= setup.duration - 0.5 * nominal_period {
             return Stop::Duration;
@@ -416,6 +415,7 @@ fn control_loop<R: RobotInterface>(
             Ok(state) => state,
             Err(e) => return fault(&mut outcome.fault_allocations, format!("communication: {e}")),
         };
+        let stats = &mut outcome.stats;
         if !self_paced {
             stats.wake_latency.add(us(wake.saturating_sub(deadline)));
         }
@@ -453,33 +453,45 @@ fn control_loop<R: RobotInterface>(
         }
         IN_LOOP.with(|f| f.set(false));
         outcome.allocations = ALLOCATIONS_IN_LOOP.load(Ordering::Relaxed);
-
-        stats.step.add(us(t_push - t_step));
-        stats.push.add(us(t_write - t_push));
-        stats.backend.add(us(t_end - t_write));
-        stats.cycle.add(us(t_end - wake));
-        outcome.max_displacement = outcome.max_displacement.max((report.tcp_position - tcp_start).norm());
-        outcome.max_wrench = outcome.max_wrench.max(report.external_wrench.fixed_rows::<3>(0).norm());
-        outcome.min_tank = outcome.min_tank.min(report.tank_energy);
-        outcome.steps += 1;
+        outcome.book(&report, &tcp_start, [wake, t_step, t_push, t_write, t_end]);
         control_time += period;
-
         if !self_paced {
-            deadline += period_ns;
-            let now = now_ns();
-            if now > deadline {
-                stats.overruns += 1;
-                // More than a whole period behind: drop the missed deadlines instead of
-                // running a burst of back-to-back cycles.
-                while deadline + period_ns <= now {
-                    deadline += period_ns;
-                    stats.skipped += 1;
-                }
-            }
+            deadline = next_deadline(&mut outcome.stats, deadline, period_ns);
         }
         lifecycle::CYCLES.store(outcome.steps, Ordering::Relaxed);
-        lifecycle::DEADLINE_MISSES.store(stats.deadline_misses(), Ordering::Relaxed);
+        lifecycle::DEADLINE_MISSES.store(outcome.stats.deadline_misses(), Ordering::Relaxed);
     }
+}
+
+impl LoopOutcome {
+    /// Books a completed cycle: its times (wake, step, push, write, end; ns) and its report.
+    fn book(&mut self, report: &Report, tcp_start: &nalgebra::Vector3<f64>, times: [u64; 5]) {
+        let us = |ns: u64| ns as f64 * 1e-3;
+        let [wake, t_step, t_push, t_write, t_end] = times;
+        self.stats.step.add(us(t_push - t_step));
+        self.stats.push.add(us(t_write - t_push));
+        self.stats.backend.add(us(t_end - t_write));
+        self.stats.cycle.add(us(t_end - wake));
+        self.max_displacement = self.max_displacement.max((report.tcp_position - tcp_start).norm());
+        self.max_wrench = self.max_wrench.max(report.external_wrench.fixed_rows::<3>(0).norm());
+        self.min_tank = self.min_tank.min(report.tank_energy);
+        self.steps += 1;
+    }
+}
+
+/// The deadline after `deadline`; more than a whole period behind, the missed deadlines are
+/// dropped (and counted) instead of running a burst of back-to-back cycles.
+fn next_deadline(stats: &mut LoopStats, deadline: u64, period_ns: u64) -> u64 {
+    let mut next = deadline + period_ns;
+    let now = now_ns();
+    if now > next {
+        stats.overruns += 1;
+        while next + period_ns <= now {
+            next += period_ns;
+            stats.skipped += 1;
+        }
+    }
+    next
 }
 
 /// Every ending of a loop: ramp the torque without gravity down to zero, finish the motion,
