@@ -764,6 +764,25 @@ def franka_signals(daemon, tmp, python):
         assert "motion finished" in stop_record(log)["safe_stop"], stop_record(log)
         assert len(read_ended(log, f"interrupted: {sig.name}")) > 100
 
+    # Frozen, then signalled: the blocked read fails first, and the fault says the signal came.
+    def freeze_and_signal(sim, process):
+        freeze(sim, process)
+        process.send_signal(signal.SIGTERM)
+
+    code, out, err, took, log = franka_run(
+        daemon,
+        python,
+        tmp,
+        "frozen_signalled",
+        13382,
+        "sim:torque control started",
+        freeze_and_signal,
+        ["--duration", "0"],
+    )
+    assert code == 1 and took < 5.0, (code, took, err)
+    back = read_ended(log, "fault: communication")
+    assert back.end_status.endswith("(SIGTERM had been received)"), back.end_status
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -507,6 +507,11 @@ fn end_run<R: RobotInterface>(
     let daemon = &setup.config.daemon;
     let nominal_period = daemon.period_us as f64 * 1e-6;
     let stats = &outcome.stats;
+    let signals_at_stop = realtime::stop_signals();
+    if let (Stop::Fault(reason), signal @ 1..) = (&mut stop, stop_signal()) {
+        // A signal the loop could not answer before the fault (a read blocked until it failed).
+        reason.push_str(&format!(" ({} had been received)", realtime::signal_name(signal)));
+    }
     let mut ending = Ending {
         stop: stop.clone(),
         phase: Phase::Running,
@@ -529,7 +534,7 @@ fn end_run<R: RobotInterface>(
         }
     };
     ending.stop = stop;
-    let late = realtime::stop_signals() > u32::from(matches!(ending.stop, Stop::Signal(_)));
+    let late = realtime::stop_signals() > signals_at_stop;
     println!(
         "daemon: stopped after {} steps in {:.3} s ({}); {}{}",
         outcome.steps,
