@@ -325,7 +325,8 @@ impl Watchdog {
 }
 
 fn watch(done: &AtomicBool, cycle_timeout_ns: u64) {
-    let (mut ticks, mut seconds, mut last_misses, mut last_dropped, mut failed_reported) = (0u64, 0u64, 0, 0, false);
+    let (mut seconds, mut last_misses, mut last_dropped, mut failed_reported) = (0u64, 0, 0, false);
+    let started = now_ns();
     let (mut last_cycles, mut cycle_started) = (CYCLES.load(Ordering::Relaxed), now_ns());
     while !done.load(Ordering::SeqCst) {
         std::thread::park_timeout(TICK);
@@ -341,8 +342,8 @@ fn watch(done: &AtomicBool, cycle_timeout_ns: u64) {
         if let Some(stop) = cause {
             end_now(stop, phase);
         }
-        ticks += 1;
-        if ticks % 100 != 0 {
+        // Once a second of the clock (the ticks themselves may run late on a loaded machine).
+        if now_ns().saturating_sub(started) < (seconds + 1) * 1_000_000_000 {
             continue;
         }
         seconds += 1;
