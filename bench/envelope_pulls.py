@@ -59,15 +59,15 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     robot, plant = nsb.Robot(), Plant()
     starts = start_poses(robot, 8, seed=0, q_start=Q_START)
-    columns = ["force", "envelope", "max q̇/v̄", "TCP m/s", "margin rad", "kinetic J", "tank emptied", "refused",
-               "scaled at start", "past holding"]  # fmt: skip
+    columns = ["force", "envelope", "runs past a limit", "max q̇/v̄", "TCP m/s", "margin rad", "kinetic J",
+               "tank emptied", "refused", "scaled at start", "past holding"]  # fmt: skip
     print("| " + " | ".join(columns) + " |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|" + "---|" * len(columns))
     for force in (float(f) for f in args.forces.split(",")):
         for envelope in args.envelopes.split(","):
             t0 = time.time()
             worst: dict[str, float] = {"v": 0.0, "tcp": 0.0, "margin": np.inf, "ke": 0.0}
-            emptied = refused = runs = 0
+            emptied = refused = runs = broken = 0
             scaled, unholdable = [], set()
             for i, q0 in enumerate(starts):
                 wrench = random_wrench(i, force)
@@ -84,6 +84,12 @@ def main(argv: list[str] | None = None) -> int:
                         if until is not None:
                             unholdable.add(f"pose {i} at {until * rec.dt:.2f} s")
                         fig = limit_figures(robot, rec, until)
+                        broken += (
+                            fig.velocity_ratio > 1.0
+                            or fig.position_margin < 0.0
+                            or fig.tcp_speed > 1.7
+                            or (error is not None and until is None)
+                        )
                         runs += 1
                         refused += error is not None
                         emptied += fig.tank_emptied
@@ -91,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
                         worst["tcp"] = max(worst["tcp"], fig.tcp_speed)
                         worst["margin"] = min(worst["margin"], fig.position_margin)
                         worst["ke"] = max(worst["ke"], fig.kinetic_energy)
-            print(f"| {force:g} N | {envelope} | {worst['v']:.2f} | {worst['tcp']:.2f} | {worst['margin']:+.3f} | "
+            print(f"| {force:g} N | {envelope} | {broken}/{runs} | {worst['v']:.2f} | {worst['tcp']:.2f} | "
+                  f"{worst['margin']:+.3f} | "
                   f"{worst['ke']:.1f} | {emptied}/{runs} | {refused}/{runs} | {'; '.join(scaled) or '–'} | "
                   f"{'; '.join(sorted(unholdable)) or '–'} |",
                   flush=True)  # fmt: skip
