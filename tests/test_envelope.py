@@ -159,7 +159,7 @@ def spec_envelope_torque(q: np.ndarray, dq: np.ndarray, sigma: float, params: di
         dist, away = (to_upper, -1.0) if to_upper < to_lower else (to_lower, 1.0)
         if dist < b:
             depth = b - dist
-            spring[i] = away * (effort[i] / b * depth if depth <= b else effort[i])
+            spring[i] = away * (2 * effort[i] / b * depth if depth <= b else 2 * effort[i])
             if dq[i] * away < 0:
                 allowed[i] = vbar[i] * math.sqrt(max(dist, 0.0) / b)
     rise = [0.0 if dq[i] == 0 else (1.0 if allowed[i] == 0 else phi(abs(dq[i]) / allowed[i])) for i in range(7)]
@@ -279,6 +279,6 @@ def test_a_joint_past_its_limit_at_the_start_is_pushed_back() -> None:
     controller = nsb.Controller()
     controller.step(q0, np.zeros(7))
     b, effort = 0.2, ROBOT.effort_limits[3]
-    assert controller.report.band_potential == pytest.approx(effort * (b + 0.05 - b / 2), rel=1e-12)
+    assert controller.report.band_potential == pytest.approx(2 * effort * (b + 0.05 - b / 2), rel=1e-12)
     rec = simulate(controller, PLANT, None, duration=1.5, q0=q0, reset_controller=True)
     assert rec.q[-1, 3] < ROBOT.upper_limits[3]

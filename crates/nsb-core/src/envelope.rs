@@ -81,6 +81,11 @@ pub const TCP_BARRIER_FORCE: f64 = 170.0;
 /// at 2.5 rad/s).
 pub const TCP_BARRIER_MOMENT: f64 = 25.0;
 
+/// The band spring's torque at the position limit, in units of the joint's effort limit (spec
+/// §8.3): at 1, a pull on the wrist pushed joint 5 3 mrad past its limit (80 N, 1 of 8 poses),
+/// against the controller's own task force on the same joint.
+pub const BAND_TORQUE_RATIO: f64 = 2.0;
+
 /// The envelope of one controller, resolved once from the model and the parameters (load time).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EnvelopeLimits {
@@ -235,8 +240,10 @@ impl EnvelopeTorque {
 /// and torque and the speed allowed toward the limit, `v̄ · √(d/b)` at a distance `d < b` from
 /// the limit the joint moves toward (0 at and beyond it), `v̄` elsewhere.
 ///
-/// The spring is `k = τ_max / b` over the band's depth `p = b − d`: `V = ½kp²`, `τ_s = ∓kp`,
-/// and beyond the limit (`p > b`) the torque stays at `τ_max` (`V = τ_max (p − b/2)`).
+/// The spring is `k = 2τ̄ / b` over the band's depth `p = b − d`: `V = ½kp²`, `τ_s = ∓kp`, twice
+/// the effort limit at the limit (so that it outweighs whatever else the controller asks of the
+/// joint; the effort clip keeps the sum within `τ̄`), and beyond the limit (`p > b`) the torque
+/// stays at `2τ̄` (`V = 2τ̄ (p − b/2)`).
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 fn position_band(limits: &EnvelopeLimits, i: usize, q: f64, dq: f64) -> (f64, f64, f64) {
     let (band, velocity) = (limits.band[i], limits.velocity[i]);
@@ -251,7 +258,7 @@ fn position_band(limits: &EnvelopeLimits, i: usize, q: f64, dq: f64) -> (f64, f6
         return (0.0, 0.0, velocity);
     }
     let depth = band - distance;
-    let torque_max = limits.band_torque[i];
+    let torque_max = BAND_TORQUE_RATIO * limits.band_torque[i];
     let (potential, magnitude) = if depth <= band {
         (0.5 * torque_max / band * depth * depth, torque_max / band * depth)
     } else {
