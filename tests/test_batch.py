@@ -96,7 +96,7 @@ def test_bad_member_input_leaves_every_member_untouched() -> None:
         batch.step("not an array", dq)
     read_only = np.full((4, 7), -1.0)
     read_only.flags.writeable = False
-    with pytest.raises(ValueError, match="argument `out` is not writable"):
+    with pytest.raises(nsb.InputError, match="argument `out` is read-only"):
         batch.step(q, dq, out=read_only)  # before the step (on main: after it, every member stepped)
     assert np.array_equal(out, np.full((4, 7), -1.0))
     assert np.array_equal(batch.report_rows(), before_rows)

@@ -69,10 +69,10 @@ def _bad_outs(shape: tuple[int, ...]) -> list[tuple[object, type[BaseException],
     read_only.flags.writeable = False
     return [
         (np.zeros(shape[:-1] + (shape[-1] + 1,)), nsb.InputError, "shape"),
-        (np.zeros(shape, dtype=np.float32), TypeError, "float64"),
+        (np.zeros(shape, dtype=np.float32), nsb.InputError, "float64"),
         (np.zeros(shape, order="F") if len(shape) == 2 else wide[..., ::2], nsb.InputError, "contiguous"),
         (wide[..., ::2], nsb.InputError, "contiguous"),
-        (read_only, ValueError, "writable"),
+        (read_only, nsb.InputError, "read-only"),
         ([0.0] * shape[0], TypeError, "float64"),
     ]
 

@@ -81,7 +81,9 @@ class ParameterError(NsbError, ValueError):
 
 class InputError(NsbError, ValueError):
     """An input array has the wrong length or shape, or a non-finite element, or an ``out``
-    array is strided or shares memory with another output of the same call.
+    array is of another dtype or shape, strided, read-only or shares memory with another output
+    of the same call (every ``out=`` of every method; an ``out`` that is not an array at all is
+    a ``TypeError``).
 
     The message names the argument (and the index of the first non-finite element).
     """
@@ -119,7 +121,10 @@ class Robot:
     ) -> Robot:
         """Loads a robot from a URDF file; ``tcp`` names the TCP link, ``base`` the base link
         (default: the root), ``locked`` locks joints ``{name: value}`` (those off the chain at 0
-        unless named), ``gravity`` is in the base frame. Raises :class:`UrdfError`."""
+        unless named), ``gravity`` is in the base frame. Raises :class:`UrdfError`, also for a
+        document over 16 MiB (read no further), elements nested over 100 deep, or a DOCTYPE
+        internal subset (no DTD or entity is ever read); a ``locked`` value that is not a real
+        number (a bool, a str) is a ``TypeError`` naming ``locked`` and the joint."""
 
     @staticmethod
     def from_urdf_string(
@@ -460,6 +465,11 @@ class PerMember:
 class ControllerBatch:
     """``n`` controllers of one variant over one shared robot model, stepped together with the
     GIL released, on ``threads`` threads (``None``: one per core; ``1``: the calling thread).
+
+    ``n`` is at most 2**20 and ``threads`` at most 256 (beyond, or negative: a
+    :class:`ParameterError` naming it; a bool or float: ``TypeError``); no more threads run than
+    members (:attr:`threads`). A batch too large for the memory left raises
+    :class:`ParameterError` naming ``n``.
 
     Each keyword parameter is as for :class:`Controller` and shared by every member, or a
     :class:`PerMember` of ``n`` values. Member ``i`` is bit for bit a :class:`Controller` with

@@ -7,6 +7,11 @@
 //! all-or-nothing: every member's input is checked before any member steps, and if a member's
 //! step fails numerically every member is put back as it was.
 //!
+//! A batch has at most [`MAX_MEMBERS`] members and asks for at most [`MAX_THREADS`] threads,
+//! and runs no more threads than members; its per-member buffers are reserved fallibly before
+//! any member is built, so a batch too large for the memory is an error naming `n`, not an
+//! abort (issue 27, items 4 and 5).
+//!
 //! The thread pool is built once, at construction; the step itself allocates no buffer (the
 //! rollback copies and error slots are preallocated). With one thread the members are stepped in
 //! the caller's thread, without rayon at all, and a step allocates nothing. With `threads = T`
@@ -141,19 +146,81 @@ impl<'a> Queue<'a> {
     }
 }
 
+/// The most members a batch may have (2²⁰: about 10 GB of controllers at ~10 kB each): more is a
+/// parameter error naming `n`, before anything is allocated.
+pub const MAX_MEMBERS: usize = 1 << 20;
+
+/// The most threads a batch may be asked for: more is a parameter error naming `threads`
+/// (`ControllerBatch(n=4, threads=10**4)` spent over 100 s starting 10,000 threads, issue 27
+/// item 5). Below it, a batch starts no more threads than it has members.
+pub const MAX_THREADS: usize = 256;
+
+/// An empty vector with room for `per_member` `T`s for each of `n` members, or the parameter
+/// error naming `n` that says the memory could not be had (an infallible allocation would abort
+/// the process: issue 27 item 4, `n = 10⁶` under a 4 GB address-space limit). Also for the
+/// bindings' per-member buffers.
+pub fn member_buffer<T>(n: usize, per_member: usize) -> Result<Vec<T>, BatchError> {
+    let mut buffer = Vec::new();
+    let len = n.saturating_mul(per_member);
+    buffer.try_reserve_exact(len).map_err(|e| BatchError {
+        member: None,
+        error: Error::parameter(
+            "n",
+            format!(
+                "a batch of {n} members needs another {} MB, which could not be allocated ({e})",
+                (len as u128 * size_of::<T>() as u128).div_ceil(1 << 20)
+            ),
+        ),
+    })?;
+    Ok(buffer)
+}
+
+/// `n` checked against [`MAX_MEMBERS`]: the error names `n`.
+pub fn check_members(n: usize) -> Result<(), BatchError> {
+    if n > MAX_MEMBERS {
+        let reason = format!("is {n}, more than the {MAX_MEMBERS} members a batch may have (MAX_MEMBERS)");
+        return Err(BatchError { member: None, error: Error::parameter("n", reason) });
+    }
+    Ok(())
+}
+
+/// The number of threads a batch of `n` members runs when asked for `threads` (`0`: one per
+/// available core, at most [`MAX_THREADS`]): never more than `n` (a thread without a member
+/// would only be woken and wait), at least 1; asked for more than [`MAX_THREADS`], an error
+/// naming `threads`.
+fn thread_count(threads: usize, n: usize) -> Result<usize, BatchError> {
+    if threads > MAX_THREADS {
+        let reason = format!("is {threads}, more than the {MAX_THREADS} a batch may run (MAX_THREADS)");
+        return Err(BatchError { member: None, error: Error::parameter("threads", reason) });
+    }
+    let asked = if threads == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get()).min(MAX_THREADS)
+    } else {
+        threads
+    };
+    Ok(asked.min(n).max(1))
+}
+
 impl ControllerBatch {
-    /// One member per entry of `params`, all of `variant`, over `model`; `threads` members step
-    /// at once (`0`: one per available core). A bad parameter is an error naming its member.
+    /// One member per entry of `params` (at most [`MAX_MEMBERS`]), all of `variant`, over
+    /// `model`; `threads` members step at once (`0`: one per available core; at most
+    /// [`MAX_THREADS`], and no more than the members). A bad parameter is an error naming its
+    /// member; a batch too large for the memory, an error naming `n`.
     pub fn new(model: Arc<Model>, params: Vec<Params>, variant: Variant, threads: usize) -> Result<Self, BatchError> {
-        let members = params
-            .into_iter()
-            .enumerate()
-            .map(|(i, p)| {
-                Controller::with_shared_model(Arc::clone(&model), p, variant)
-                    .map_err(|error| BatchError { member: Some(i), error })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        let threads = if threads == 0 { std::thread::available_parallelism().map_or(1, |n| n.get()) } else { threads };
+        let n = params.len();
+        check_members(n)?;
+        let threads = thread_count(threads, n)?;
+        // Every per-member buffer is reserved before any member is built.
+        let mut members = member_buffer::<Controller>(n, 1)?;
+        let mut saved = member_buffer::<(ControllerState, Report)>(n, 1)?;
+        let mut failures = member_buffer::<Option<Error>>(n, 1)?;
+        for (i, p) in params.into_iter().enumerate() {
+            let member = Controller::with_shared_model(Arc::clone(&model), p, variant)
+                .map_err(|error| BatchError { member: Some(i), error })?;
+            saved.push((member.state(), *member.report()));
+            failures.push(None);
+            members.push(member);
+        }
         let pool = if threads > 1 {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads - 1) // the calling thread steps a share too
@@ -164,8 +231,6 @@ impl ControllerBatch {
         } else {
             None
         };
-        let saved = members.iter().map(|c| (c.state(), *c.report())).collect();
-        let failures = vec![None; members.len()];
         Ok(ControllerBatch { members, pool, threads, saved, failures, alone_steps_left: 0, alone_backoff: 0 })
     }
 
@@ -375,6 +440,40 @@ mod tests {
     }
 
     const Q0: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785];
+
+    /// Issue 27, items 4 and 5: a thread count above [`MAX_THREADS`] is an error naming
+    /// `threads` (every count from the bound to far beyond), a batch never runs more threads
+    /// than members, and `n` above [`MAX_MEMBERS`], or a buffer no allocator can give, is an
+    /// error naming `n` rather than an abort.
+    #[test]
+    fn thread_and_member_bounds() {
+        let model = panda();
+        for threads in [MAX_THREADS + 1, MAX_THREADS + 2, 10_000, usize::MAX] {
+            let err = ControllerBatch::new(Arc::clone(&model), vec![Params::default(); 2], Variant::Bypass, threads)
+                .unwrap_err();
+            assert!(matches!(&err.error, Error::Parameter { name, .. } if name == "threads"), "{err}");
+            assert_eq!(err.member, None);
+        }
+        for (n, threads, runs) in [(3, MAX_THREADS, 3), (3, 4, 3), (3, 2, 2), (1, 1, 1), (5, 0, 5)] {
+            let batch = ControllerBatch::new(Arc::clone(&model), vec![Params::default(); n], Variant::Bypass, threads)
+                .unwrap();
+            let available = std::thread::available_parallelism().map_or(1, |c| c.get());
+            let expected = if threads == 0 { available.min(runs) } else { runs };
+            assert_eq!(batch.threads(), expected, "n {n}, threads {threads}");
+        }
+        for n in [MAX_MEMBERS + 1, usize::MAX] {
+            let err = check_members(n).unwrap_err();
+            assert!(matches!(&err.error, Error::Parameter { name, .. } if name == "n"), "{err}");
+        }
+        check_members(MAX_MEMBERS).unwrap();
+        // More bytes than any address space: the reservation fails, it does not abort.
+        for (n, per_member) in [(usize::MAX / 8, 1), (MAX_MEMBERS, usize::MAX / 4), (usize::MAX, 2)] {
+            let err = member_buffer::<Controller>(n, per_member).unwrap_err();
+            assert!(matches!(&err.error, Error::Parameter { name, .. } if name == "n"), "{err}");
+            assert!(err.to_string().contains("could not be allocated"), "{err}");
+        }
+        assert!(member_buffer::<f64>(4, DOF).unwrap().capacity() >= 4 * DOF);
+    }
 
     /// Members with different parameters, stepped by the batch (1 to 4 threads: chunks of
     /// unequal size, fewer members than threads, 37 members in chunks of 3 or 2), against the

@@ -57,6 +57,11 @@
 //! components at most [`MAX_GRAVITY`] m/s². These are orders of magnitude beyond any real arm
 //! and far below where `M`, `C` or `g` could overflow.
 //!
+//! **Bounds on the document** (issue 27, item 3: 30,000 nested elements overflowed urdf-rs's
+//! recursion, SIGSEGV): at most [`MAX_URDF_BYTES`] bytes (a file is read no further) and
+//! elements nested at most [`MAX_URDF_DEPTH`] deep, both checked before urdf-rs parses. A
+//! DOCTYPE with an internal subset (`[ … ]`) is refused: no DTD or entity is read or expanded.
+//!
 //! Every failure is an [`Error::Urdf`] whose `element` is `link '<name>'` or `joint '<name>'`
 //! (or `document` when the text is empty or not a parsable URDF, `gravity` for a bad gravity
 //! vector). Loading never panics.
@@ -68,6 +73,7 @@
 //! [`ModelBuilder::gravity`] says otherwise.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
+use std::io::Read;
 use std::path::Path;
 
 use nalgebra::{Isometry3, Matrix3, SymmetricEigen, Translation3, Unit, UnitQuaternion, Vector3};
@@ -96,6 +102,14 @@ pub const MAX_MASS: f64 = 1e5;
 pub const MAX_INERTIA: f64 = 1e6;
 /// Largest accepted gravity component, m/s².
 pub const MAX_GRAVITY: f64 = 1e3;
+
+/// Longest accepted URDF document, bytes (16 MiB): published arm URDFs are 5–500 kB. A file is
+/// read no further than one byte past it.
+pub const MAX_URDF_BYTES: usize = 16 << 20;
+/// Deepest accepted element nesting (the `<robot>` element is at depth 1): published URDFs
+/// nest 5–10 deep (`robot/link/visual/geometry/mesh`, Gazebo plugin blocks). Deeper documents
+/// are refused before parsing, whose recursion would otherwise overflow the stack.
+pub const MAX_URDF_DEPTH: usize = 100;
 
 /// How many poses `M(q)`'s Cholesky factor is checked at when a model is built (`q = 0` and
 /// pseudo-random poses inside the limits, `[-π, π]` for continuous joints).
@@ -149,24 +163,43 @@ impl ModelBuilder {
         self
     }
 
-    /// Builds the model from URDF text.
+    /// Builds the model from URDF text (at most [`MAX_URDF_BYTES`] long, elements nested at
+    /// most [`MAX_URDF_DEPTH`] deep).
     pub fn build_str(&self, urdf: &str) -> Result<Model, Error> {
         if urdf.trim().is_empty() {
             return Err(Error::urdf("document", "is empty"));
         }
+        if urdf.len() > MAX_URDF_BYTES {
+            return Err(Error::urdf(
+                "document",
+                format!("is {} bytes long, more than the {MAX_URDF_BYTES} nsb reads (MAX_URDF_BYTES)", urdf.len()),
+            ));
+        }
         check_root_element(urdf)?;
+        check_nesting(urdf)?;
         let robot = urdf_rs::read_from_string(urdf)
             .map_err(|e| Error::urdf("document", format!("is not a valid URDF: {e}")))?;
         let presence = scan_presence(urdf);
         build(&robot, self, &presence)
     }
 
-    /// Builds the model from a URDF file. An unreadable file (or one that is not UTF-8) is an
-    /// `Error::Urdf` with element `document`.
+    /// Builds the model from a URDF file. An unreadable file (or one that is not UTF-8, or
+    /// longer than [`MAX_URDF_BYTES`]) is an `Error::Urdf` with element `document`.
     pub fn build_file(&self, path: impl AsRef<Path>) -> Result<Model, Error> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| Error::urdf("document", format!("cannot read {}: {e}", path.display())))?;
+        let cannot_read = |e: std::io::Error| Error::urdf("document", format!("cannot read {}: {e}", path.display()));
+        // At most one byte more than the bound is read, so that a huge file (or /dev/zero) is
+        // refused without being read whole.
+        let mut text = String::new();
+        std::fs::File::open(path)
+            .and_then(|file| file.take(MAX_URDF_BYTES as u64 + 1).read_to_string(&mut text))
+            .map_err(cannot_read)?;
+        if text.len() > MAX_URDF_BYTES {
+            return Err(Error::urdf(
+                "document",
+                format!("{} is longer than the {MAX_URDF_BYTES} bytes nsb reads (MAX_URDF_BYTES)", path.display()),
+            ));
+        }
         self.build_str(&text)
     }
 }
@@ -199,7 +232,7 @@ fn check_root_element(urdf: &str) -> Result<(), Error> {
         } else if rest.starts_with("<!--") {
             rest.find("-->").map(|i| i + 3)
         } else if rest.starts_with("<!") {
-            rest.find('>').map(|i| i + 1)
+            doctype_end(rest)?
         } else {
             break;
         };
@@ -219,6 +252,63 @@ fn check_root_element(urdf: &str) -> Result<(), Error> {
     } else {
         Err(Error::urdf("document", format!("is not a URDF: its root element is <{name}>, expected <robot>")))
     }
+}
+
+/// The length of the DOCTYPE (or other `<!…>` declaration) that `text` starts with, up to its
+/// `>` outside quoted strings; `None` if it does not end. A DOCTYPE with an internal subset
+/// (`<!DOCTYPE robot [ <!ENTITY …> ]>`) is refused: urdf-rs's parser ends a DOCTYPE at its first
+/// `>` and expands no declared entity, so the subset could only be misread, never honoured.
+fn doctype_end(text: &str) -> Result<Option<usize>, Error> {
+    let mut quote: Option<char> = None;
+    for (i, c) in text.char_indices() {
+        match (quote, c) {
+            (None, '>') => return Ok(Some(i + 1)),
+            (None, '[') => {
+                return Err(Error::urdf(
+                    "document",
+                    "has a DOCTYPE with an internal subset (`[ … ]`, element or entity declarations), \
+                     which nsb does not support: remove the subset (a DOCTYPE without one is accepted; \
+                     no DTD or entity is ever read or expanded)",
+                ))
+            }
+            (None, '"' | '\'') => quote = Some(c),
+            (Some(q), c) if c == q => quote = None,
+            _ => {}
+        }
+    }
+    Ok(None)
+}
+
+/// Elements nested deeper than [`MAX_URDF_DEPTH`] are refused before urdf-rs reads the
+/// document: it converts and drops the element tree recursively, so 30,000 nested unknown
+/// elements (1 MB) overflowed the stack (SIGSEGV, issue 27 item 3). Counted by the parser
+/// urdf-rs itself uses (RustyXML), so the two cannot disagree on the nesting; a syntax error
+/// ends the count and is reported by urdf-rs's own parse.
+fn check_nesting(urdf: &str) -> Result<(), Error> {
+    let mut parser = rustyxml::Parser::new();
+    parser.feed_str(urdf);
+    let mut depth = 0usize;
+    for event in parser {
+        match event {
+            Ok(rustyxml::Event::ElementStart(tag)) => {
+                depth += 1;
+                if depth > MAX_URDF_DEPTH {
+                    return Err(Error::urdf(
+                        "document",
+                        format!(
+                            "nests elements more than {MAX_URDF_DEPTH} deep (MAX_URDF_DEPTH; \
+                             <{}> is at depth {depth}, <robot> at 1)",
+                            tag.name
+                        ),
+                    ));
+                }
+            }
+            Ok(rustyxml::Event::ElementEnd(_)) => depth = depth.saturating_sub(1),
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    Ok(())
 }
 
 /// `x > 0`, false for NaN.

@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use numpy::ndarray::Array2;
+use numpy::ndarray::{Array2, Ix2};
 use numpy::{IntoPyArray, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -42,21 +42,29 @@ impl PerMember {
     }
 }
 
+use nsb_core::batch::{member_buffer, MAX_MEMBERS, MAX_THREADS};
 use nsb_core::params::Params;
 use nsb_core::{BatchError, Error, DOF};
 
 use crate::controller::{column_names, flatten, param_value, parse_variant, FLAG_NAMES, REPORT_WIDTH};
-use crate::errors::{input_error, NsbPyError, NsbResult};
+use crate::convert::{borrowed_out, count};
+use crate::errors::{input_error_with, NsbPyError, NsbResult};
 use crate::robot::Robot;
 
 /// ``n`` controllers of one variant over one shared robot model, stepped together with the GIL
 /// released, on ``threads`` threads (``None``: one per core; ``1``: in the calling thread).
 ///
+/// ``n`` is at most 2**20 (1,048,576) and ``threads`` at most 256: beyond, or negative, a
+/// :class:`ParameterError` naming it; a bool or a float is a ``TypeError``. A batch runs no
+/// more threads than it has members (:attr:`threads` says how many run). A batch too large for
+/// the memory left raises :class:`ParameterError` naming ``n`` (nothing is left allocated).
+///
 /// ``ControllerBatch(robot=None, n=1, variant="bypass", threads=None, **params)``: each keyword
 /// parameter is as for :class:`Controller` and shared by every member, or
 /// ``nsb.PerMember(values)``, one value per member (a sequence of ``n`` values). Member ``i``
 /// is bit for bit a :class:`Controller` with its parameters stepped with row ``i``. A bad
-/// parameter raises :class:`ParameterError` naming it (and the member).
+/// parameter raises :class:`ParameterError` (or, for a value of the wrong type, ``TypeError``)
+/// naming it, and the member for a ``PerMember`` value.
 #[pyclass(module = "nsb._nsb", name = "ControllerBatch")]
 pub struct ControllerBatch {
     inner: nsb_core::ControllerBatch,
@@ -74,14 +82,6 @@ fn batch_error(e: BatchError) -> NsbPyError {
         other => other,
     };
     NsbPyError::Member(BatchError { member: e.member, error })
-}
-
-/// An `InputError` with `message`.
-fn shape_error(py: Python<'_>, message: String) -> NsbPyError {
-    match input_error(py) {
-        Ok(class) => NsbPyError::Py(PyErr::from_type(class.clone(), message)),
-        Err(e) => NsbPyError::Py(e),
-    }
 }
 
 /// Copies an `(n, 7)` array of real numbers named `argument` into `buffer` (row-major); any
@@ -109,20 +109,14 @@ fn read_matrix(obj: &Bound<'_, PyAny>, argument: &'static str, rows: usize, buff
             owned = match any.cast_into::<PyArray2<f64>>() {
                 Ok(a) => a,
                 Err(_) => {
-                    return Err(shape_error(
-                        py,
-                        format!("argument `{argument}` has shape {shape:?}, expected ({rows}, {DOF})"),
-                    ))
+                    return Err(input_error_with(format!("argument `{argument}` has shape {shape:?}, expected ({rows}, {DOF})")).into())
                 }
             };
             &owned
         }
     };
     if array.shape() != [rows, DOF] {
-        return Err(shape_error(
-            py,
-            format!("argument `{argument}` has shape {:?}, expected ({rows}, {DOF})", array.shape()),
-        ));
+        return Err(input_error_with(format!("argument `{argument}` has shape {:?}, expected ({rows}, {DOF})", array.shape())).into());
     }
     let view =
         array.try_readonly().map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?;
@@ -132,24 +126,73 @@ fn read_matrix(obj: &Bound<'_, PyAny>, argument: &'static str, rows: usize, buff
     Ok(())
 }
 
-/// `out` for [`ControllerBatch::step`]: a writable, C-contiguous float64 array of shape `(n, 7)`.
-fn out_matrix<'py>(obj: &Bound<'py, PyAny>, rows: usize) -> NsbResult<Bound<'py, PyArray2<f64>>> {
-    let array = obj.cast::<PyArray2<f64>>().map_err(|_| {
-        NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
-            "argument `out`: expected a writable float64 numpy array of shape ({rows}, {DOF}), got {}",
-            crate::controller::describe(obj)
-        )))
-    })?;
-    if array.shape() != [rows, DOF] {
-        return Err(shape_error(
-            obj.py(),
-            format!("argument `out` has shape {:?}, expected ({rows}, {DOF})", array.shape()),
-        ));
+/// The argument `n`: an integer from 0 to `MAX_MEMBERS` (see [`count`]).
+fn member_count(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
+    Ok(count(obj, "n", MAX_MEMBERS)?)
+}
+
+/// The argument `threads`: `None`, or an integer from 0 to `MAX_THREADS` (see [`count`]).
+fn thread_count(obj: &Bound<'_, PyAny>) -> PyResult<Option<usize>> {
+    if obj.is_none() {
+        return Ok(None);
     }
-    if !array.is_c_contiguous() {
-        return Err(Error::Input { argument: "out", index: None, kind: nsb_core::InputErrorKind::NotContiguous }.into());
+    Ok(Some(count(obj, "threads", MAX_THREADS)?))
+}
+
+/// Each member's parameters from the keyword arguments (each shared, or a `PerMember` of `n`
+/// values), read through serde as `Controller` reads its own; an error of one member's value
+/// names the member. The parameters' vector is reserved fallibly (`n` may be near the bound).
+fn member_params(py: Python<'_>, n: usize, params: Option<&Bound<'_, PyDict>>) -> NsbResult<Vec<Params>> {
+    let mut shared = toml::Table::new();
+    let mut per_member: Vec<(String, Vec<toml::Value>)> = Vec::new();
+    for (key, value) in params.iter().flat_map(|p| p.iter()) {
+        let name: String = key.extract()?;
+        let Ok(values) = value.cast::<PerMember>() else {
+            shared.insert(name.clone(), param_value(&name, &value)?);
+            continue;
+        };
+        let values = values.get().values.bind(py);
+        if values.len() != n {
+            let reason = format!("per_member has {} values, expected one per member ({n})", values.len());
+            return Err(Error::parameter(name, reason).into());
+        }
+        let converted = values
+            .iter()
+            .enumerate()
+            .map(|(i, value)| param_value(&name, &value).map_err(|e| in_member(py, i, e)))
+            .collect::<NsbResult<Vec<_>>>()?;
+        per_member.push((name, converted));
     }
-    Ok(array.clone())
+    let mut members = member_buffer::<Params>(n, 1).map_err(NsbPyError::Member)?;
+    if per_member.is_empty() {
+        // Every member alike: read once (a batch of 10⁶ members would otherwise read the same
+        // table 10⁶ times).
+        let params = Params::from_toml_table(shared)?;
+        members.resize(n, params);
+        return Ok(members);
+    }
+    for i in 0..n {
+        let mut table = shared.clone();
+        for (name, values) in &per_member {
+            table.insert(name.clone(), values[i].clone());
+        }
+        let member = Params::from_toml_table(table).map_err(|error| NsbPyError::Member(BatchError { member: Some(i), error }))?;
+        members.push(member);
+    }
+    Ok(members)
+}
+
+/// `error`, of member `i`'s value of a keyword parameter, as it names the member: a core error
+/// as a member's error, a Python one (a `TypeError`) of the same class with `member i: ` first.
+fn in_member(py: Python<'_>, i: usize, error: NsbPyError) -> NsbPyError {
+    match error {
+        NsbPyError::Core(error) => NsbPyError::Member(BatchError { member: Some(i), error }),
+        NsbPyError::Py(e) => {
+            let message = format!("member {i}: {}", e.value(py));
+            NsbPyError::Py(PyErr::from_type(e.get_type(py), message))
+        }
+        other => other,
+    }
 }
 
 #[pymethods]
@@ -159,9 +202,9 @@ impl ControllerBatch {
     fn new(
         py: Python<'_>,
         robot: Option<PyRef<'_, Robot>>,
-        n: usize,
+        #[pyo3(from_py_with = member_count)] n: usize,
         variant: &str,
-        threads: Option<usize>,
+        #[pyo3(from_py_with = thread_count)] threads: Option<usize>,
         params: Option<&Bound<'_, PyDict>>,
     ) -> NsbResult<Self> {
         let variant = parse_variant(variant)?;
@@ -175,38 +218,15 @@ impl ControllerBatch {
             Some(robot) => robot.model.clone(),
             None => Robot::bundled_model(py)?,
         };
-        // One keyword table per member, read into `Params` through serde as `Controller` does.
-        let mut tables = vec![toml::Table::new(); n];
-        for (key, value) in params.iter().flat_map(|p| p.iter()) {
-            let name: String = key.extract()?;
-            match value.cast::<PerMember>() {
-                Ok(per_member) => {
-                    let values = per_member.get().values.bind(py);
-                    if values.len() != n {
-                        let reason = format!("per_member has {} values, expected one per member ({n})", values.len());
-                        return Err(Error::parameter(name, reason).into());
-                    }
-                    for (table, value) in tables.iter_mut().zip(values.iter()) {
-                        table.insert(name.clone(), param_value(&name, &value)?);
-                    }
-                }
-                Err(_) => {
-                    let value = param_value(&name, &value)?;
-                    for table in tables.iter_mut() {
-                        table.insert(name.clone(), value.clone());
-                    }
-                }
-            }
-        }
-        let mut members = Vec::with_capacity(n);
-        for (i, table) in tables.into_iter().enumerate() {
-            let member = Params::from_toml_table(table)
-                .map_err(|error| NsbPyError::Member(BatchError { member: Some(i), error }))?;
-            members.push(member);
-        }
+        let members = member_params(py, n, params)?;
         let inner = nsb_core::ControllerBatch::new(Arc::new(model), members, variant, threads.unwrap_or(0))
             .map_err(NsbPyError::Member)?;
-        Ok(ControllerBatch { inner, q: vec![0.0; n * DOF], dq: vec![0.0; n * DOF], torque: vec![0.0; n * DOF] })
+        let buffer = || -> NsbResult<Vec<f64>> {
+            let mut buffer = member_buffer::<f64>(n, DOF).map_err(NsbPyError::Member)?;
+            buffer.resize(n * DOF, 0.0);
+            Ok(buffer)
+        };
+        Ok(ControllerBatch { inner, q: buffer()?, dq: buffer()?, torque: buffer()? })
     }
 
     /// One step of every member, with the GIL released: row ``i`` of ``q`` and ``dq`` (shape
@@ -231,30 +251,18 @@ impl ControllerBatch {
         let n = self.inner.len();
         read_matrix(q, "q", n, &mut self.q)?;
         read_matrix(dq, "dq", n, &mut self.dq)?;
-        let out = out.map(|o| out_matrix(o, n)).transpose()?;
-        // Borrowed for writing before the step, as `Controller.step` does: a read-only (or
-        // otherwise borrowed) `out` is refused with every member's state unchanged.
-        let view = out
-            .as_ref()
-            .map(|array| {
-                array.try_readwrite().map_err(|e| {
-                    NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
-                        "argument `out` is not writable: {e}"
-                    )))
-                })
-            })
-            .transpose()?;
+        // Checked and borrowed for writing before the step, as `Controller.step` does: a bad
+        // `out` is refused with every member's state unchanged.
+        let out = out.map(|o| borrowed_out::<Ix2>(o, "out", &[n, DOF])).transpose()?;
         let (inner, q, dq, torque) = (&mut self.inner, &self.q, &self.dq, &mut self.torque);
         py.detach(|| inner.step(q, dq, dt, torque)).map_err(batch_error)?;
-        match (out, view) {
-            (Some(array), Some(mut view)) => {
-                view.as_slice_mut()
-                    .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?
-                    .copy_from_slice(&self.torque);
+        match out {
+            Some((array, mut view)) => {
+                view.as_slice_mut().map_err(PyErr::from)?.copy_from_slice(&self.torque);
                 drop(view);
                 Ok(array.into_any())
             }
-            _ => Ok(Array2::from_shape_vec((n, DOF), self.torque.clone())
+            None => Ok(Array2::from_shape_vec((n, DOF), self.torque.clone())
                 .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?
                 .into_pyarray(py)
                 .into_any()),
@@ -283,31 +291,10 @@ impl ControllerBatch {
         };
         match out {
             Some(o) => {
-                let array = o.cast::<PyArray2<f64>>().map_err(|_| {
-                    NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
-                        "argument `out`: expected a float64 numpy array of shape ({n}, {REPORT_WIDTH})"
-                    )))
-                })?;
-                if array.shape() != [n, REPORT_WIDTH] || !array.is_c_contiguous() {
-                    return Err(shape_error(
-                        py,
-                        format!(
-                            "argument `out` has shape {:?}, expected C-contiguous ({n}, {REPORT_WIDTH})",
-                            array.shape()
-                        ),
-                    ));
-                }
-                let mut view = array.try_readwrite().map_err(|e| {
-                    NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
-                        "argument `out` is not writable: {e}"
-                    )))
-                })?;
-                write(
-                    view.as_slice_mut()
-                        .map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?,
-                );
+                let (array, mut view) = borrowed_out::<Ix2>(o, "out", &[n, REPORT_WIDTH])?;
+                write(view.as_slice_mut().map_err(PyErr::from)?);
                 drop(view);
-                Ok(array.clone().into_any())
+                Ok(array.into_any())
             }
             None => {
                 let mut rows = vec![0.0; n * REPORT_WIDTH];
@@ -379,7 +366,7 @@ impl ControllerBatch {
         self.inner.len()
     }
 
-    /// The number of threads that step the members.
+    /// The number of threads that step the members: ``threads`` (or the cores), at most ``n``.
     #[getter]
     fn threads(&self) -> usize {
         self.inner.threads()

@@ -4,14 +4,15 @@
 
 use std::sync::{Mutex, MutexGuard};
 
-use numpy::{PyArray1, PyArray2, PyArrayDescrMethods, PyArrayMethods, PyReadwriteArray1, PyUntypedArrayMethods};
+use numpy::ndarray::Ix1;
+use numpy::{PyArray1, PyArray2};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
 use nsb_core::params::Params;
 use nsb_core::{Variant, DOF};
 
-use crate::convert::{plain_f64_array, vector};
+use crate::convert::{borrowed_out, holds_bool, is_bool, real_number, vector, Real};
 use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
@@ -37,8 +38,9 @@ pub(crate) fn parse_code_path(name: &str) -> NsbResult<nsb_core::CodePath> {
 }
 
 /// Converts one keyword parameter to the value serde reads into [`Params`] (as from TOML): a
-/// real number, a 1-D sequence (diagonal / vector) or a 2-D sequence (matrix). Anything else is
-/// a `TypeError` naming the parameter.
+/// real number (an int of any size: beyond the float64 range it is a `ParameterError`), a 1-D
+/// sequence (diagonal / vector) or a 2-D sequence (matrix) of them, or a name. Anything else,
+/// a bool among them (also inside a sequence), is a `TypeError` naming the parameter.
 pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<toml::Value> {
     let py = value.py();
     let type_error = || {
@@ -47,8 +49,21 @@ pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<tom
             value.get_type().name().map(|n| n.to_string()).unwrap_or_default()
         )))
     };
-    if value.is_instance_of::<pyo3::types::PyBool>() {
-        return Err(type_error());
+    let real = |item: &Bound<'_, PyAny>| -> NsbResult<f64> {
+        match real_number(item)? {
+            Real::Value(v) => Ok(v),
+            Real::Overflow(digits) => Err(nsb_core::Error::parameter(
+                name,
+                format!("is {digits}, an integer beyond the float64 range (overflow)"),
+            )
+            .into()),
+            Real::NotReal => Err(type_error()),
+        }
+    };
+    // An unknown name is reported as such by `Params::from_toml_table` (which checks the names
+    // before any value), whatever its value: `varient="constant"` is not a bad number.
+    if !Params::names().contains(&name) {
+        return Ok(toml::Value::Boolean(false));
     }
     if let Ok(text) = value.cast::<pyo3::types::PyString>() {
         // A name, for a parameter whose value is one (its default is a string); for the others a
@@ -56,22 +71,28 @@ pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<tom
         let named = Params::default().to_toml_table().get(name).is_some_and(toml::Value::is_str);
         return if named { Ok(toml::Value::String(text.to_str()?.to_owned())) } else { Err(type_error()) };
     }
+    if is_bool(value)? || holds_bool(value, 1)? {
+        return Err(type_error());
+    }
+    if !matches!(real_number(value)?, Real::NotReal) {
+        return Ok(toml::Value::Float(real(value)?));
+    }
     let numpy = py.import("numpy")?;
     let array = numpy.call_method1("asarray", (value,)).map_err(|_| type_error())?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
-    if !matches!(kind.as_str(), "i" | "u" | "f") {
-        return Err(type_error());
-    }
-    let array = numpy.call_method1("asarray", (array, "float64"))?;
-    let ndim: usize = array.getattr("ndim")?.extract()?;
-    let floats = |row: Vec<f64>| toml::Value::Array(row.into_iter().map(toml::Value::Float).collect());
-    Ok(match ndim {
-        0 => toml::Value::Float(array.call_method0("item")?.extract()?),
-        1 => floats(array.call_method0("tolist")?.extract()?),
-        2 => {
-            let rows: Vec<Vec<f64>> = array.call_method0("tolist")?.extract()?;
-            toml::Value::Array(rows.into_iter().map(floats).collect())
-        }
+    let shape: Vec<usize> = array.getattr("shape")?.extract()?;
+    let flat = array.call_method0("ravel")?;
+    // An object array holds Python ints beyond int64 (`[10**20] * 7`): each read as a number.
+    let values: Vec<f64> = match kind.as_str() {
+        "i" | "u" | "f" => numpy.call_method1("asarray", (flat, "float64"))?.call_method0("tolist")?.extract()?,
+        "O" => flat.try_iter()?.map(|item| real(&item?)).collect::<NsbResult<_>>()?,
+        _ => return Err(type_error()),
+    };
+    let floats = |row: &[f64]| toml::Value::Array(row.iter().copied().map(toml::Value::Float).collect());
+    Ok(match shape.as_slice() {
+        [] => toml::Value::Float(values.first().copied().ok_or_else(type_error)?),
+        [_] => floats(&values),
+        [_, columns] => toml::Value::Array(values.chunks((*columns).max(1)).map(floats).collect()),
         _ => return Err(type_error()),
     })
 }
@@ -147,13 +168,7 @@ impl Controller {
         let mut table = toml::Table::new();
         for (key, value) in params.iter().flat_map(|p| p.iter()) {
             let name: String = key.extract()?;
-            // The name first: `varient="constant"` is an unknown parameter, not a bad number
-            // (`from_toml_table` checks the names before any value, whatever the placeholder).
-            let value = if Params::names().contains(&name.as_str()) {
-                param_value(&name, &value)?
-            } else {
-                toml::Value::Boolean(false)
-            };
+            let value = param_value(&name, &value)?;
             table.insert(name, value);
         }
         let core_params = Params::from_toml_table(table)?;
@@ -188,7 +203,7 @@ impl Controller {
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
         let wrench = wrench.map(|w| vector::<6>(w, "wrench")).transpose()?;
-        let mut out = out.map(|o| writable_out(o, "out", DOF)).transpose()?;
+        let mut out = out.map(|o| borrowed_out::<Ix1>(o, "out", &[DOF])).transpose()?;
         // The core step without the GIL, on the fixed-size copies above.
         let torque = py.detach(|| {
             let mut core = self.core();
@@ -234,7 +249,7 @@ impl Controller {
     /// float64 array, or into ``out`` (float64, shape ``(len(Report.COLUMNS),)``), returned.
     #[pyo3(signature = (out = None))]
     fn report_row<'py>(&self, py: Python<'py>, out: Option<&Bound<'py, PyAny>>) -> NsbResult<Bound<'py, PyAny>> {
-        let mut out = out.map(|o| writable_out(o, "out", REPORT_WIDTH)).transpose()?;
+        let mut out = out.map(|o| borrowed_out::<Ix1>(o, "out", &[REPORT_WIDTH])).transpose()?;
         let mut row = [0.0; REPORT_WIDTH];
         flatten(self.core().report(), &mut row);
         match out.as_mut() {
@@ -329,63 +344,6 @@ pub fn _bench_rust_step(
         std::hint::black_box(core.step(q.as_slice(), dq.as_slice())?.torque[0]);
     }
     Ok(start.elapsed().as_secs_f64() / f64::from(iterations.max(1)))
-}
-
-/// A float64, 1-D, C-contiguous, writable array of length `len` named `argument`, borrowed for
-/// writing (so that nothing else writes it until the result is in): `TypeError` for another type
-/// or dtype, :class:`InputError` for another shape, a strided view or a read-only array. Called
-/// before any state changes.
-#[allow(clippy::type_complexity)]
-fn writable_out<'py>(
-    obj: &Bound<'py, PyAny>,
-    argument: &'static str,
-    len: usize,
-) -> NsbResult<(Bound<'py, PyArray1<f64>>, PyReadwriteArray1<'py, f64>)> {
-    let array = match plain_f64_array(obj) {
-        // SAFETY: a 1-D ndarray of numpy's float64 descriptor is a `PyArray1<f64>` (the checks
-        // `cast` makes, done by `plain_f64_array` in two pointer comparisons).
-        Some(fields) if fields.nd == 1 => Ok(unsafe { obj.cast_unchecked::<PyArray1<f64>>() }),
-        _ => obj.cast::<PyArray1<f64>>(),
-    };
-    let array = match array {
-        Ok(a) => a.clone(),
-        Err(_) => {
-            if let Ok(untyped) = obj.cast::<numpy::PyUntypedArray>() {
-                if untyped.ndim() != 1 && untyped.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) {
-                    return Err(NsbPyError::Shape { argument, expected: len, shape: untyped.shape().to_vec() });
-                }
-            }
-            return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
-                "argument `{argument}`: expected a writable float64 numpy array of shape ({len},), got {}",
-                describe(obj)
-            ))));
-        }
-    };
-    if array.len() != len {
-        return Err(NsbPyError::Shape { argument, expected: len, shape: array.shape().to_vec() });
-    }
-    // `out` is for writing straight into a caller's buffer (e.g. MuJoCo's `qfrc_applied`); a
-    // strided view is almost always a slicing mistake, so it is refused rather than filled.
-    if !array.is_c_contiguous() {
-        return Err(
-            nsb_core::Error::Input { argument, index: None, kind: nsb_core::InputErrorKind::NotContiguous }.into()
-        );
-    }
-    let view = array.try_readwrite().map_err(|e| {
-        let kind = match e {
-            numpy::BorrowError::NotWriteable => nsb_core::InputErrorKind::ReadOnly,
-            _ => nsb_core::InputErrorKind::Borrowed,
-        };
-        NsbPyError::from(nsb_core::Error::Input { argument, index: None, kind })
-    })?;
-    Ok((array, view))
-}
-
-pub(crate) fn describe(obj: &Bound<'_, PyAny>) -> String {
-    match obj.cast::<numpy::PyUntypedArray>() {
-        Ok(a) => format!("an array of dtype {} and shape {:?}", a.dtype(), a.shape()),
-        Err(_) => obj.get_type().name().map(|n| n.to_string()).unwrap_or_default(),
-    }
 }
 
 /// A copy of the controller's full state (from :meth:`Controller.state`), to hand to

@@ -63,7 +63,8 @@ pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) ->
     let array = numpy.call_method1("asarray", (obj,)).map_err(|_| type_error(obj, argument))?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
     let ndim: usize = array.getattr("ndim")?.extract()?;
-    if !matches!(kind.as_str(), "i" | "u" | "f") || ndim == 0 {
+    // A list such as `[True, 0.0, …]` converts to a float array: refused like `[True] * 7`.
+    if !matches!(kind.as_str(), "i" | "u" | "f") || ndim == 0 || holds_bool(obj, 0)? {
         return Err(type_error(obj, argument));
     }
     if ndim != 1 {
@@ -156,9 +157,10 @@ pub struct OutArray<'a, 'py> {
 }
 
 /// Checks that `obj` (the argument `argument`) is a writable, aligned, C-contiguous float64
-/// NumPy array of exactly `shape`: a `TypeError` for another type or dtype, an
-/// :class:`InputError` for another shape or a strided view, a `ValueError` if read-only.
-/// Checks only flags and shape: no allocation, no borrow bookkeeping.
+/// NumPy array of exactly `shape`: the one check of every `out=` of the bindings. An
+/// :class:`InputError` naming the argument for an array of another dtype or shape, a strided
+/// view or a read-only array; a `TypeError` for an object that is not a NumPy array. Checks
+/// only flags and shape: no allocation, no borrow bookkeeping.
 pub fn out_array<'a, 'py>(
     obj: Borrowed<'a, 'py, PyAny>,
     argument: &'static str,
@@ -186,7 +188,9 @@ pub fn out_array<'a, 'py>(
     }
     let array = match obj.cast::<PyUntypedArray>() {
         Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array,
-        Ok(array) => return Err(type_error(format!("an array of dtype {}", array.dtype()))),
+        Ok(array) => {
+            return Err(NsbPyError::OutDtype { argument, expected: shape.to_vec(), dtype: array.dtype().to_string() })
+        }
         Err(_) => return Err(type_error(obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())),
     };
     if array.shape() != shape {
@@ -200,9 +204,7 @@ pub fn out_array<'a, 'py>(
     // SAFETY: `as_array_ptr` is the live array object `array` holds a reference to.
     let flags = unsafe { (*array.as_array_ptr()).fields.flags };
     if flags & NPY_ARRAY_WRITEABLE == 0 {
-        return Err(NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
-            "argument `{argument}` is not writable (a read-only array)"
-        ))));
+        return Err(Error::Input { argument, index: None, kind: InputErrorKind::ReadOnly }.into());
     }
     // SAFETY: as above; `data` points at `len` aligned, contiguous float64 values.
     let data = unsafe { (*array.as_array_ptr()).fields.data.cast::<f64>() };
@@ -290,4 +292,122 @@ pub fn out_tuple<'a, 'py, const K: usize>(
         }
     }
     Ok(arrays)
+}
+
+/// `out` checked by [`out_array`] and borrowed for writing (so that no other binding call
+/// writes it until the result is in, e.g. while the GIL is released around a step): the
+/// `out=` of the controllers' methods. A borrow held elsewhere is an :class:`InputError`.
+pub fn borrowed_out<'py, D: numpy::ndarray::Dimension>(
+    obj: &Bound<'py, PyAny>,
+    argument: &'static str,
+    shape: &[usize],
+) -> NsbResult<(Bound<'py, numpy::PyArray<f64, D>>, numpy::PyReadwriteArray<'py, f64, D>)> {
+    out_array(obj.as_borrowed(), argument, shape)?;
+    let array = obj.cast::<numpy::PyArray<f64, D>>().map_err(PyErr::from)?.clone();
+    let view = array.try_readwrite().map_err(|e| {
+        let kind = match e {
+            numpy::BorrowError::NotWriteable => InputErrorKind::ReadOnly,
+            _ => InputErrorKind::Borrowed,
+        };
+        NsbPyError::from(Error::Input { argument, index: None, kind })
+    })?;
+    Ok((array, view))
+}
+
+/// Whether `obj` is a `bool` or a NumPy `bool_`, which nsb never reads as a number (`True`
+/// is an int to Python, so `n=True` or `tank_max=True` would otherwise pass as 1).
+pub fn is_bool(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    if obj.is_instance_of::<pyo3::types::PyBool>() {
+        return Ok(true);
+    }
+    obj.is_instance(numpy_type(obj.py(), "bool_")?)
+}
+
+/// The NumPy scalar type `numpy.<name>` (`bool_`, `number`, `integer`, `complexfloating`),
+/// looked up once per process.
+fn numpy_type<'py>(py: Python<'py>, name: &'static str) -> PyResult<&'py Bound<'py, PyAny>> {
+    static TYPES: PyOnceLock<[Py<PyAny>; 4]> = PyOnceLock::new();
+    const NAMES: [&str; 4] = ["bool_", "number", "integer", "complexfloating"];
+    let types = TYPES.get_or_try_init(py, || {
+        let numpy = py.import("numpy")?;
+        let get = |n: &str| numpy.getattr(n).map(Bound::unbind);
+        Ok::<_, PyErr>([get(NAMES[0])?, get(NAMES[1])?, get(NAMES[2])?, get(NAMES[3])?])
+    })?;
+    let index = NAMES.iter().position(|n| *n == name).unwrap_or(0);
+    Ok(types[index].bind(py))
+}
+
+/// Whether the list or tuple `obj` (or one nested in it, two levels down) holds a bool.
+pub fn holds_bool(obj: &Bound<'_, PyAny>, levels: u32) -> PyResult<bool> {
+    let items = match (obj.cast::<pyo3::types::PyList>(), obj.cast::<PyTuple>()) {
+        (Ok(list), _) => list.iter().collect::<Vec<_>>(),
+        (_, Ok(tuple)) => tuple.iter().collect(),
+        _ => return Ok(false),
+    };
+    for item in &items {
+        if is_bool(item)? || (levels > 0 && holds_bool(item, levels - 1)?) {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+/// A Python number as nsb reads a real-valued argument.
+pub enum Real {
+    /// A float, or an int (any size that fits) or NumPy number, as an `f64`.
+    Value(f64),
+    /// An int too large for an `f64` (beyond ±1.8e308), shown shortened.
+    Overflow(String),
+    /// Not a real number (a bool among others).
+    NotReal,
+}
+
+/// `obj` as a real number: a float, an int of any size or a NumPy integer or floating scalar;
+/// never a bool. An int beyond the float64 range is [`Real::Overflow`] (Python's `float(10**400)`
+/// raises), so that the caller names the argument instead of a bare `OverflowError`.
+pub fn real_number(obj: &Bound<'_, PyAny>) -> PyResult<Real> {
+    let py = obj.py();
+    if is_bool(obj)? {
+        return Ok(Real::NotReal);
+    }
+    let number = obj.is_instance_of::<pyo3::types::PyFloat>()
+        || obj.is_instance_of::<pyo3::types::PyInt>()
+        || obj.is_instance(numpy_type(py, "number")?)?;
+    if !number || obj.is_instance(numpy_type(py, "complexfloating")?)? {
+        return Ok(Real::NotReal);
+    }
+    match obj.extract::<f64>() {
+        Ok(value) => Ok(Real::Value(value)),
+        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(py) => {
+            let digits = obj.str()?.to_string();
+            let shown = if digits.len() > 24 {
+                format!("{}…({} digits)", &digits[..12], digits.trim_start_matches('-').len())
+            } else {
+                digits
+            };
+            Ok(Real::Overflow(shown))
+        }
+        Err(_) => Ok(Real::NotReal),
+    }
+}
+
+/// A count argument (`n`, `threads`): a Python int or NumPy integer, at most `max`. A bool, a
+/// float or anything else is a `TypeError` naming it; a negative or larger value a
+/// :class:`ParameterError` naming it.
+pub fn count(obj: &Bound<'_, PyAny>, argument: &'static str, max: usize) -> NsbResult<usize> {
+    let integer = !is_bool(obj)?
+        && (obj.is_instance_of::<pyo3::types::PyInt>() || obj.is_instance(numpy_type(obj.py(), "integer")?)?);
+    if !integer {
+        return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+            "`{argument}` must be an integer, got {}",
+            obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+        ))));
+    }
+    let too_large = || Error::parameter(argument, format!("is {}, more than the bound {max}", obj));
+    match obj.extract::<usize>() {
+        Ok(value) if value <= max => Ok(value),
+        Ok(_) => Err(too_large().into()),
+        Err(_) if obj.lt(0)? => Err(Error::parameter(argument, format!("is {obj}, a count cannot be negative")).into()),
+        Err(_) => Err(too_large().into()),
+    }
 }

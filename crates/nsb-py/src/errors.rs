@@ -13,6 +13,7 @@
 //! | `Error::Log` | `nsb.LogError` | `NsbError`, `OSError` |
 //! | [`NsbPyError::Shape`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
 //! | [`NsbPyError::OutShape`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
+//! | [`NsbPyError::OutDtype`] (binding) | `nsb.InputError` | `NsbError`, `ValueError` |
 //! | [`NsbPyError::Member`] (a batch member's core error) | as its core error | |
 //! | [`NsbPyError::Type`] (binding) | `TypeError` | |
 //!
@@ -55,6 +56,15 @@ pub enum NsbPyError {
         /// The shape it had.
         shape: Vec<usize>,
     },
+    /// An `out=` NumPy array of another dtype than float64 (`InputError`).
+    OutDtype {
+        /// The argument's name.
+        argument: &'static str,
+        /// The shape expected.
+        expected: Vec<usize>,
+        /// The dtype it had.
+        dtype: String,
+    },
     /// An error of one member of a `ControllerBatch` (`None`: of the whole batch), raised as
     /// the member's core error would be, its message prefixed with `member i: `.
     Member(nsb_core::BatchError),
@@ -84,25 +94,27 @@ impl From<NsbPyError> for PyErr {
             NsbPyError::Type { argument, got } => PyTypeError::new_err(format!(
                 "argument `{argument}`: expected a 1-D sequence or array of real numbers, got {got}"
             )),
-            NsbPyError::Shape { argument, expected, shape } => Python::attach(|py| {
-                let message =
-                    format!("argument `{argument}` has shape {shape:?}, expected a 1-D array of length {expected}");
-                match input_error(py) {
-                    Ok(class) => PyErr::from_type(class.clone(), message),
-                    Err(_) => PyValueError::new_err(message),
-                }
-            }),
-            NsbPyError::OutShape { argument, expected, shape } => Python::attach(|py| {
-                let message = format!("argument `{argument}` has shape {shape:?}, expected {expected:?}");
-                match input_error(py) {
-                    Ok(class) => PyErr::from_type(class.clone(), message),
-                    Err(_) => PyValueError::new_err(message),
-                }
-            }),
+            NsbPyError::Shape { argument, expected, shape } => input_error_with(format!(
+                "argument `{argument}` has shape {shape:?}, expected a 1-D array of length {expected}"
+            )),
+            NsbPyError::OutShape { argument, expected, shape } => {
+                input_error_with(format!("argument `{argument}` has shape {shape:?}, expected {expected:?}"))
+            }
+            NsbPyError::OutDtype { argument, expected, dtype } => input_error_with(format!(
+                "argument `{argument}` has dtype {dtype}, expected a float64 array of shape {expected:?}"
+            )),
             NsbPyError::Core(e) => Python::attach(|py| core_to_pyerr(py, &e, e.to_string())),
             NsbPyError::Member(e) => Python::attach(|py| core_to_pyerr(py, &e.error, e.to_string())),
         }
     }
+}
+
+/// An `nsb.InputError` with `message` (raised by the binding itself, not the core).
+pub fn input_error_with(message: String) -> PyErr {
+    Python::attach(|py| match input_error(py) {
+        Ok(class) => PyErr::from_type(class.clone(), message),
+        Err(_) => PyValueError::new_err(message),
+    })
 }
 
 fn core_to_pyerr(py: Python<'_>, e: &nsb_core::Error, message: String) -> PyErr {
@@ -191,8 +203,8 @@ pub fn input_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
                 py,
                 "InputError",
                 "An input array has the wrong length or shape, or a non-finite element, or an `out` \
-                 array is strided or shares memory with another output; the message names the \
-                 argument (and the index). Also a ValueError.",
+                 array is of another dtype or shape, strided, read-only or shares memory with \
+                 another output; the message names the argument (and the index). Also a ValueError.",
                 bases,
             )
         })

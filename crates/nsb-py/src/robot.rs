@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use nalgebra::SMatrix;
 use numpy::PyArray1;
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyString};
 
@@ -16,8 +17,8 @@ use nsb_core::model::VecN;
 use nsb_core::urdf::ModelBuilder;
 use nsb_core::{Data, Model, DOF};
 
-use crate::convert::{matrix_result, out_array, out_tuple, to_array1, to_array2, vector};
-use crate::errors::NsbResult;
+use crate::convert::{matrix_result, out_array, out_tuple, real_number, to_array1, to_array2, vector, Real};
+use crate::errors::{NsbPyError, NsbResult};
 
 /// Path of the bundled Panda URDF inside the installed package, next to this extension module:
 /// `<site-packages>/nsb/assets/panda/panda.urdf`.
@@ -64,20 +65,48 @@ impl Robot {
 fn builder(
     tcp: &str,
     base: Option<&str>,
-    locked: Option<BTreeMap<String, f64>>,
+    locked: Option<&Bound<'_, PyAny>>,
     gravity: Option<&Bound<'_, PyAny>>,
 ) -> NsbResult<ModelBuilder> {
     let mut builder = ModelBuilder::new(tcp);
     if let Some(base) = base {
         builder = builder.base(base);
     }
-    for (name, value) in locked.into_iter().flatten() {
+    for (name, value) in locked.map(locked_values).transpose()?.into_iter().flatten() {
         builder = builder.lock(&name, value);
     }
     if let Some(gravity) = gravity {
         builder = builder.gravity(vector::<3>(gravity, "gravity")?);
     }
     Ok(builder)
+}
+
+/// The `locked` argument, `{joint: value}`: a dict of str to real numbers (an int of any size;
+/// not a bool), else a `TypeError` naming `locked` and the joint. An int beyond the float64
+/// range is the `UrdfError` of a locked value out of bounds, naming the joint.
+fn locked_values(obj: &Bound<'_, PyAny>) -> NsbResult<BTreeMap<String, f64>> {
+    let type_name = |o: &Bound<'_, PyAny>| o.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+    let type_error = |what: String| NsbPyError::Py(PyTypeError::new_err(format!("argument `locked`: {what}")));
+    let dict = obj
+        .cast::<PyDict>()
+        .map_err(|_| type_error(format!("expected a dict {{joint name: value}}, got {}", type_name(obj))))?;
+    let mut values = BTreeMap::new();
+    for (key, value) in dict.iter() {
+        let joint: String =
+            key.extract().map_err(|_| type_error(format!("joint names are str, got {}", type_name(&key))))?;
+        let value = match real_number(&value)? {
+            Real::Value(v) => v,
+            Real::Overflow(digits) => {
+                let reason = format!("locked value {digits} is beyond the float64 range (overflow)");
+                return Err(nsb_core::Error::urdf(format!("joint '{joint}'"), reason).into());
+            }
+            Real::NotReal => {
+                return Err(type_error(format!("joint '{joint}': expected a real number, got {}", type_name(&value))))
+            }
+        };
+        values.insert(joint, value);
+    }
+    Ok(values)
 }
 
 fn q_arg(obj: &Bound<'_, PyAny>, name: &'static str) -> NsbResult<VecN> {
@@ -111,14 +140,18 @@ impl Robot {
     /// frame. The chain is the path from ``base`` (default: the URDF root) to it; ``locked``
     /// (``{joint: value}``) locks movable joints, those off the chain at 0 unless named;
     /// ``gravity`` is the gravity vector in the base frame (default ``[0, 0, -9.81]``).
-    /// Raises :class:`UrdfError`.
+    /// Raises :class:`UrdfError`; also for a document longer than 16 MiB (the file is read no
+    /// further), with elements nested more than 100 deep, or with a DOCTYPE internal subset
+    /// (``<!DOCTYPE robot [ … ]>``: no DTD or entity is ever read or expanded). A ``locked``
+    /// value that is not a real number (a bool, a str) is a ``TypeError`` naming ``locked``
+    /// and the joint.
     #[staticmethod]
     #[pyo3(signature = (path, tcp, *, base=None, locked=None, gravity=None))]
     fn from_urdf(
         path: PathBuf,
         tcp: &str,
         base: Option<&str>,
-        locked: Option<BTreeMap<String, f64>>,
+        locked: Option<&Bound<'_, PyAny>>,
         gravity: Option<&Bound<'_, PyAny>>,
     ) -> NsbResult<Self> {
         Ok(Robot::from_model(builder(tcp, base, locked, gravity)?.build_file(path)?))
@@ -132,7 +165,7 @@ impl Robot {
         urdf: &str,
         tcp: &str,
         base: Option<&str>,
-        locked: Option<BTreeMap<String, f64>>,
+        locked: Option<&Bound<'_, PyAny>>,
         gravity: Option<&Bound<'_, PyAny>>,
     ) -> NsbResult<Self> {
         Ok(Robot::from_model(builder(tcp, base, locked, gravity)?.build_str(urdf)?))
