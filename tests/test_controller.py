@@ -201,7 +201,7 @@ def test_out_is_written_in_place(controller: nsb.Controller) -> None:
         (np.zeros(6), nsb.InputError),
         (np.zeros((7, 1)), nsb.InputError),
         (np.zeros(14)[::2], nsb.InputError),
-        (np.zeros(7, dtype=np.float32), TypeError),
+        (np.zeros(7, dtype=np.float32), nsb.InputError),
         ([0.0] * 7, TypeError),
     ],
 )
