@@ -45,8 +45,8 @@ const PLACES: [(&str, usize); 3] = [
     ("<robot name=\"panda\">", 1),
     // Inside a link (robot/link).
     ("<link name=\"panda_link3\">", 2),
-    // Inside a link's visual geometry (robot/link/visual/geometry).
-    ("<link name=\"panda_link0\">\n    <visual>\n      <geometry>", 4),
+    // Inside a link's visual (robot/link/visual).
+    ("<link name=\"panda_link0\">\n    <visual>", 3),
 ];
 
 /// A unique path in the temporary directory for `name`.
