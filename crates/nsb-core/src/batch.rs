@@ -455,8 +455,8 @@ mod tests {
             assert_eq!(err.member, None);
         }
         for (n, threads, runs) in [(3, MAX_THREADS, 3), (3, 4, 3), (3, 2, 2), (1, 1, 1), (5, 0, 5)] {
-            let batch = ControllerBatch::new(Arc::clone(&model), vec![Params::default(); n], Variant::Bypass, threads)
-                .unwrap();
+            let batch =
+                ControllerBatch::new(Arc::clone(&model), vec![Params::default(); n], Variant::Bypass, threads).unwrap();
             let available = std::thread::available_parallelism().map_or(1, |c| c.get());
             let expected = if threads == 0 { available.min(runs) } else { runs };
             assert_eq!(batch.threads(), expected, "n {n}, threads {threads}");

@@ -7,7 +7,9 @@
 
 use std::path::PathBuf;
 
-use nsb_core::urdf::{model_from_urdf_file, model_from_urdf_str, ModelBuilder, MAX_URDF_BYTES, MAX_URDF_DEPTH, PANDA_TCP};
+use nsb_core::urdf::{
+    model_from_urdf_file, model_from_urdf_str, ModelBuilder, MAX_URDF_BYTES, MAX_URDF_DEPTH, PANDA_TCP,
+};
 use nsb_core::{Error, Model};
 
 const PANDA: &str = include_str!("../../../assets/panda/panda.urdf");
@@ -181,7 +183,10 @@ fn doctype_subsets_are_refused_by_name() {
     ] {
         assert_eq!(load_everywhere(&with_prolog(plain), "plain").unwrap(), reference, "{plain}");
     }
-    let referenced = with_prolog("<!DOCTYPE robot SYSTEM \"/etc/hostname\">")
-        .replacen("<robot name=\"panda\">", "<robot name=\"&hostname;\">", 1);
+    let referenced = with_prolog("<!DOCTYPE robot SYSTEM \"/etc/hostname\">").replacen(
+        "<robot name=\"panda\">",
+        "<robot name=\"&hostname;\">",
+        1,
+    );
     assert!(model_from_urdf_str(&referenced, PANDA_TCP).is_err());
 }

@@ -109,14 +109,21 @@ fn read_matrix(obj: &Bound<'_, PyAny>, argument: &'static str, rows: usize, buff
             owned = match any.cast_into::<PyArray2<f64>>() {
                 Ok(a) => a,
                 Err(_) => {
-                    return Err(input_error_with(format!("argument `{argument}` has shape {shape:?}, expected ({rows}, {DOF})")).into())
+                    return Err(input_error_with(format!(
+                        "argument `{argument}` has shape {shape:?}, expected ({rows}, {DOF})"
+                    ))
+                    .into())
                 }
             };
             &owned
         }
     };
     if array.shape() != [rows, DOF] {
-        return Err(input_error_with(format!("argument `{argument}` has shape {:?}, expected ({rows}, {DOF})", array.shape())).into());
+        return Err(input_error_with(format!(
+            "argument `{argument}` has shape {:?}, expected ({rows}, {DOF})",
+            array.shape()
+        ))
+        .into());
     }
     let view =
         array.try_readonly().map_err(|e| NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(e.to_string())))?;
@@ -176,7 +183,8 @@ fn member_params(py: Python<'_>, n: usize, params: Option<&Bound<'_, PyDict>>) -
         for (name, values) in &per_member {
             table.insert(name.clone(), values[i].clone());
         }
-        let member = Params::from_toml_table(table).map_err(|error| NsbPyError::Member(BatchError { member: Some(i), error }))?;
+        let member = Params::from_toml_table(table)
+            .map_err(|error| NsbPyError::Member(BatchError { member: Some(i), error }))?;
         members.push(member);
     }
     Ok(members)

@@ -57,7 +57,7 @@ pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<tom
                 format!("is {digits}, an integer beyond the float64 range (overflow)"),
             )
             .into()),
-            Real::NotReal => Err(type_error()),
+            Real::Other => Err(type_error()),
         }
     };
     // An unknown name is reported as such by `Params::from_toml_table` (which checks the names
@@ -74,7 +74,7 @@ pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<tom
     if is_bool(value)? || holds_bool(value, 1)? {
         return Err(type_error());
     }
-    if !matches!(real_number(value)?, Real::NotReal) {
+    if !matches!(real_number(value)?, Real::Other) {
         return Ok(toml::Value::Float(real(value)?));
     }
     let numpy = py.import("numpy")?;

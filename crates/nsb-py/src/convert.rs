@@ -294,6 +294,9 @@ pub fn out_tuple<'a, 'py, const K: usize>(
     Ok(arrays)
 }
 
+/// An `out=` array and its borrow for writing ([`borrowed_out`]).
+pub type BorrowedOut<'py, D> = (Bound<'py, numpy::PyArray<f64, D>>, numpy::PyReadwriteArray<'py, f64, D>);
+
 /// `out` checked by [`out_array`] and borrowed for writing (so that no other binding call
 /// writes it until the result is in, e.g. while the GIL is released around a step): the
 /// `out=` of the controllers' methods. A borrow held elsewhere is an :class:`InputError`.
@@ -301,7 +304,7 @@ pub fn borrowed_out<'py, D: numpy::ndarray::Dimension>(
     obj: &Bound<'py, PyAny>,
     argument: &'static str,
     shape: &[usize],
-) -> NsbResult<(Bound<'py, numpy::PyArray<f64, D>>, numpy::PyReadwriteArray<'py, f64, D>)> {
+) -> NsbResult<BorrowedOut<'py, D>> {
     out_array(obj.as_borrowed(), argument, shape)?;
     let array = obj.cast::<numpy::PyArray<f64, D>>().map_err(PyErr::from)?.clone();
     let view = array.try_readwrite().map_err(|e| {
@@ -359,7 +362,7 @@ pub enum Real {
     /// An int too large for an `f64` (beyond ±1.8e308), shown shortened.
     Overflow(String),
     /// Not a real number (a bool among others).
-    NotReal,
+    Other,
 }
 
 /// `obj` as a real number: a float, an int of any size or a NumPy integer or floating scalar;
@@ -368,13 +371,13 @@ pub enum Real {
 pub fn real_number(obj: &Bound<'_, PyAny>) -> PyResult<Real> {
     let py = obj.py();
     if is_bool(obj)? {
-        return Ok(Real::NotReal);
+        return Ok(Real::Other);
     }
     let number = obj.is_instance_of::<pyo3::types::PyFloat>()
         || obj.is_instance_of::<pyo3::types::PyInt>()
         || obj.is_instance(numpy_type(py, "number")?)?;
     if !number || obj.is_instance(numpy_type(py, "complexfloating")?)? {
-        return Ok(Real::NotReal);
+        return Ok(Real::Other);
     }
     match obj.extract::<f64>() {
         Ok(value) => Ok(Real::Value(value)),
@@ -387,7 +390,7 @@ pub fn real_number(obj: &Bound<'_, PyAny>) -> PyResult<Real> {
             };
             Ok(Real::Overflow(shown))
         }
-        Err(_) => Ok(Real::NotReal),
+        Err(_) => Ok(Real::Other),
     }
 }
 

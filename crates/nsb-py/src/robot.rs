@@ -100,7 +100,7 @@ fn locked_values(obj: &Bound<'_, PyAny>) -> NsbResult<BTreeMap<String, f64>> {
                 let reason = format!("locked value {digits} is beyond the float64 range (overflow)");
                 return Err(nsb_core::Error::urdf(format!("joint '{joint}'"), reason).into());
             }
-            Real::NotReal => {
+            Real::Other => {
                 return Err(type_error(format!("joint '{joint}': expected a real number, got {}", type_name(&value))))
             }
         };
