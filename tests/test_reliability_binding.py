@@ -9,6 +9,7 @@ aborting allocation) runs in a child process.
 from __future__ import annotations
 
 import math
+import os
 import re
 import subprocess
 import sys
@@ -20,6 +21,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import nsb
 
@@ -91,6 +94,24 @@ def test_nesting_at_just_below_and_beyond_the_bound(entry: str, tmp_path: Path) 
     for depth in (MAX_URDF_DEPTH + 1, 2 * MAX_URDF_DEPTH, 5000):
         with pytest.raises(nsb.UrdfError, match=f"more than {MAX_URDF_DEPTH} deep"):
             load(_nested(depth - 1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    branches=st.lists(st.integers(0, 2 * MAX_URDF_DEPTH), min_size=1, max_size=4),
+    between=st.sampled_from(["", "<!-- <x><x> -->", "<![CDATA[<x>]]>", " text "]),
+)
+def test_random_nestings_load_exactly_within_the_bound(branches: list[int], between: str) -> None:
+    """Chains of unknown elements under ``<robot>``, of random lengths, with comments, CDATA or
+    text between the levels (which never nest): the document nests ``1 + max(branches)`` deep
+    by construction, and loads exactly when that is within the bound."""
+    chains = "".join(f"<x>{between}" * d + "</x>" * d for d in branches)
+    text = PANDA_TEXT.replace('<robot name="panda">', '<robot name="panda">' + chains, 1)
+    if 1 + max(branches) <= MAX_URDF_DEPTH:
+        assert nsb.Robot.from_urdf_string(text, nsb.PANDA_TCP).name == "panda"
+    else:
+        with pytest.raises(nsb.UrdfError, match="MAX_URDF_DEPTH"):
+            nsb.Robot.from_urdf_string(text, nsb.PANDA_TCP)
 
 
 def test_the_issue_input_is_an_error_not_a_crash(tmp_path: Path) -> None:
@@ -218,8 +239,10 @@ def test_out_of_range_threads_are_named_at_once(threads: int) -> None:
 def test_no_more_threads_run_than_members(n: int, threads: int | None, runs: int | None) -> None:
     """Capped at ``n`` (documented), and the capped batch steps as separate controllers do."""
     batch = nsb.ControllerBatch(n=n, threads=threads, nullspace_stiffness=nsb.PerMember([2.0 + i for i in range(n)]))
-    assert batch.threads == (runs if runs is not None else min(n, batch.threads))
-    assert 1 <= batch.threads <= n
+    if runs is None:  # one per core, at most one per member
+        assert 1 <= batch.threads <= min(n, os.cpu_count() or 1)
+    else:
+        assert batch.threads == runs
     q = Q0 + 0.01 * np.arange(n)[:, None]
     dq = np.full((n, 7), 0.05)
     alone = [nsb.Controller(nullspace_stiffness=2.0 + i) for i in range(n)]
@@ -261,9 +284,23 @@ def test_the_parameter_lists_are_complete() -> None:
 @pytest.mark.parametrize("value", HUGE, ids=lambda v: f"{'-' if v < 0 else ''}{len(str(abs(v)))}digits")
 @pytest.mark.parametrize("name", FLOAT_PARAMS + VECTOR_PARAMS)
 def test_huge_ints_are_read_as_floats_or_refused_by_name(name: str, value: int) -> None:
-    """On main ``tank_max=10**20`` was a ``TypeError ... got int``. An int is read as the float
-    it rounds to: the outcome equals the float's (accepted alike, or refused naming the
-    parameter); beyond the float64 range, a ParameterError naming it and the overflow."""
+    """On main ``tank_max=10**20`` was a ``TypeError ... got int``."""
+    _check_int(name, value)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    name=st.sampled_from(FLOAT_PARAMS + VECTOR_PARAMS),
+    value=st.integers(-(2**1100), 2**1100) | st.integers(-1000, 1000) | st.integers(-(2**70), 2**70),
+)
+def test_any_int_is_read_as_its_float(name: str, value: int) -> None:
+    _check_int(name, value)
+
+
+def _check_int(name: str, value: int) -> None:
+    """An int is read as the float it rounds to: the outcome equals the float's (accepted alike,
+    or refused naming the parameter); beyond the float64 range, a ParameterError naming it and
+    the overflow."""
     as_vector = name in VECTOR_PARAMS
     given: Any = [value] * 7 if as_vector else value
     fl = _as_float(value)
