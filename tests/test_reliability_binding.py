@@ -360,6 +360,39 @@ def test_numpy_integer_counts_are_accepted() -> None:
     assert len(batch) == 3 and batch.threads == 2
 
 
+@pytest.mark.parametrize("value", [*BOOLS, "0.001", [0.001], 1j], ids=repr)
+def test_a_step_period_must_be_a_real_number(value: Any) -> None:
+    """``dt=True`` was read as a 1 s period; a bool, str, list or complex is a TypeError naming
+    ``dt``, and no member or controller steps."""
+    c, batch = _stepped_controller(), _stepped_batch()
+    before = _state(c), _state(batch)
+    with pytest.raises(TypeError, match="`dt`"):
+        c.step(Q0, DQ, dt=value)
+    with pytest.raises(TypeError, match="`dt`"):
+        batch.step(np.tile(Q0, (3, 1)), np.tile(DQ, (3, 1)), dt=value)
+    assert (_state(c), _state(batch)) == before
+
+
+@pytest.mark.parametrize("value", [1, 10**400, -(10**400), 0, np.float32(1e-3), np.int64(0)], ids=repr)
+def test_a_step_period_is_read_as_its_float(value: Any) -> None:
+    """Ints (any size) and NumPy numbers are periods as their floats are: the same torque, or the
+    same InputError naming ``dt`` (±inf for an int beyond the float64 range)."""
+    as_float = _as_float(value) if isinstance(value, int) else float(value)
+    for make, call in (
+        (_stepped_controller, lambda c, dt: c.step(Q0, DQ, dt=dt)),
+        (_stepped_batch, lambda b, dt: b.step(np.tile(Q0, (3, 1)), np.tile(DQ, (3, 1)), dt=dt)),
+    ):
+        obj, twin = make(), make()
+        try:
+            expected = call(twin, as_float)
+        except nsb.InputError as e:
+            with pytest.raises(nsb.InputError, match="`dt`"):
+                call(obj, value)
+            assert "`dt`" in str(e)
+        else:
+            np.testing.assert_array_equal(call(obj, value), expected)
+
+
 @pytest.mark.parametrize(
     ("value", "error", "words"),
     [

@@ -47,7 +47,7 @@ use nsb_core::params::Params;
 use nsb_core::{BatchError, Error, DOF};
 
 use crate::controller::{column_names, flatten, param_value, parse_variant, FLAG_NAMES, REPORT_WIDTH};
-use crate::convert::{borrowed_out, count};
+use crate::convert::{borrowed_out, count, optional_real};
 use crate::errors::{input_error_with, NsbPyError, NsbResult};
 use crate::robot::Robot;
 
@@ -96,7 +96,7 @@ fn read_matrix(obj: &Bound<'_, PyAny>, argument: &'static str, rows: usize, buff
             let type_error = || {
                 NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
                     "argument `{argument}`: expected an array of real numbers of shape ({rows}, {DOF}), got {}",
-                    obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+                    crate::convert::type_name(obj)
                 )))
             };
             let any = numpy.call_method1("asarray", (obj,)).map_err(|_| type_error())?;
@@ -253,10 +253,11 @@ impl ControllerBatch {
         py: Python<'py>,
         q: &Bound<'py, PyAny>,
         dq: &Bound<'py, PyAny>,
-        dt: Option<f64>,
+        dt: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         let n = self.inner.len();
+        let dt = optional_real(dt, "dt")?;
         read_matrix(q, "q", n, &mut self.q)?;
         read_matrix(dq, "dq", n, &mut self.dq)?;
         // Checked and borrowed for writing before the step, as `Controller.step` does: a bad

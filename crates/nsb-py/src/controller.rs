@@ -12,7 +12,7 @@ use pyo3::types::{PyDict, PyTuple};
 use nsb_core::params::Params;
 use nsb_core::{Variant, DOF};
 
-use crate::convert::{borrowed_out, holds_bool, is_bool, real_number, vector, Real};
+use crate::convert::{borrowed_out, holds_bool, is_bool, optional_real, real_number, vector, Real};
 use crate::errors::{NsbPyError, NsbResult};
 use crate::robot::Robot;
 
@@ -46,7 +46,7 @@ pub(crate) fn param_value(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<tom
     let type_error = || {
         NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
             "parameter `{name}`: expected a real number or a 1-D/2-D sequence of real numbers, got {}",
-            value.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            crate::convert::type_name(value)
         )))
     };
     let real = |item: &Bound<'_, PyAny>| -> NsbResult<f64> {
@@ -196,13 +196,14 @@ impl Controller {
         dq: &Bound<'py, PyAny>,
         wrench: Option<&Bound<'py, PyAny>>,
         out: Option<&Bound<'py, PyAny>>,
-        dt: Option<f64>,
+        dt: Option<&Bound<'py, PyAny>>,
     ) -> NsbResult<Bound<'py, PyAny>> {
         // Every argument is converted, and `out` checked and borrowed for writing, before the
         // step: a bad `out` (read-only, wrong dtype/shape, strided) leaves the state unchanged.
         let q = vector::<DOF>(q, "q")?;
         let dq = vector::<DOF>(dq, "dq")?;
         let wrench = wrench.map(|w| vector::<6>(w, "wrench")).transpose()?;
+        let dt = optional_real(dt, "dt")?;
         let mut out = out.map(|o| borrowed_out::<Ix1>(o, "out", &[DOF])).transpose()?;
         // The core step without the GIL, on the fixed-size copies above.
         let torque = py.detach(|| {

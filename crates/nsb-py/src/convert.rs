@@ -99,8 +99,7 @@ fn from_view<const N: usize>(
 }
 
 fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
-    let got = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".to_owned());
-    NsbPyError::Type { argument, got }
+    NsbPyError::Type { argument, got: type_name(obj) }
 }
 
 /// The fields of `obj` if it is exactly a `numpy.ndarray` (not a subclass) whose dtype is
@@ -191,7 +190,7 @@ pub fn out_array<'a, 'py>(
         Ok(array) => {
             return Err(NsbPyError::OutDtype { argument, expected: shape.to_vec(), dtype: array.dtype().to_string() })
         }
-        Err(_) => return Err(type_error(obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())),
+        Err(_) => return Err(type_error(type_name(&obj))),
     };
     if array.shape() != shape {
         return Err(NsbPyError::OutShape { argument, expected: shape.to_vec(), shape: array.shape().to_vec() });
@@ -272,7 +271,7 @@ pub fn out_tuple<'a, 'py, const K: usize>(
         _ => {
             return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
                 "argument `out`: expected a tuple of {K} float64 numpy arrays, got {}",
-                obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+                type_name(obj)
             ))))
         }
     };
@@ -340,7 +339,8 @@ fn numpy_type<'py>(py: Python<'py>, name: &'static str) -> PyResult<&'py Bound<'
     Ok(types[index].bind(py))
 }
 
-/// Whether the list or tuple `obj` (or one nested in it, two levels down) holds a bool.
+/// Whether the list or tuple `obj` holds a bool, or a list or tuple in it does (down to
+/// `levels` levels of nesting).
 pub fn holds_bool(obj: &Bound<'_, PyAny>, levels: u32) -> PyResult<bool> {
     let items = match (obj.cast::<pyo3::types::PyList>(), obj.cast::<PyTuple>()) {
         (Ok(list), _) => list.iter().collect::<Vec<_>>(),
@@ -381,16 +381,41 @@ pub fn real_number(obj: &Bound<'_, PyAny>) -> PyResult<Real> {
     }
     match obj.extract::<f64>() {
         Ok(value) => Ok(Real::Value(value)),
-        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(py) => {
-            let digits = obj.str()?.to_string();
-            let shown = if digits.len() > 24 {
-                format!("{}…({} digits)", &digits[..12], digits.trim_start_matches('-').len())
-            } else {
-                digits
-            };
-            Ok(Real::Overflow(shown))
-        }
+        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(py) => Ok(Real::Overflow(shortened(obj)?)),
         Err(_) => Ok(Real::Other),
+    }
+}
+
+/// `obj` as text for a message, a long one (an int of 400 digits) cut to its first digits
+/// and its length.
+fn shortened(obj: &Bound<'_, PyAny>) -> PyResult<String> {
+    let text = obj.str()?.to_string();
+    Ok(match text.get(..12) {
+        Some(head) if text.len() > 24 => format!("{head}…({} digits)", text.trim_start_matches('-').len()),
+        _ => text,
+    })
+}
+
+/// The name of `obj`'s type, for a message.
+pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+}
+
+/// An optional real-number argument of a step (`dt`): `None`, a float (the fast path: one type
+/// check), an int or a NumPy number; a bool or anything else is a `TypeError` naming it. An int
+/// beyond the float64 range is ±inf, which the core refuses by name as any non-finite period.
+pub fn optional_real(obj: Option<&Bound<'_, PyAny>>, argument: &'static str) -> NsbResult<Option<f64>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(None) };
+    if let Ok(float) = obj.cast_exact::<pyo3::types::PyFloat>() {
+        return Ok(Some(float.value()));
+    }
+    match real_number(obj)? {
+        Real::Value(value) => Ok(Some(value)),
+        Real::Overflow(digits) => Ok(Some(if digits.starts_with('-') { f64::NEG_INFINITY } else { f64::INFINITY })),
+        Real::Other => Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+            "argument `{argument}`: expected a real number or None, got {}",
+            type_name(obj)
+        )))),
     }
 }
 
@@ -403,14 +428,18 @@ pub fn count(obj: &Bound<'_, PyAny>, argument: &'static str, max: usize) -> NsbR
     if !integer {
         return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
             "`{argument}` must be an integer, got {}",
-            obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            type_name(obj)
         ))));
     }
-    let too_large = || Error::parameter(argument, format!("is {}, more than the bound {max}", obj));
-    match obj.extract::<usize>() {
-        Ok(value) if value <= max => Ok(value),
-        Ok(_) => Err(too_large().into()),
-        Err(_) if obj.lt(0)? => Err(Error::parameter(argument, format!("is {obj}, a count cannot be negative")).into()),
-        Err(_) => Err(too_large().into()),
+    let value = obj.extract::<usize>().ok();
+    if let Some(value) = value.filter(|v| *v <= max) {
+        return Ok(value);
     }
+    let shown = shortened(obj)?;
+    let reason = if value.is_none() && obj.lt(0)? {
+        format!("is {shown}, a count cannot be negative")
+    } else {
+        format!("is {shown}, more than the bound {max}")
+    };
+    Err(Error::parameter(argument, reason).into())
 }

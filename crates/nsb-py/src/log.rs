@@ -93,7 +93,7 @@ fn positive_duration(name: &str, seconds: f64) -> NsbResult<Duration> {
 /// A non-negative integer option named `name`: `TypeError` for a non-integer (or a bool),
 /// :class:`ParameterError` for a negative or too large one (the core bounds it further).
 fn count_option(name: &str, value: &Bound<'_, PyAny>) -> NsbResult<u64> {
-    let type_name = || value.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+    let type_name = || crate::convert::type_name(value);
     if value.is_instance_of::<pyo3::types::PyBool>() || !value.is_instance_of::<pyo3::types::PyInt>() {
         return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
             "argument `{name}`: expected an int, got {}",
@@ -115,7 +115,7 @@ fn extra_entries(extra: Option<&Bound<'_, PyAny>>) -> NsbResult<BTreeMap<String,
         return Ok(BTreeMap::new());
     };
     let type_error = |what: String| NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(what));
-    let name_of = |o: &Bound<'_, PyAny>| o.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+    let name_of = |o: &Bound<'_, PyAny>| crate::convert::type_name(o);
     let mapping = extra
         .cast::<pyo3::types::PyMapping>()
         .map_err(|_| type_error(format!("argument `extra`: expected a dict of str to str, got {}", name_of(extra))))?;
@@ -209,7 +209,7 @@ impl Logger {
         } else if let Ok(report) = source.cast::<Report>() {
             report.get().inner
         } else {
-            let got = source.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+            let got = crate::convert::type_name(source);
             return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
                 "argument `source`: expected an nsb.Controller or nsb.Report, got {got}"
             ))));

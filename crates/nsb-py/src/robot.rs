@@ -17,7 +17,7 @@ use nsb_core::model::VecN;
 use nsb_core::urdf::ModelBuilder;
 use nsb_core::{Data, Model, DOF};
 
-use crate::convert::{matrix_result, out_array, out_tuple, real_number, to_array1, to_array2, vector, Real};
+use crate::convert::{matrix_result, out_array, out_tuple, real_number, to_array1, to_array2, type_name, vector, Real};
 use crate::errors::{NsbPyError, NsbResult};
 
 /// Path of the bundled Panda URDF inside the installed package, next to this extension module:
@@ -85,7 +85,6 @@ fn builder(
 /// not a bool), else a `TypeError` naming `locked` and the joint. An int beyond the float64
 /// range is the `UrdfError` of a locked value out of bounds, naming the joint.
 fn locked_values(obj: &Bound<'_, PyAny>) -> NsbResult<BTreeMap<String, f64>> {
-    let type_name = |o: &Bound<'_, PyAny>| o.get_type().name().map(|n| n.to_string()).unwrap_or_default();
     let type_error = |what: String| NsbPyError::Py(PyTypeError::new_err(format!("argument `locked`: {what}")));
     let dict = obj
         .cast::<PyDict>()
