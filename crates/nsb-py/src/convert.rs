@@ -63,7 +63,8 @@ pub fn vector<const N: usize>(obj: &Bound<'_, PyAny>, argument: &'static str) ->
     let array = numpy.call_method1("asarray", (obj,)).map_err(|_| type_error(obj, argument))?;
     let kind: String = array.getattr("dtype")?.getattr("kind")?.extract()?;
     let ndim: usize = array.getattr("ndim")?.extract()?;
-    if !matches!(kind.as_str(), "i" | "u" | "f") || ndim == 0 {
+    // A list such as `[True, 0.0, …]` converts to a float array: refused like `[True] * 7`.
+    if !matches!(kind.as_str(), "i" | "u" | "f") || ndim == 0 || holds_bool(obj, 0)? {
         return Err(type_error(obj, argument));
     }
     if ndim != 1 {
@@ -98,8 +99,7 @@ fn from_view<const N: usize>(
 }
 
 fn type_error(obj: &Bound<'_, PyAny>, argument: &'static str) -> NsbPyError {
-    let got = obj.get_type().name().map(|n| n.to_string()).unwrap_or_else(|_| "?".to_owned());
-    NsbPyError::Type { argument, got }
+    NsbPyError::Type { argument, got: type_name(obj) }
 }
 
 /// The fields of `obj` if it is exactly a `numpy.ndarray` (not a subclass) whose dtype is
@@ -156,9 +156,10 @@ pub struct OutArray<'a, 'py> {
 }
 
 /// Checks that `obj` (the argument `argument`) is a writable, aligned, C-contiguous float64
-/// NumPy array of exactly `shape`: a `TypeError` for another type or dtype, an
-/// :class:`InputError` for another shape or a strided view, a `ValueError` if read-only.
-/// Checks only flags and shape: no allocation, no borrow bookkeeping.
+/// NumPy array of exactly `shape`: the one check of every `out=` of the bindings. An
+/// :class:`InputError` naming the argument for an array of another dtype or shape, a strided
+/// view or a read-only array; a `TypeError` for an object that is not a NumPy array. Checks
+/// only flags and shape: no allocation, no borrow bookkeeping.
 pub fn out_array<'a, 'py>(
     obj: Borrowed<'a, 'py, PyAny>,
     argument: &'static str,
@@ -186,8 +187,10 @@ pub fn out_array<'a, 'py>(
     }
     let array = match obj.cast::<PyUntypedArray>() {
         Ok(array) if array.dtype().is_equiv_to(&numpy::dtype::<f64>(obj.py())) => array,
-        Ok(array) => return Err(type_error(format!("an array of dtype {}", array.dtype()))),
-        Err(_) => return Err(type_error(obj.get_type().name().map(|n| n.to_string()).unwrap_or_default())),
+        Ok(array) => {
+            return Err(NsbPyError::OutDtype { argument, expected: shape.to_vec(), dtype: array.dtype().to_string() })
+        }
+        Err(_) => return Err(type_error(type_name(&obj))),
     };
     if array.shape() != shape {
         return Err(NsbPyError::OutShape { argument, expected: shape.to_vec(), shape: array.shape().to_vec() });
@@ -200,9 +203,7 @@ pub fn out_array<'a, 'py>(
     // SAFETY: `as_array_ptr` is the live array object `array` holds a reference to.
     let flags = unsafe { (*array.as_array_ptr()).fields.flags };
     if flags & NPY_ARRAY_WRITEABLE == 0 {
-        return Err(NsbPyError::Py(pyo3::exceptions::PyValueError::new_err(format!(
-            "argument `{argument}` is not writable (a read-only array)"
-        ))));
+        return Err(Error::Input { argument, index: None, kind: InputErrorKind::ReadOnly }.into());
     }
     // SAFETY: as above; `data` points at `len` aligned, contiguous float64 values.
     let data = unsafe { (*array.as_array_ptr()).fields.data.cast::<f64>() };
@@ -270,7 +271,7 @@ pub fn out_tuple<'a, 'py, const K: usize>(
         _ => {
             return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
                 "argument `out`: expected a tuple of {K} float64 numpy arrays, got {}",
-                obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+                type_name(obj)
             ))))
         }
     };
@@ -290,4 +291,155 @@ pub fn out_tuple<'a, 'py, const K: usize>(
         }
     }
     Ok(arrays)
+}
+
+/// An `out=` array and its borrow for writing ([`borrowed_out`]).
+pub type BorrowedOut<'py, D> = (Bound<'py, numpy::PyArray<f64, D>>, numpy::PyReadwriteArray<'py, f64, D>);
+
+/// `out` checked by [`out_array`] and borrowed for writing (so that no other binding call
+/// writes it until the result is in, e.g. while the GIL is released around a step): the
+/// `out=` of the controllers' methods. A borrow held elsewhere is an :class:`InputError`.
+pub fn borrowed_out<'py, D: numpy::ndarray::Dimension>(
+    obj: &Bound<'py, PyAny>,
+    argument: &'static str,
+    shape: &[usize],
+) -> NsbResult<BorrowedOut<'py, D>> {
+    out_array(obj.as_borrowed(), argument, shape)?;
+    let array = obj.cast::<numpy::PyArray<f64, D>>().map_err(PyErr::from)?.clone();
+    let view = array.try_readwrite().map_err(|e| {
+        let kind = match e {
+            numpy::BorrowError::NotWriteable => InputErrorKind::ReadOnly,
+            _ => InputErrorKind::Borrowed,
+        };
+        NsbPyError::from(Error::Input { argument, index: None, kind })
+    })?;
+    Ok((array, view))
+}
+
+/// Whether `obj` is a `bool` or a NumPy `bool_`, which nsb never reads as a number (`True`
+/// is an int to Python, so `n=True` or `tank_max=True` would otherwise pass as 1).
+pub fn is_bool(obj: &Bound<'_, PyAny>) -> PyResult<bool> {
+    if obj.is_instance_of::<pyo3::types::PyBool>() {
+        return Ok(true);
+    }
+    obj.is_instance(numpy_type(obj.py(), "bool_")?)
+}
+
+/// The NumPy scalar type `numpy.<name>` (`bool_`, `number`, `integer`, `complexfloating`),
+/// looked up once per process.
+fn numpy_type<'py>(py: Python<'py>, name: &'static str) -> PyResult<&'py Bound<'py, PyAny>> {
+    static TYPES: PyOnceLock<[Py<PyAny>; 4]> = PyOnceLock::new();
+    const NAMES: [&str; 4] = ["bool_", "number", "integer", "complexfloating"];
+    let types = TYPES.get_or_try_init(py, || {
+        let numpy = py.import("numpy")?;
+        let get = |n: &str| numpy.getattr(n).map(Bound::unbind);
+        Ok::<_, PyErr>([get(NAMES[0])?, get(NAMES[1])?, get(NAMES[2])?, get(NAMES[3])?])
+    })?;
+    let index = NAMES.iter().position(|n| *n == name).unwrap_or(0);
+    Ok(types[index].bind(py))
+}
+
+/// Whether the list or tuple `obj` holds a bool, or a list or tuple in it does (down to
+/// `levels` levels of nesting).
+pub fn holds_bool(obj: &Bound<'_, PyAny>, levels: u32) -> PyResult<bool> {
+    let items = match (obj.cast::<pyo3::types::PyList>(), obj.cast::<PyTuple>()) {
+        (Ok(list), _) => list.iter().collect::<Vec<_>>(),
+        (_, Ok(tuple)) => tuple.iter().collect(),
+        _ => return Ok(false),
+    };
+    for item in &items {
+        if is_bool(item)? || (levels > 0 && holds_bool(item, levels - 1)?) {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+/// A Python number as nsb reads a real-valued argument.
+pub enum Real {
+    /// A float, or an int (any size that fits) or NumPy number, as an `f64`.
+    Value(f64),
+    /// An int too large for an `f64` (beyond ±1.8e308), shown shortened.
+    Overflow(String),
+    /// Not a real number (a bool among others).
+    Other,
+}
+
+/// `obj` as a real number: a float, an int of any size or a NumPy integer or floating scalar;
+/// never a bool. An int beyond the float64 range is [`Real::Overflow`] (Python's `float(10**400)`
+/// raises), so that the caller names the argument instead of a bare `OverflowError`.
+pub fn real_number(obj: &Bound<'_, PyAny>) -> PyResult<Real> {
+    let py = obj.py();
+    if is_bool(obj)? {
+        return Ok(Real::Other);
+    }
+    let number = obj.is_instance_of::<pyo3::types::PyFloat>()
+        || obj.is_instance_of::<pyo3::types::PyInt>()
+        || obj.is_instance(numpy_type(py, "number")?)?;
+    if !number || obj.is_instance(numpy_type(py, "complexfloating")?)? {
+        return Ok(Real::Other);
+    }
+    match obj.extract::<f64>() {
+        Ok(value) => Ok(Real::Value(value)),
+        Err(e) if e.is_instance_of::<pyo3::exceptions::PyOverflowError>(py) => Ok(Real::Overflow(shortened(obj)?)),
+        Err(_) => Ok(Real::Other),
+    }
+}
+
+/// `obj` as text for a message, a long one (an int of 400 digits) cut to its first digits
+/// and its length.
+fn shortened(obj: &Bound<'_, PyAny>) -> PyResult<String> {
+    let text = obj.str()?.to_string();
+    Ok(match text.get(..12) {
+        Some(head) if text.len() > 24 => format!("{head}…({} digits)", text.trim_start_matches('-').len()),
+        _ => text,
+    })
+}
+
+/// The name of `obj`'s type, for a message.
+pub fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+}
+
+/// An optional real-number argument of a step (`dt`): `None`, a float (the fast path: one type
+/// check), an int or a NumPy number; a bool or anything else is a `TypeError` naming it. An int
+/// beyond the float64 range is ±inf, which the core refuses by name as any non-finite period.
+pub fn optional_real(obj: Option<&Bound<'_, PyAny>>, argument: &'static str) -> NsbResult<Option<f64>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(None) };
+    if let Ok(float) = obj.cast_exact::<pyo3::types::PyFloat>() {
+        return Ok(Some(float.value()));
+    }
+    match real_number(obj)? {
+        Real::Value(value) => Ok(Some(value)),
+        Real::Overflow(digits) => Ok(Some(if digits.starts_with('-') { f64::NEG_INFINITY } else { f64::INFINITY })),
+        Real::Other => Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+            "argument `{argument}`: expected a real number or None, got {}",
+            type_name(obj)
+        )))),
+    }
+}
+
+/// A count argument (`n`, `threads`): a Python int or NumPy integer, at most `max`. A bool, a
+/// float or anything else is a `TypeError` naming it; a negative or larger value a
+/// :class:`ParameterError` naming it.
+pub fn count(obj: &Bound<'_, PyAny>, argument: &'static str, max: usize) -> NsbResult<usize> {
+    let integer = !is_bool(obj)?
+        && (obj.is_instance_of::<pyo3::types::PyInt>() || obj.is_instance(numpy_type(obj.py(), "integer")?)?);
+    if !integer {
+        return Err(NsbPyError::Py(pyo3::exceptions::PyTypeError::new_err(format!(
+            "`{argument}` must be an integer, got {}",
+            type_name(obj)
+        ))));
+    }
+    let value = obj.extract::<usize>().ok();
+    if let Some(value) = value.filter(|v| *v <= max) {
+        return Ok(value);
+    }
+    let shown = shortened(obj)?;
+    let reason = if value.is_none() && obj.lt(0)? {
+        format!("is {shown}, a count cannot be negative")
+    } else {
+        format!("is {shown}, more than the bound {max}")
+    };
+    Err(Error::parameter(argument, reason).into())
 }
