@@ -167,24 +167,30 @@ def test_restore_of_a_fuller_tank_is_refused() -> None:
     target_tank=st.floats(0.5, 200.0),
     steps=st.integers(0, 30),
     variant=st.sampled_from(["bypass", "constant"]),
+    same=st.booleans(),
 )
 def test_random_restored_states(
-    source_tank: float, source_fill: float, target_tank: float, steps: int, variant: str
+    source_tank: float, source_fill: float, target_tank: float, steps: int, variant: str, same: bool
 ) -> None:
-    """A state from any controller is accepted exactly when it fits this one's tank; an
+    """A state from another controller is accepted exactly when that controller has this one's
+    configuration (issue 27: here the same tank_max and tank_initial); a fuller tank than this
+    one's capacity is refused naming tank_energy, any other naming the configuration. An
     accepted state steps on with the tank never above this controller's capacity."""
-    source = stepped(steps, variant=variant, tank_max=source_tank, tank_initial=source_tank * source_fill)
+    source_params = {"tank_max": source_tank, "tank_initial": source_tank * source_fill}
+    source = stepped(steps, variant=variant, **source_params)
     state = source.state()
-    target = nsb.Controller(variant=variant, tank_max=target_tank, tank_initial=target_tank / 2)
+    target_params = source_params if same else {"tank_max": target_tank, "tank_initial": target_tank / 2}
+    target = nsb.Controller(variant=variant, **target_params)
     before = target.state()
-    if state.tank_energy <= target_tank:
+    if target_params == source_params:
         target.restore(state)
         assert target.state() == state
         for k in range(10):
             target.step(Q0 + 0.001 * (steps + k), np.full(7, 0.01))
-            assert target.report.tank_energy <= target_tank
+            assert target.report.tank_energy <= target_params["tank_max"]
     else:
-        with pytest.raises(nsb.InputError, match="tank_energy"):
+        refusal = "tank_energy" if state.tank_energy > target_tank else "another configuration"
+        with pytest.raises(nsb.InputError, match=f"`state`.*{refusal}"):
             target.restore(state)
         assert target.state() == before
 

@@ -446,7 +446,9 @@ class Controller:
         dt: float | None = None,
     ) -> _F64Array:
         """One control step; returns the joint torque, shape (7,), or writes it into ``out``.
-        ``dt`` is the measured period since the previous step (``None``: the parameter ``dt``).
+        ``dt`` is the measured period since the previous step (``None``: the parameter ``dt``);
+        one longer than the observer's or the admittance model's stable step is integrated in
+        substeps (spec §5b).
 
         ``wrench`` (6 values, ``[f; m]`` at the TCP, world axes) replaces the momentum
         observer's estimate. Raises :class:`InputError` or :class:`NumericalError`; then the
@@ -462,7 +464,9 @@ class Controller:
     def state(self) -> ControllerState:
         """A copy of the controller's full state, for :meth:`restore`."""
     def restore(self, state: ControllerState) -> None:
-        """Replaces the state with one from :meth:`state`."""
+        """Replaces the state with one from :meth:`state` of a controller of this one's
+        configuration (variant, ``books``, ``tank_share``, every parameter, the robot); another
+        raises :class:`InputError` naming ``state`` and what differs, state unchanged."""
     @property
     def params(self) -> dict[str, float | _F64Array]:
         """The parameters in effect (gains as float, 1-D diagonal or 2-D matrix)."""
@@ -538,7 +542,8 @@ class ControllerBatch:
     def state(self, i: int) -> ControllerState:
         """A copy of member ``i``'s full state."""
     def restore(self, i: int, state: ControllerState) -> None:
-        """Replaces member ``i``'s state with one from :meth:`state` or :meth:`Controller.state`."""
+        """Replaces member ``i``'s state with one from :meth:`state` or :meth:`Controller.state`
+        of this member's configuration (see :meth:`Controller.restore`)."""
     def __len__(self) -> int: ...
     @property
     def threads(self) -> int:

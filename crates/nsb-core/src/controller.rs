@@ -12,7 +12,7 @@ use std::cmp::Ordering;
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
 use crate::admittance::Admittance;
-use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages};
+use crate::books::{self, BookKeeping, Books, Ledger, NullspaceGain, Powers, Storages, TankShare};
 use crate::cpu::{self, CodePath};
 use crate::dynamics;
 use crate::envelope::{self, EnvelopeLimits, EnvelopeTorque};
@@ -65,6 +65,77 @@ pub struct ControllerState {
     /// paper's books charge its change to the tank). 0 with the envelope off.
     #[cfg_attr(feature = "serde", serde(default))]
     pub band_potential: f64,
+    /// The configuration of the controller this state belongs to: [`Controller::restore`]
+    /// takes only a state of its own configuration.
+    pub configuration: Configuration,
+}
+
+/// What a [`ControllerState`]'s numbers mean something to (spec §7): a controller of the same
+/// variant, books, tank share, parameters and robot. The ledger is kept only by the sampled
+/// books, the budget means `w2` only to the bypass controller, and the storages are quadratic
+/// forms of the gains: restored elsewhere, a state creates energy from nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+pub struct Configuration {
+    /// The controller's variant.
+    pub variant: Variant,
+    /// The parameter `books`.
+    pub books: BookKeeping,
+    /// The parameter `tank_share`.
+    pub tank_share: TankShare,
+    /// A hash (64-bit FNV-1a) of the exact text of every parameter (`Params`' `Debug`, which
+    /// prints each `f64` so that it reads back to the same bits, and covers every field
+    /// without a list to keep up to date), the variant and the robot model (`Model`'s `Debug`).
+    pub fingerprint: u64,
+}
+
+impl Configuration {
+    /// The configuration of a controller for `model` with `params` and `variant` (construction
+    /// only: it formats the parameters and the model).
+    fn of(model: &Model, params: &Params, variant: Variant) -> Self {
+        use std::fmt::Write;
+        let mut hash = Fnv1a(0xcbf2_9ce4_8422_2325);
+        // Writing to `Fnv1a` cannot fail.
+        let _ = write!(hash, "{variant:?}\u{1f}{params:?}\u{1f}{model:?}");
+        Configuration { variant, books: params.books, tank_share: params.tank_share, fingerprint: hash.0 }
+    }
+
+    /// `Ok` if a state of configuration `self` may be restored into a controller of `own`; else
+    /// the `Error::Input` naming `state` and the first of variant, books, tank share, or
+    /// parameters and robot, that differs.
+    fn check_matches(&self, own: &Configuration) -> Result<(), Error> {
+        let differs = |field, state, controller| Error::Input {
+            argument: "state",
+            index: None,
+            kind: InputErrorKind::OtherConfiguration { field, state, controller },
+        };
+        if self.variant != own.variant {
+            return Err(differs("variant", self.variant.name(), own.variant.name()));
+        }
+        if self.books != own.books {
+            return Err(differs("books", self.books.name(), own.books.name()));
+        }
+        if self.tank_share != own.tank_share {
+            return Err(differs("tank_share", self.tank_share.name(), own.tank_share.name()));
+        }
+        if self.fingerprint != own.fingerprint {
+            return Err(differs("parameters or robot model", "", ""));
+        }
+        Ok(())
+    }
+}
+
+/// The 64-bit FNV-1a hash of what is written to it (a fixed function: the same fingerprint in
+/// every process and build, unlike `std`'s randomly keyed hasher).
+struct Fnv1a(u64);
+
+impl std::fmt::Write for Fnv1a {
+    fn write_str(&mut self, text: &str) -> std::fmt::Result {
+        for byte in text.bytes() {
+            self.0 = (self.0 ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+        }
+        Ok(())
+    }
 }
 
 /// The bypass controller or its constant-gain baseline, for one robot.
@@ -92,6 +163,8 @@ pub struct Controller {
     params: Params,
     gains: Gains,
     variant: Variant,
+    /// What this controller's states carry, and what [`Controller::restore`] requires.
+    configuration: Configuration,
     /// Rate-limit `τ − g` (libfranka's convention) instead of `τ`.
     torque_rate_without_gravity: bool,
     state: ControllerState,
@@ -108,7 +181,8 @@ impl Controller {
     pub fn with_shared_model(model: Arc<Model>, params: Params, variant: Variant) -> Result<Self, Error> {
         let gains = params.resolve()?;
         let data = Data::new(&model);
-        let state = ControllerState::unstarted(&params);
+        let configuration = Configuration::of(&model, &params, variant);
+        let state = ControllerState::unstarted(&params, configuration);
         let effort_limits = model.effort_limits();
         let velocity_bound = model.velocity_limits() * params.velocity_limit_factor;
         let (lower_limits, upper_limits) = (model.lower_limits(), model.upper_limits());
@@ -134,6 +208,7 @@ impl Controller {
             params,
             gains,
             variant,
+            configuration,
             torque_rate_without_gravity: false,
             state,
             report: Report::default(),
@@ -212,8 +287,10 @@ impl Controller {
     /// unchanged: every field finite, `E_t ≤ E_t,max` (a fuller tank would hand out energy this
     /// controller never budgeted), `w2 ≥ 0`, `R_d` a rotation, `Z` of unit length (or zero,
     /// before the first good pose). β is not checked: the step clamps a kept β to `[0, β_max]`.
+    /// Then the state must be of this controller's [`Configuration`] (variant, books, tank share,
+    /// every parameter and the robot model): the error names the first that differs.
     pub fn restore(&mut self, state: &ControllerState) -> Result<(), Error> {
-        state.check_against(&self.params)?;
+        state.check_against(&self.params, &self.configuration)?;
         self.state = *state;
         Ok(())
     }
@@ -225,7 +302,15 @@ impl Controller {
         check_input("q", q, DOF)?;
         let q = VecN::from_column_slice(q);
         dynamics::compute_all_terms(&self.model, &mut self.data, &q, &VecN::zeros());
-        let state = ControllerState::started_at(&self.model, &self.data, &self.gains, &self.params, &self.envelope, &q);
+        let state = ControllerState::started_at(
+            &self.model,
+            &self.data,
+            &self.gains,
+            &self.params,
+            &self.envelope,
+            &q,
+            self.configuration,
+        );
         if !state.is_finite() {
             return Err(Error::Numerical { quantity: "initial state" });
         }
@@ -257,7 +342,10 @@ impl Controller {
     ///
     /// A non-finite period, one ≤ 0 or one above [`MAX_PERIOD_RATIO`] `× params.dt` is
     /// `Error::Input` naming `period`, and the state is untouched. With `period == params.dt`
-    /// this is bit for bit [`Controller::step`].
+    /// this is bit for bit [`Controller::step`]. A period longer than `max(params.dt, 1/λ)` (`λ`
+    /// the fastest rate of the observer, `K_O`, or of the admittance model, `Λ̄⁻¹μ̄`) is
+    /// integrated by that update in equal substeps no longer than that, the step's inputs held:
+    /// a single explicit update over it would overshoot (`period·λ > 1`) or diverge (`≥ 2`).
     pub fn step_with_period(&mut self, q: &[f64], dq: &[f64], period: f64) -> Result<&Report, Error> {
         self.step_impl(q, dq, None, Some(period))
     }
@@ -315,7 +403,8 @@ impl Controller {
         let Some(mass_cholesky) = crate::model::cholesky(data.mass_matrix) else {
             return Err(Error::Numerical { quantity: "mass_matrix" });
         };
-        let start = || ControllerState::started_at(&self.model, data, gains, params, &self.envelope, &q);
+        let start =
+            || ControllerState::started_at(&self.model, data, gains, params, &self.envelope, &q, self.configuration);
         let mut state = if self.state.started { self.state } else { start() };
         let sampled = params.books == BookKeeping::Sampled;
         let (potential, delivered) = state.delivered(&self.model, data, &q, sampled);
@@ -336,8 +425,7 @@ impl Controller {
         let tank_before = if sampled { state.books.tank_energy - delivered } else { state.books.tank_energy };
         let sigma = books::tank_valve(tank_before);
         let valved_wrench = external_wrench * sigma;
-        let before_saturation =
-            state.admittance.update(&gains.virtual_mass_inverse, &gains.virtual_damping, &valved_wrench, dt, &self.envelope);
+        let saturation = state.integrate_admittance(gains, &valved_wrench, dt, &self.envelope);
         let errors = state.admittance.task_errors(data, &dq);
 
         // 6. Null-space gain (eq. 19–21).
@@ -360,7 +448,7 @@ impl Controller {
         // 10. Energy books (§5, or §5b sampled) and the storages.
         let mut powers = Powers::compute(gains, &dq, &state.admittance.twist, &errors, &forces, &gain, &torques, &torque);
         if self.envelope.active {
-            self.book_envelope(&mut powers, &state, &envelope, before_saturation, &dq, dt);
+            self.book_envelope(&mut powers, &state, &envelope, saturation, &dq, dt);
         }
         let alpha =
             variant.tank_share(params.tank_share, &gain, &powers, tank_before, params.tank_max, params.beta_max, dt);
@@ -392,7 +480,7 @@ impl Controller {
             rules,
             storages: &storages,
             envelope: &envelope,
-            saturated: before_saturation.is_some(),
+            saturated: saturation.is_some(),
         });
         self.commit(&mut state, &report)
     }
@@ -432,14 +520,14 @@ impl Controller {
         powers: &mut Powers,
         state: &ControllerState,
         envelope: &EnvelopeTorque,
-        before_saturation: Option<Vec6>,
+        saturation: Option<f64>,
         dq: &VecN,
         dt: f64,
     ) {
         powers.envelope = dq.dot(&envelope.total());
-        if let Some(before) = before_saturation {
-            let after = state.admittance.twist;
-            powers.saturation = after.dot(&self.gains.virtual_mass.times(&(before - after))) / dt;
+        // The saturation's work over the period (its substeps', [`ControllerState::integrate_admittance`]).
+        if let Some(work) = saturation {
+            powers.saturation = work / dt;
             powers.admittance_dissipation += powers.saturation;
         }
         powers.band_change = envelope.band_potential - state.band_potential;
@@ -518,6 +606,25 @@ pub(crate) fn check_period(period: f64, dt: f64) -> Result<f64, Error> {
     Ok(period)
 }
 
+/// The most substeps a period is integrated in ([`substeps`]): a bound only, since a period is at
+/// most [`MAX_PERIOD_RATIO`] `× dt` and a substep may always be `dt` long.
+const MAX_SUBSTEPS: f64 = 2.0 * MAX_PERIOD_RATIO;
+
+/// `(n, period / n)`: the fewest equal substeps, none longer than `longest`, that a measured
+/// `period` is integrated in (spec §5b). An explicit update `x ← x − h K x` overshoots for
+/// `h λ > 1` and diverges for `h λ ≥ 2`; a late cycle (or a period jittering up to 100 × dt)
+/// must not make the observer or the admittance model diverge where the nominal `dt` does not.
+/// `(1, period)` for `period ≤ longest`: with `period == dt` bit for bit the plain step.
+#[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+fn substeps(period: f64, longest: f64) -> (u32, f64) {
+    if period <= longest {
+        return (1, period);
+    }
+    // `period ≤ 100 dt` and `longest ≥ dt` (checked by `check_period` and `Params::resolve`).
+    let count = (period / longest).ceil().clamp(1.0, MAX_SUBSTEPS);
+    (count as u32, period / count)
+}
+
 /// The step's inputs, checked (length, finite; errors name the argument): `q`, `dq` and the
 /// measured wrench, if any.
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
@@ -530,7 +637,7 @@ fn step_inputs(q: &[f64], dq: &[f64], wrench: Option<&[f64]>) -> Result<(VecN, V
 
 impl ControllerState {
     /// A state whose next step starts a run.
-    fn unstarted(params: &Params) -> Self {
+    fn unstarted(params: &Params, configuration: Configuration) -> Self {
         ControllerState {
             started: false,
             observer_started: false,
@@ -545,6 +652,7 @@ impl ControllerState {
             period_excess: 0.0,
             ledger: Ledger::start(&VecN::zeros(), 0.0, params.tank_initial),
             band_potential: 0.0,
+            configuration,
         }
     }
 
@@ -556,6 +664,7 @@ impl ControllerState {
         params: &Params,
         envelope: &EnvelopeLimits,
         q: &VecN,
+        configuration: Configuration,
     ) -> Self {
         let (_, w1) = books::joint_error_energy(gains, q);
         let band_potential = envelope::band_potential(envelope, q);
@@ -581,6 +690,7 @@ impl ControllerState {
                 params.tank_initial + w1 + band_potential,
             ),
             band_potential,
+            configuration,
         }
     }
 
@@ -616,24 +726,48 @@ impl ControllerState {
     }
 
     /// Step 2's momentum observer (eq. 25): `τ̂_h = r`; the observer starts at a run's first
-    /// step, from that step's `dq`.
+    /// step, from that step's `dq`. A period `dt` longer than `gains.observer_substep_max` is
+    /// integrated in equal substeps ([`substeps`]), the step's inputs held.
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     fn observe(&mut self, data: &Data, gains: &Gains, dq: &VecN, dt: f64) -> VecN {
         if self.observer_started {
-            self.observer.update(
-                &gains.observer_gain,
-                &data.mass_matrix,
-                &data.coriolis,
-                &data.gravity_torque,
-                dq,
-                &self.previous_torque,
-                dt,
-            )
+            let (count, substep) = substeps(dt, gains.observer_substep_max);
+            for _ in 0..count {
+                self.observer.update(
+                    &gains.observer_gain,
+                    &data.mass_matrix,
+                    &data.coriolis,
+                    &data.gravity_torque,
+                    dq,
+                    &self.previous_torque,
+                    substep,
+                );
+            }
+            self.observer.residual
         } else {
             self.observer = MomentumObserver::start(&data.mass_matrix, dq);
             self.observer_started = true;
             self.observer.residual
         }
+    }
+
+    /// Step 4's admittance model (eq. 8) over the period `dt`, in equal substeps ([`substeps`])
+    /// where it is longer than `gains.admittance_substep_max`, the force held. Returns the work
+    /// of the envelope's speed saturation over the period, `Σ v_dᵀΛ̄(v_d,before − v_d)` over the
+    /// substeps that saturated (J), if any did.
+    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
+    fn integrate_admittance(&mut self, gains: &Gains, force: &Vec6, dt: f64, envelope: &EnvelopeLimits) -> Option<f64> {
+        let (count, substep) = substeps(dt, gains.admittance_substep_max);
+        let (mass_inverse, damping) = (&gains.virtual_mass_inverse, &gains.virtual_damping);
+        let mut saturation: Option<f64> = None;
+        for _ in 0..count {
+            if let Some(before) = self.admittance.update(mass_inverse, damping, force, substep, envelope) {
+                let after = self.admittance.twist;
+                let work = after.dot(&gains.virtual_mass.times(&(before - after)));
+                saturation = Some(saturation.map_or(work, |sum| sum + work));
+            }
+        }
+        saturation
     }
 
     /// What the next step needs of this one: `τ_prev`, `g_prev`, the sampled books' ledger
@@ -659,8 +793,9 @@ impl ControllerState {
         }
     }
 
-    /// Checks a state to be restored against `params` (see [`Controller::restore`]).
-    fn check_against(&self, params: &Params) -> Result<(), Error> {
+    /// Checks a state to be restored against `params` and `configuration` (see
+    /// [`Controller::restore`]).
+    fn check_against(&self, params: &Params, configuration: &Configuration) -> Result<(), Error> {
         let invalid = |field, value, requirement| Error::Input {
             argument: "state",
             index: None,
@@ -684,7 +819,7 @@ impl ControllerState {
         if z_norm != 0.0 && (z_norm - 1.0).abs() > ROTATION_TOLERANCE {
             return Err(invalid("last_z", z_norm, "Z must have unit length (or be zero)"));
         }
-        Ok(())
+        self.configuration.check_matches(configuration)
     }
 
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)

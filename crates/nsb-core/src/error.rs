@@ -57,6 +57,17 @@ pub enum InputErrorKind {
         /// What it must satisfy.
         requirement: &'static str,
     },
+    /// A restored state belongs to a controller of another configuration (variant, books, tank
+    /// share, parameters or robot model), whose numbers mean something else to this one.
+    OtherConfiguration {
+        /// What differs, e.g. `"books"`.
+        field: &'static str,
+        /// The state's value (empty for the parameters and the robot model, which only a
+        /// fingerprint of tells apart).
+        state: &'static str,
+        /// This controller's (empty likewise).
+        controller: &'static str,
+    },
 }
 
 impl fmt::Display for InputErrorKind {
@@ -76,6 +87,15 @@ impl fmt::Display for InputErrorKind {
             }
             InputErrorKind::InvalidState { field, value, requirement } => {
                 write!(f, "has {field} = {value}: {requirement}")
+            }
+            InputErrorKind::OtherConfiguration { field, state, controller } => {
+                write!(f, "is of another configuration: ")?;
+                if state.is_empty() {
+                    write!(f, "its {field} differ from this controller's")?;
+                } else {
+                    write!(f, "its {field} is {state:?}, this controller's {controller:?}")?;
+                }
+                write!(f, " (a state restores only into a controller of the same variant, books, tank_share, parameters and robot)")
             }
         }
     }

@@ -56,7 +56,7 @@ pub mod urdf;
 pub mod variant;
 
 pub use batch::{BatchError, ControllerBatch};
-pub use controller::{Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
+pub use controller::{Configuration, Controller, ControllerState, Report, Variant, MAX_PERIOD_RATIO};
 pub use cpu::CodePath;
 pub use error::{Error, InputErrorKind};
 pub use model::{Data, Model, DOF};

@@ -262,6 +262,14 @@ pub struct Gains {
     pub nullspace_damping: GainMatrix<DOF>,
     /// `q_d`.
     pub q_desired: VecN,
+    /// The longest substep of the admittance model's update, s: `max(dt, 1/λ)`, `λ` the largest
+    /// eigenvalue of `Λ̄⁻¹μ̄` (its fastest decay rate). A measured period longer than this is
+    /// integrated in equal substeps no longer than it (spec §5b), each without overshoot
+    /// (`h λ ≤ 1`), or no longer than the nominal `dt` (stable: `dt λ < 2`, checked by `resolve`).
+    pub admittance_substep_max: f64,
+    /// The longest substep of the momentum observer's update, s: `max(dt, 1/λ)`, `λ` the largest
+    /// eigenvalue of `K_O` (see `admittance_substep_max`).
+    pub observer_substep_max: f64,
 }
 
 impl Params {
@@ -415,6 +423,8 @@ impl Params {
             nullspace_stiffness: GainMatrix::new(self.nullspace_stiffness.to_matrix::<DOF>("nullspace_stiffness")?),
             nullspace_damping: GainMatrix::new(self.nullspace_damping.to_matrix::<DOF>("nullspace_damping")?),
             q_desired: VecN::from_column_slice(&self.q_desired),
+            admittance_substep_max: self.dt.max(1.0 / damping_rate),
+            observer_substep_max: self.dt.max(1.0 / observer_rate),
         })
     }
 }

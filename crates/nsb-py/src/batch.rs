@@ -367,7 +367,8 @@ impl ControllerBatch {
         Ok(crate::controller::ControllerState { inner: member.state() })
     }
 
-    /// Replaces member ``i``'s state with one from :meth:`state` or :meth:`Controller.state`.
+    /// Replaces member ``i``'s state with one from :meth:`state` or :meth:`Controller.state`
+    /// of this member's configuration (see :meth:`Controller.restore`).
     fn restore(&mut self, i: usize, state: PyRef<'_, crate::controller::ControllerState>) -> NsbResult<()> {
         let error = self.index_error(i);
         let member = self.inner.member_mut(i).ok_or(error)?;

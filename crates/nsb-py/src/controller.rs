@@ -168,7 +168,8 @@ impl Controller {
     /// ``data.qfrc_applied``) the torque is written into it and ``out`` is returned, without
     /// allocating a new array. Inputs may be any 1-D sequences or arrays, strided or not.
     /// ``dt`` is the measured time since the previous step, s (``None``: the parameter ``dt``);
-    /// the observer, the admittance model and the energy books integrate over it.
+    /// the observer, the admittance model and the energy books integrate over it (the first two
+    /// in substeps where it is longer than their stable step, spec §5b).
     ///
     /// Raises :class:`InputError` (wrong length, NaN/inf, a velocity above
     /// ``velocity_limit_factor`` × the URDF limit, a bad ``out``; ``dt`` not finite, ≤ 0 or above
@@ -254,8 +255,10 @@ impl Controller {
 
     /// Replaces the state with one from :meth:`state` (of this or another controller). The
     /// state is checked against this controller's parameters first (finite, tank at most
-    /// ``tank_max``, ``w2 ≥ 0``, ``R_d`` a rotation); an invalid one raises :class:`InputError`
-    /// naming the field and leaves the controller unchanged.
+    /// ``tank_max``, ``w2 ≥ 0``, ``R_d`` a rotation), then it must be of this controller's
+    /// configuration (the same variant, ``books``, ``tank_share``, every parameter and the
+    /// robot); otherwise :class:`InputError` naming ``state`` and what differs, and the
+    /// controller is unchanged.
     fn restore(&self, state: PyRef<'_, ControllerState>) -> NsbResult<()> {
         Ok(self.core().restore(&state.inner)?)
     }
