@@ -250,7 +250,9 @@ def test_nsb_guide_ends_complete_or_with_its_fault(tmp_path: Path) -> None:
     pull = {"time": 0.2, "body": "panda_link7", "wrench": [0, 15, 0, 0, 0, 0]}
     script.write_text(json.dumps({"duration": 3.0, "pulls": [pull]}))
     log = tmp_path / "fault.mcap"
-    command = [sys.executable, "-m", "nsb", "guide", "--headless", "--script", str(script), "--log", str(log)]
+    # Without the safety envelope (spec §8), which would hold the pull, and without friction.
+    command = [sys.executable, "-m", "nsb", "guide", "--headless", "--script", str(script), "--log", str(log),
+               "--param", "envelope=off", "--param", "books=paper", "--no-friction"]  # fmt: skip
     done = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert done.returncode == 1, done.stderr
     back = nsb.read_log(log)

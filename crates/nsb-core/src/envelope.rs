@@ -189,8 +189,8 @@ pub fn saturate_twist(twist: &mut Vec6, limits: &EnvelopeLimits) -> Option<Vec6>
     if angular > angular_max {
         scale = scale.min(angular_max / angular);
     }
-    if !(scale < 1.0) {
-        return None;
+    if scale.partial_cmp(&1.0) != Some(std::cmp::Ordering::Less) {
+        return None; // (a NaN twist is not saturated: the step refuses it)
     }
     let before = *twist;
     *twist = before * scale;
@@ -247,14 +247,14 @@ impl EnvelopeTorque {
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 fn position_band(limits: &EnvelopeLimits, i: usize, q: f64, dq: f64) -> (f64, f64, f64) {
     let (band, velocity) = (limits.band[i], limits.velocity[i]);
-    if !(band > 0.0) {
+    if band.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return (0.0, 0.0, velocity);
     }
     let to_upper = limits.upper[i] - q;
     let to_lower = q - limits.lower[i];
     // (distance to the nearer limit, the direction away from it)
     let (distance, away) = if to_upper < to_lower { (to_upper, -1.0) } else { (to_lower, 1.0) };
-    if !(distance < band) {
+    if distance.partial_cmp(&band) != Some(std::cmp::Ordering::Less) {
         return (0.0, 0.0, velocity);
     }
     let depth = band - distance;

@@ -53,6 +53,7 @@ impl Torques {
     /// `dqᵀτμ` is zero only in continuous time), which an empty tank cannot pay for.
     /// `tcp_twist` is `J dq` ([`TaskErrors::tcp_twist`]). The safety envelope's torque
     /// `envelope` (spec §8), if it runs, is added last.
+    #[allow(clippy::too_many_arguments)] // eq. 7's parts and the envelope's
     #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
     pub fn assemble(
         data: &Data,

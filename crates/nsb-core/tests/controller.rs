@@ -277,9 +277,15 @@ fn bad_input_is_an_error_and_leaves_the_state_unchanged() {
         // Finite but absurd velocities are refused by the velocity policy (issue 12 item 18)...
         let err = controller.step(&Q0, &[1e200; 7]).unwrap_err();
         assert!(matches!(err, Error::Input { argument: "dq", kind: InputErrorKind::AboveLimit { .. }, .. }), "{err:?}");
-        // ... and a finite but absurd wrench overflows the books: an error, not a NaN torque.
-        let err = controller.step_with_wrench(&Q0, &[0.0; 7], &[1e200; 6]).unwrap_err();
+        // ... and, without the safety envelope, a finite but absurd wrench overflows the books: an
+        // error, not a NaN torque (the envelope saturates v_d: tests/test_controller.py).
+        let off = Params { envelope: nsb_core::envelope::Envelope::Off, ..Params::default() };
+        let mut plain = Controller::new(panda(), off, variant).unwrap();
+        plain.step(&Q0, &[0.0; 7]).unwrap();
+        let plain_before = plain.state();
+        let err = plain.step_with_wrench(&Q0, &[0.0; 7], &[1e200; 6]).unwrap_err();
         assert!(matches!(err, Error::Numerical { .. }), "{err:?}");
+        assert_eq!(plain.state(), plain_before);
 
         assert_eq!(controller.state(), before, "{variant:?}: state changed by a rejected step");
         assert_eq!(*controller.report(), report_before);
@@ -519,7 +525,7 @@ fn parameter_names_are_the_fields_of_params() {
     // The one list of names is serde's (Deserialize); Serialize writes the same fields.
     let names = Params::names();
     assert_eq!(names.first(), Some(&"virtual_mass"), "{names:?}");
-    assert_eq!(names.last(), Some(&"tank_share"), "{names:?}");
+    assert_eq!(names.last(), Some(&"tank_empty_damping"), "{names:?}");
     let mut keys: Vec<String> = Params::default().to_toml_table().keys().cloned().collect();
     let mut sorted: Vec<String> = names.iter().map(|n| n.to_string()).collect();
     keys.sort();

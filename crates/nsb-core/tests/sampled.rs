@@ -396,8 +396,8 @@ fn an_emptied_tank_keeps_the_floor() {
 
 #[test]
 fn the_books_parameter_from_toml_and_by_name() {
-    assert_eq!(Params::default().books, BookKeeping::Paper);
-    assert_eq!(Params::from_toml_str("books = \"sampled\"").unwrap().books, BookKeeping::Sampled);
+    assert_eq!(Params::default().books, BookKeeping::Sampled);
+    assert_eq!(Params::from_toml_str("books = \"paper\"").unwrap().books, BookKeeping::Paper);
     assert!(matches!(Params::from_toml_str("books = \"exact\""), Err(Error::Parameter { .. })));
     // By name, as a binding passes keyword arguments (Params::from_toml_table, through serde).
     let one =
