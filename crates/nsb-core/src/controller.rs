@@ -437,8 +437,7 @@ impl Controller {
         // (And the safety envelope's torque, spec §8, held for the nominal period.)
         let forces = Forces::compute(gains, &errors, &gain, sigma, valved_wrench);
         let envelope = self.envelope_torque(&mass_cholesky, &nullspace, &q, &dq, &errors.tcp_twist, sigma);
-        let envelope_total = envelope.total();
-        let active = self.envelope.active.then_some(&envelope_total);
+        let active = self.envelope.active.then_some(&envelope.total);
         let torques = Torques::assemble(data, &nullspace, &forces, sigma, &dq, &errors.tcp_twist, sampled, active);
         let mut torque = torques.unclipped;
         let rate_reference = self.rate_reference(&state, data);
@@ -524,7 +523,7 @@ impl Controller {
         dq: &VecN,
         dt: f64,
     ) {
-        powers.envelope = dq.dot(&envelope.total());
+        powers.envelope = dq.dot(&envelope.total);
         // The saturation's work over the period (its substeps', [`ControllerState::integrate_admittance`]).
         if let Some(work) = saturation {
             powers.saturation = work / dt;

@@ -217,6 +217,8 @@ pub struct EnvelopeTorque {
     pub damping: VecN,
     /// `τ_s = −∂V_band/∂q`, the band springs' torque, N·m.
     pub spring: VecN,
+    /// `τ_env = τ_d + τ_s`, N·m.
+    pub total: VecN,
     /// `V_band(q)`, the band springs' potential, J.
     pub band_potential: f64,
     /// Which part acted.
@@ -226,13 +228,13 @@ pub struct EnvelopeTorque {
 impl EnvelopeTorque {
     /// No envelope torque (the envelope off, or nothing near a limit).
     pub fn zero() -> Self {
-        EnvelopeTorque { damping: VecN::zeros(), spring: VecN::zeros(), band_potential: 0.0, flags: EnvelopeFlags::default() }
-    }
-
-    /// `τ_env = τ_d + τ_s`.
-    #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
-    pub fn total(&self) -> VecN {
-        self.damping + self.spring
+        EnvelopeTorque {
+            damping: VecN::zeros(),
+            spring: VecN::zeros(),
+            total: VecN::zeros(),
+            band_potential: 0.0,
+            flags: EnvelopeFlags::default(),
+        }
     }
 }
 
@@ -291,12 +293,28 @@ fn barrier_damping(force: f64, limit: f64, rise: f64) -> f64 {
 }
 
 /// `(M⁻¹)_ii`, from the Cholesky factor `L` of `M`: `M⁻¹ = L⁻ᵀL⁻¹`, so `(M⁻¹)_ii` is the squared
-/// norm of column `i` of `L⁻¹`.
+/// norm of column `i` of `L⁻¹`, which is zero above row `i`: each column is a forward solve from
+/// row `i` only (56 products and 7 divisions in all, against 196 for a solve of `L X = I`).
 #[inline(always)] // hot: compiled into each code path of the step (cpu.rs)
 fn inverse_mass_diagonal(mass_factor: &crate::model::MatN) -> VecN {
-    let mut inverse = crate::model::MatN::identity();
-    crate::model::solve_lower_triangular(mass_factor, &mut inverse);
-    VecN::from_fn(|i, _| inverse.column(i).norm_squared())
+    let pivot_inverse = VecN::from_fn(|j, _| 1.0 / mass_factor[(j, j)]);
+    let mut out = VecN::zeros();
+    for i in 0..DOF {
+        // x = L⁻¹ e_i, rows i.. (x_i = 1/L_ii; x_j = −Σ_{k=i}^{j−1} L_jk x_k / L_jj).
+        let mut column = [0.0f64; DOF];
+        column[i] = pivot_inverse[i];
+        let mut norm = column[i] * column[i];
+        for j in i + 1..DOF {
+            let mut sum = 0.0;
+            for k in i..j {
+                sum += mass_factor[(j, k)] * column[k];
+            }
+            column[j] = -sum * pivot_inverse[j];
+            norm += column[j] * column[j];
+        }
+        out[i] = norm;
+    }
+    out
 }
 
 /// `tr(J_v M⁻¹ J_vᵀ)` and `tr(J_ω M⁻¹ J_ωᵀ)` from `J` and `M⁻¹Jᵀ`.
@@ -347,6 +365,7 @@ pub fn envelope_torque(
     let linear_rise = barrier(linear.norm(), limits.tcp_speed.0, onset);
     let angular_rise = barrier(angular.norm(), limits.tcp_speed.1, onset);
     out.flags.tcp_speed = linear_rise > 0.0 || angular_rise > 0.0;
+    out.total = out.spring;
     if !(out.flags.joint_velocity || out.flags.tcp_speed || empty) {
         return out;
     }
@@ -385,6 +404,7 @@ pub fn envelope_torque(
         angular.z * angular_damping,
     );
     out.damping = -(joint_damping.component_mul(dq) + jacobian.transpose() * cartesian);
+    out.total = out.damping + out.spring;
     out
 }
 
@@ -394,4 +414,23 @@ pub fn band_potential(limits: &EnvelopeLimits, q: &VecN) -> f64 {
         return 0.0;
     }
     (0..DOF).map(|i| position_band(limits, i, q[i], 0.0).0).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `inverse_mass_diagonal` against the diagonal of the inverse formed by nalgebra, on an SPD
+    /// matrix with all entries non-zero.
+    #[test]
+    fn inverse_mass_diagonal_is_the_inverse_s_diagonal() {
+        let a = crate::model::MatN::from_fn(|r, c| ((r * 7 + c) as f64 * 0.37).sin());
+        let mass = a * a.transpose() + crate::model::MatN::identity() * 0.5;
+        let factor = nalgebra::Cholesky::new(mass).unwrap();
+        let inverse = mass.try_inverse().unwrap();
+        let diagonal = inverse_mass_diagonal(factor.l_dirty());
+        for i in 0..DOF {
+            assert!((diagonal[i] - inverse[(i, i)]).abs() <= 1e-12 * inverse[(i, i)], "{i}");
+        }
+    }
 }

@@ -226,7 +226,7 @@ impl Report {
             tcp_speed_damped: parts.envelope.flags.tcp_speed,
             in_position_band: parts.envelope.flags.position_band,
             empty_tank_damped: parts.envelope.flags.tank_empty,
-            envelope_torque: parts.envelope.total(),
+            envelope_torque: parts.envelope.total,
         }
     }
 }
