@@ -429,7 +429,7 @@ fn open_writer(file: BufWriter<File>, options: &LogOptions) -> Result<mcap::Writ
     };
     mcap::WriteOptions::new()
         .profile("")
-        .library(format!("nsb-core {NSB_VERSION}"))
+        .library(format!("{} {NSB_VERSION}", env!("CARGO_PKG_NAME")))
         .compression(compression)
         // Chunks are closed by `write_loop` (so it knows what is on disk), never by the writer.
         .chunk_size(None)
