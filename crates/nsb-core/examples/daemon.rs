@@ -106,7 +106,7 @@ struct Cli {
 
 const USAGE: &str = "usage: daemon [--config FILE.toml] [--duration SECONDS (0 = until a stop signal)] \
 [--log FILE.mcap] [--address HOST[:PORT] (the franka backend's robot)] [--inject-nan-at STEP (test hook)] \
-[--hold PHASE SECONDS (test hook: setup, connecting, starting, running or stopping)]";
+[--hold PHASE SECONDS (test hook: setup, connecting, starting, running or stopping)] [--version]";
 
 fn parse_cli() -> Result<Cli, String> {
     let mut cli = Cli { config: None, duration: None, log: None, address: None, inject_nan_at: None, hold: None };
@@ -134,6 +134,10 @@ fn parse_cli() -> Result<Cli, String> {
             }
             "-h" | "--help" => {
                 println!("{USAGE}");
+                std::process::exit(0);
+            }
+            "-V" | "--version" => {
+                println!("daemon {} {}", env!("CARGO_PKG_NAME"), env!("CARGO_PKG_VERSION"));
                 std::process::exit(0);
             }
             other => return Err(format!("unknown argument `{other}` (try --help)")),
