@@ -1,6 +1,6 @@
 """The command line as a user without the extras meets it, and its output in a pipe.
 
-- In a fresh virtualenv with only the wheel (``--no-deps``) and numpy, i.e. ``pip install nsb``
+- In a fresh virtualenv with only the wheel (``--no-deps``) and numpy, i.e. ``pip install nullspace-bypass``
   without ``[sim]``: ``nsb experiment``, ``nsb plot`` and ``nsb guide`` say in one line which extra to install and
   exit with 2, no traceback; ``nsb info`` (no extra needed) works, bundled URDF included.
 - The progress bar redraws itself with ``\\r``: on a terminal only. Piped output (a CI log) has
@@ -28,7 +28,7 @@ TIMEOUT = 300
 
 def _wheel() -> Path:
     """The wheel scripts/setup.sh built and installed (``dist/wheels``)."""
-    wheels = sorted((REPO / "dist" / "wheels").glob("nsb-*.whl"))
+    wheels = sorted((REPO / "dist" / "wheels").glob("nullspace_bypass-*.whl"))
     if len(wheels) != 1:
         pytest.fail(f"expected one wheel in {REPO / 'dist' / 'wheels'} (run scripts/setup.sh), found {wheels}")
     return wheels[0]
@@ -71,7 +71,7 @@ def test_missing_extra_is_one_line_and_exit_2(
     result = _run([str(bare_venv / "bin" / "nsb"), *command], tmp_path)
     assert result.returncode == 2, result
     assert result.stdout == ""
-    assert result.stderr == f"nsb {command[0]}: needs {missing} (not installed): pip install 'nsb[sim]'\n"
+    assert result.stderr == f"nsb {command[0]}: needs {missing} (not installed): pip install 'nullspace-bypass[sim]'\n"
     assert not (tmp_path / "out").exists()  # nothing started
 
 

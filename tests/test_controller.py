@@ -26,7 +26,7 @@ def _replay_binary() -> Path:
     binary = target / "release" / "examples" / "replay"
     if not binary.exists():
         subprocess.run(
-            ["cargo", "build", "--release", "-p", "nsb-core", "--example", "replay"],
+            ["cargo", "build", "--release", "-p", "nullspace-bypass", "--example", "replay"],
             cwd=REPO,
             check=True,
             capture_output=True,

@@ -22,7 +22,7 @@ import pytest
 
 from nsb import experiment, sweep
 
-pytest.importorskip("ray", reason="Ray is not installed for this Python (pip install 'nsb[ray]')")
+pytest.importorskip("ray", reason="Ray is not installed for this Python (pip install 'nullspace-bypass[ray]')")
 
 DURATION = 2.5
 AXES = {"nullspace_stiffness": [1.0, 4.0], "hand_stiffness": [200.0, 300.0]}

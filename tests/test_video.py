@@ -127,5 +127,5 @@ def test_render_without_ffmpeg_names_the_extra(
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails
     status = cli.main(["experiment", "--duration", "3", "--out", str(tmp_path), "--video"])
     assert status == 1
-    assert "nsb[sim,video]" in capfd.readouterr().err
+    assert "nullspace-bypass[sim,video]" in capfd.readouterr().err
     assert not (tmp_path / "summary.json").exists()  # failed before running anything

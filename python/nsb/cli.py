@@ -764,7 +764,7 @@ its end)."""
 def _missing_extra(command: str, modules: Sequence[str]) -> int:
     """Says in one line which extra installs ``modules``; returns the exit status 2."""
     extras = sorted({EXTRAS.get(m, "sim") for m in modules})
-    install = " ".join(f"'nsb[{extra}]'" for extra in extras)
+    install = " ".join(f"'nullspace-bypass[{extra}]'" for extra in extras)
     print(
         f"nsb {command}: needs {', '.join(modules)} (not installed): pip install {install}",
         file=sys.stderr,

@@ -321,7 +321,8 @@ class _executor:
         try:
             import ray
         except ImportError as error:
-            raise ImportError(f"sweeps on Ray need the ray extra: pip install 'nsb[ray]' ({error})") from error
+            hint = "pip install 'nullspace-bypass[ray]'"
+            raise ImportError(f"sweeps on Ray need the ray extra: {hint} ({error})") from error
         if not ray.is_initialized():
             ray.init(address=None if self.ray is True else str(self.ray))
         task = ray.remote(run_point)

@@ -400,4 +400,4 @@ def require_ffmpeg() -> None:
     try:
         import imageio_ffmpeg  # noqa: F401
     except ImportError:
-        raise ImportError("writing a video needs imageio-ffmpeg: pip install 'nsb[sim,video]'") from None
+        raise ImportError("writing a video needs imageio-ffmpeg: pip install 'nullspace-bypass[sim,video]'") from None
