@@ -31,7 +31,7 @@ BOOKS="${BOOKS:-paper}"            # the parameter books (paper | sampled, spec 
 ENVELOPE="${ENVELOPE:-robot}"      # the parameter envelope (robot | off | reduced, spec §8; builds
                                    # from before it ignore the flag)
 
-cargo build --quiet --release -p nsb-core --example replay
+cargo build --quiet --release -p nullspace-bypass --example replay
 BIN="$CARGO_TARGET_DIR/release/examples/replay"
 WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT
@@ -93,7 +93,7 @@ for CODE_PATH in portable x86-64-v3; do
     done
 done
 
-DYN=$(cargo bench -p nsb-core --bench dynamics --no-run 2>&1 | sed -n 's/.*Executable .*(\(.*\))/\1/p' | tail -n 1)
+DYN=$(cargo bench -p nullspace-bypass --bench dynamics --no-run 2>&1 | sed -n 's/.*Executable .*(\(.*\))/\1/p' | tail -n 1)
 valgrind --tool=callgrind --callgrind-out-file="$WORK/dyn.out" \
     --toggle-collect='criterion::bencher::Bencher<M>::iter' \
     "$DYN" --bench 'compute_all_terms' --profile-time 2 > "$WORK/dyn.log" 2>&1

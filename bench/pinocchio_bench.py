@@ -9,7 +9,7 @@ many calls (per-call time = loop time / calls):
    caller arrays) on random states, and ``Controller.step(q, dq)`` (and with ``out=``, and
    ``out=`` plus ``report_row(out=)`` into a preallocated table) along a smooth trajectory, both variants;
    plus the Rust-side criterion medians of ``compute_all_terms`` and ``Controller::step``
-   (``--rust run``: runs ``cargo bench -p nsb-core --bench dynamics --bench controller --
+   (``--rust run``: runs ``cargo bench -p nullspace-bypass --bench dynamics --bench controller --
    --warm-up-time 1 --measurement-time 3`` first; ``--rust read`` (default): reads
    ``$CARGO_TARGET_DIR/criterion/*/new/estimates.json`` if present; the output says which).
 2. Pinocchio on the same states: ``computeAllTerms`` + ``computeCoriolisMatrix`` +
@@ -127,7 +127,7 @@ def rust_medians(mode: str) -> tuple[dict[str, float], str]:
             "cargo",
             "bench",
             "-p",
-            "nsb-core",
+            "nullspace-bypass",
             "--bench",
             "dynamics",
             "--bench",

@@ -2,7 +2,7 @@
 
     python bench/replay_compare.py OLD_REPLAY NEW_REPLAY [--new-args "--code-path portable"]
 
-Build each side with `cargo build --release -p nsb-core --example replay` (e.g. in a `git worktree`
+Build each side with `cargo build --release -p nullspace-bypass --example replay` (e.g. in a `git worktree`
 of the older commit). Seven sequences (13,950 + 21,750 steps): a smooth motion, one pushed by a
 measured wrench, a jerky random walk with a wrench every third step, a slow walk through the
 singular stretched poses, and the reference test's trajectory with its wrench ×1, ×6, ×20 (the

@@ -64,8 +64,8 @@ mkdir -p "$OUT" "$REL"
 # ---- 1. release artefacts
 say "building the sdist"
 "$PY" -m maturin sdist --out "$REL" > "$OUT/build.log" 2>&1 || { cat "$OUT/build.log"; exit 1; }
-WHEEL=$(ls "$ROOT"/dist/wheels/nsb-*.whl)
-SDIST=$(ls "$REL"/nsb-*.tar.gz)
+WHEEL=$(ls "$ROOT"/dist/wheels/nullspace_bypass-*.whl)
+SDIST=$(ls "$REL"/nullspace_bypass-*.tar.gz)
 "$ROOT/.venv/bin/auditwheel" show "$WHEEL" | tee "$OUT/auditwheel.txt"
 grep -q "manylinux_2_17_x86_64" "$OUT/auditwheel.txt" || { echo "matrix: the wheel is not manylinux_2_17" >&2; exit 1; }
 # The bundled assets in each artefact: the sdist holds them under python/nsb/assets (the symlink
@@ -151,11 +151,11 @@ if [ -n "$NEWEST_PY" ]; then
     mkdir -p "$OUT/$cell"
     say "sdist, clean venv ($NEWEST_PY; pip builds the extension)"
     SMOKE=fail; EXPERIMENT=fail; VERSIONS="install failed"
-    # What `pip install nsb-X.tar.gz` does, in two steps so that the wheel it builds is checked too.
+    # What `pip install nullspace_bypass-X.tar.gz` does, in two steps so that the wheel it builds is checked too.
     if "$NEWEST_PY" -m venv "$OUT/$cell/venv" >> "$OUT/$cell/log.txt" 2>&1 \
         && "$OUT/$cell/venv/bin/python" -m pip wheel --quiet --no-deps "$SDIST" -w "$OUT/$cell/wheel" >> "$OUT/$cell/log.txt" 2>&1 \
-        && check_assets "$OUT/$cell"/wheel/nsb-*.whl >> "$OUT/$cell/log.txt" 2>&1 \
-        && "$OUT/$cell/venv/bin/python" -m pip install --quiet "$(ls "$OUT/$cell"/wheel/nsb-*.whl)[sim]" >> "$OUT/$cell/log.txt" 2>&1; then
+        && check_assets "$OUT/$cell"/wheel/nullspace_bypass-*.whl >> "$OUT/$cell/log.txt" 2>&1 \
+        && "$OUT/$cell/venv/bin/python" -m pip install --quiet "$(ls "$OUT/$cell"/wheel/nullspace_bypass-*.whl)[sim]" >> "$OUT/$cell/log.txt" 2>&1; then
         check_env "$cell" "$OUT/$cell/venv/bin/python"
     fi
     record "$("$NEWEST_PY" -c 'import sys; print("%d.%d" % sys.version_info[:2])') (sdist)" newest "$start"

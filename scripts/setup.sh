@@ -27,7 +27,10 @@ rm -rf dist/wheels
 # --zig needs `python -m ziglang` of the venv: .venv/bin first on PATH.
 PATH="$PWD/.venv/bin:$PATH" "$PY" -m maturin build --release --quiet --zig --compatibility manylinux2014 \
     --interpreter "$PY" --out dist/wheels
-WHEEL=$(ls dist/wheels/nsb-*.whl)
+WHEEL=$(ls dist/wheels/nullspace_bypass-*.whl)
+# The distribution was called `nsb` before (a name the index gives another project): a .venv set
+# up then holds it too, with the same files, so it goes first.
+"$PY" -m pip uninstall --quiet --quiet --disable-pip-version-check --yes nsb
 "$PY" -m pip install --quiet --disable-pip-version-check --no-input -c constraints.txt "${WHEEL}[test]"
 "$PY" -m pip install --quiet --disable-pip-version-check --no-input --force-reinstall --no-deps "$WHEEL"
 echo "setup: installed $(basename "$WHEEL") into .venv"

@@ -39,7 +39,7 @@ echo "== [${SECONDS} s] mypy --strict python/nsb (the package's own code, typed 
 echo "== [${SECONDS} s] daemon: 10 s at 1 kHz on the simulated Panda, MCAP log read back"
 cd "$ROOT"
 DAEMON_LOG=$(mktemp -d)/daemon.mcap
-cargo run --release -q -p nsb-core --features franka --example daemon -- \
+cargo run --release -q -p nullspace-bypass --features franka --example daemon -- \
     --config crates/nsb-core/examples/daemon.toml --duration 10 --log "$DAEMON_LOG"
 "$ROOT/.venv/bin/python" - "$DAEMON_LOG" <<'PY'
 import sys
@@ -54,7 +54,7 @@ echo "== [${SECONDS} s] daemon: errors, signals, faults; the franka backend agai
 FRANKA_VENV="$ROOT/.venv-franka"
 [ -x "$FRANKA_VENV/bin/python" ] || python3 -m venv "$FRANKA_VENV"
 "$FRANKA_VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-input \
-    -c constraints-franka.txt "$(ls dist/wheels/nsb-*.whl)[franka]"
+    -c constraints-franka.txt "$(ls dist/wheels/nullspace_bypass-*.whl)[franka]"
 timeout 900 "$ROOT/.venv/bin/python" scripts/daemon_checks.py \
     --daemon "$CARGO_TARGET_DIR/release/examples/daemon" --franka-python "$FRANKA_VENV/bin/python"
 
@@ -62,9 +62,12 @@ echo "== [${SECONDS} s] fuzz: every cargo-fuzz target, ${NSB_FUZZ_SECONDS:-15} s
 bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}"
 
 echo "== [${SECONDS} s] the installed wheel is manylinux2014 (auditwheel show)"
-AUDIT=$("$ROOT/.venv/bin/auditwheel" show dist/wheels/nsb-*.whl)
+AUDIT=$("$ROOT/.venv/bin/auditwheel" show dist/wheels/nullspace_bypass-*.whl)
 echo "$AUDIT"
 grep -q 'platform tag: "manylinux_2_17_x86_64"' <<<"$AUDIT"
+
+echo "== [${SECONDS} s] release check: cargo publish --dry-run, twine check, licences in the packages, the install hint"
+bash scripts/release_check.sh
 
 # Style and docs last, so that a finding there never hides a test result above.
 echo "== [${SECONDS} s] ruff check, ruff format --check (configured in pyproject.toml)"
@@ -75,6 +78,6 @@ echo "== [${SECONDS} s] cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
 
 echo "== [${SECONDS} s] cargo doc --no-deps, warnings denied (nsb-py, which has no public API, with its private items)"
-RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p nsb-core
+RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p nullspace-bypass
 RUSTDOCFLAGS="-D warnings" cargo doc --no-deps -p nsb-py --document-private-items
 echo "test.sh: all passed in ${SECONDS} s"

@@ -1,7 +1,7 @@
 //! Criterion benchmarks of `nsb_core::dynamics` on the Panda at a fixed random state:
 //! each function alone, and the per-step set {M, C, g, J, dJ} through `compute_all_terms`.
 //!
-//! `cargo bench -p nsb-core --bench dynamics -- --warm-up-time 1 --measurement-time 3`
+//! `cargo bench -p nullspace-bypass --bench dynamics -- --warm-up-time 1 --measurement-time 3`
 //!
 //! The Panda is loaded from `assets/panda/panda.urdf`; while the URDF loader is not implemented
 //! an equivalent chain (Panda kinematics, generic inertias) is built here instead.

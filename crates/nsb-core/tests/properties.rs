@@ -10,7 +10,7 @@
 //! | determinism, `state()`/`restore()` replay bit-identical | `replay_is_bit_identical` |
 //!
 //! Case count: 64 per property by default (the whole file takes a few seconds in release);
-//! `PROPTEST_CASES=2000 cargo test --release -p nsb-core --test properties` is the long profile.
+//! `PROPTEST_CASES=2000 cargo test --release -p nullspace-bypass --test properties` is the long profile.
 
 mod common;
 
