@@ -51,7 +51,10 @@ VENV="$OUT/venv"
 STATUS=0
 HINT=$("$VENV/bin/nsb" experiment 2>&1 >/dev/null) || STATUS=$?
 echo "  hint (exit status $STATUS): $HINT"
-[ "$STATUS" = 2 ] && [[ $HINT == *": pip install "* ]]
+if [ "$STATUS" != 2 ] || [[ $HINT != *": pip install "* ]]; then
+    echo "release: no install hint from nsb experiment without the sim extra" >&2
+    exit 1
+fi
 # Everything after "pip install ": the requirements the hint names, quoted for a shell.
 mapfile -t REQUIREMENTS < <("$PY" -c 'import shlex, sys; print(*shlex.split(sys.argv[1].split(": pip install ", 1)[1]), sep="\n")' "$HINT")
 # --ignore-installed: resolve the wheel too (it is installed in the venv), so the report says which
