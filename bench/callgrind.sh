@@ -28,6 +28,8 @@ N="${N:-200}"
 K="${K:-1000}"
 TANK_SHARE="${TANK_SHARE:-paper}"  # the parameter tank_share (paper | implicit, spec §5c)
 BOOKS="${BOOKS:-paper}"            # the parameter books (paper | sampled, spec §5b)
+PACE="${PACE:-1}"                  # the trajectory at this pace (0.4: every joint below 30 % of
+                                   # its velocity limit, where the envelope does not act)
 ENVELOPE="${ENVELOPE:-robot}"      # the parameter envelope (robot | off | reduced, spec §8; builds
                                    # from before it ignore the flag)
 
@@ -37,13 +39,13 @@ WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT
 
 # q(t) = q0 + A sin(ω t), dq = A ω cos(ω t), t = k·1 ms, printed with 17 significant digits.
-awk -v n=$((N + K)) 'BEGIN {
+awk -v n=$((N + K)) -v pace="$PACE" 'BEGIN {
     split("0 -0.3 0 -2.2 0 2.0 0.785", q0, " "); split("1 0.8 0.6 0.5 0.7 0.4 0.9", a, " ");
     split("0.5 0.7 0.3 0.9 0.6 0.4 0.8", f, " "); pi = atan2(0, -1);
     for (k = 0; k < n; k++) {
-        t = k * 0.001; line = "";
+        t = k * 0.001 * pace; line = "";
         for (i = 1; i <= 7; i++) { w = 2 * pi * f[i]; line = line sprintf("%.17g ", q0[i] + 0.3 * a[i] * sin(w * t)) }
-        for (i = 1; i <= 7; i++) { w = 2 * pi * f[i]; line = line sprintf("%.17g ", 0.3 * a[i] * w * cos(w * t)) }
+        for (i = 1; i <= 7; i++) { w = 2 * pi * f[i]; line = line sprintf("%.17g ", pace * 0.3 * a[i] * w * cos(w * t)) }
         print line
     }
 }' > "$WORK/all.txt"

@@ -88,7 +88,8 @@ def random_wrench(seed: int, force: float, moment: float = 0.0) -> Array:
     """A wrench of ``force`` N and ``moment`` N·m, each in a random direction (seeded)."""
     rng = np.random.default_rng(seed)
     f, m = rng.normal(size=3), rng.normal(size=3)
-    return np.r_[force * f / np.linalg.norm(f), moment * m / np.linalg.norm(m)]
+    wrench: Array = np.concatenate([force * f / np.linalg.norm(f), moment * m / np.linalg.norm(m)])
+    return wrench
 
 
 def unholdable_step(plant: Plant, rec: Recording, effort: npt.ArrayLike, every: int = 5) -> int | None:
