@@ -22,33 +22,12 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Any
 
 import numpy as np
 
 import nsb
-from nsb.sim import (
-    DivergenceError,
-    Plant,
-    SteadyPull,
-    holdable_scale,
-    limit_figures,
-    random_wrench,
-    simulate,
-    start_poses,
-    unholdable_step,
-)
-
-Q_START = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)  # the experiment's (nsb.experiment.Q0)
-
-
-def run(plant: Plant, q0: np.ndarray, wrench: np.ndarray, duration: float, **params: object) -> tuple[Any, str | None]:
-    """One run: the recording (to a refused step, if any) and the refusal, if any."""
-    controller = nsb.Controller(**params)  # type: ignore[arg-type]
-    try:
-        return simulate(controller, plant, SteadyPull(wrench), duration=duration, q0=q0), None
-    except DivergenceError as error:
-        return error.recording, str(error)
+from nsb.experiment_config import Q0 as Q_START
+from nsb.sim import Plant, holdable_scale, limit_figures, random_wrench, run_pull, start_poses, unholdable_step
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
                     scaled.append(f"pose {i}: {scale * force:.0f} N")
                 for variant in nsb.VARIANTS:
                     for books in nsb.BOOKS:
-                        rec, error = run(plant, q0, scale * wrench, args.duration, variant=variant, books=books,
-                                         envelope=envelope)  # fmt: skip
+                        controller = nsb.Controller(variant=variant, books=books, envelope=envelope)
+                        rec, error = run_pull(controller, plant, scale * wrench, duration=args.duration, q0=q0)
                         # Where the pull can no longer be held no controller keeps the arm within its
                         # limits: the figures stop there.
                         until = unholdable_step(plant, rec, robot.effort_limits)

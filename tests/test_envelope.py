@@ -19,13 +19,13 @@ from hypothesis import strategies as st
 from test_sampled_books import check_sampled
 
 import nsb
+from nsb.experiment_config import Q0
 from nsb.sim import (
-    DivergenceError,
     Plant,
-    SteadyPull,
     holdable_scale,
     limit_figures,
     random_wrench,
+    run_pull,
     simulate,
     start_poses,
     unholdable_step,
@@ -33,7 +33,8 @@ from nsb.sim import (
 
 ROBOT = nsb.Robot()
 PLANT = Plant()
-Q_START = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785)  # the experiment's start
+Q_START = Q0  # the experiment's start
+
 POSES = start_poses(ROBOT, 8, seed=0, q_start=Q_START)
 TCP_LIMIT = 1.7  # libfranka's Cartesian limit, the default tcp_speed_limit
 
@@ -52,11 +53,7 @@ def potential(q: np.ndarray) -> np.ndarray:
 
 
 def pull_run(q0: np.ndarray, wrench: np.ndarray, duration: float, **params: Any) -> tuple[Any, str | None]:
-    controller = nsb.Controller(**params)
-    try:
-        return simulate(controller, PLANT, SteadyPull(wrench), duration=duration, q0=q0), None
-    except DivergenceError as error:
-        return error.recording, str(error)
+    return run_pull(nsb.Controller(**params), PLANT, wrench, duration=duration, q0=q0)
 
 
 def check_pull(q0: np.ndarray, wrench: np.ndarray, duration: float, **params: Any) -> bool:

@@ -28,6 +28,7 @@ from nsb.sim.pull import (
     holdable_scale,
     limit_figures,
     random_wrench,
+    run_pull,
     start_poses,
     unholdable_step,
 )
@@ -53,6 +54,7 @@ __all__ = [
     "limit_figures",
     "min_jerk",
     "random_wrench",
+    "run_pull",
     "simulate",
     "start_poses",
     "unholdable_step",

@@ -11,14 +11,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
 import nsb
-from nsb.sim.loop import Recording
-from nsb.sim.plant import Plant
+from nsb.sim.loop import Recording, SupportsStep, simulate
+from nsb.sim.plant import DivergenceError, Plant
+
+if TYPE_CHECKING:
+    from nsb.sim.person import Person
 
 Array = npt.NDArray[np.float64]
 
@@ -48,6 +52,20 @@ class SteadyPull:
         np.multiply(self.target, share, out=self.wrench)
         np.dot(jacobian.T, self.wrench, out=tau_out)
         return share > 0.0
+
+
+def run_pull(
+    controller: SupportsStep, plant: Plant, wrench: npt.ArrayLike, *, duration: float, q0: npt.ArrayLike
+) -> tuple[Recording, str | None]:
+    """``controller`` against ``plant`` under a :class:`SteadyPull` of ``wrench`` for ``duration``
+    s from rest at ``q0``: the recording and ``None``, or, if the run diverged (a refused step),
+    the recording up to there and the reason."""
+    person = cast("Person", SteadyPull(wrench))  # duck-types it: start, act, wrench, hand_position
+    try:
+        return simulate(controller, plant, person, duration=duration, q0=q0), None
+    except DivergenceError as error:
+        assert error.recording is not None
+        return error.recording, str(error)
 
 
 def holdable_scale(robot: nsb.Robot, q: npt.ArrayLike, wrench: npt.ArrayLike, fraction: float = 0.8) -> float:
