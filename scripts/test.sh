@@ -64,7 +64,8 @@ bash scripts/fuzz.sh "${NSB_FUZZ_SECONDS:-15}"
 echo "== [${SECONDS} s] the installed wheel is manylinux2014 (auditwheel show)"
 AUDIT=$("$ROOT/.venv/bin/auditwheel" show dist/wheels/nullspace_bypass-*.whl)
 echo "$AUDIT"
-grep -q 'platform tag: "manylinux_2_17_x86_64"' <<<"$AUDIT"
+# auditwheel wraps its text at the width of the wheel's name: join the lines before matching.
+[[ "$(tr -s ' \n' '  ' <<<"$AUDIT")" == *'platform tag: "manylinux_2_17_x86_64"'* ]]
 
 echo "== [${SECONDS} s] release check: cargo publish --dry-run, twine check, licences in the packages, the install hint"
 bash scripts/release_check.sh
