@@ -141,13 +141,16 @@ fn edited_model(edits: &[FuzzModelEdit]) -> Model {
     let mut model = model().clone();
     for edit in edits.iter().take(4) {
         let joint = &mut model.joints[edit.joint as usize % DOF];
-        let fields = [
-            (&edit.velocity, &mut joint.velocity_limit),
-            (&edit.effort, &mut joint.effort_limit),
-            (&edit.lower, &mut joint.lower),
-            (&edit.upper, &mut joint.upper),
-        ];
-        for (value, field) in fields {
+        // Velocity and effort limits as a loaded URDF can hold them: ≥ 0, or ∞ (the loader refuses
+        // a negative or NaN one; with a negative effort limit no torque is "within" it, a harness
+        // finding). Position limits: any number, also a range that is empty or reversed.
+        let magnitudes = [(&edit.velocity, &mut joint.velocity_limit), (&edit.effort, &mut joint.effort_limit)];
+        for (value, field) in magnitudes {
+            if let Some(v) = value.as_ref().map(FuzzLimit::get).map(f64::abs).filter(|v| !v.is_nan()) {
+                *field = v;
+            }
+        }
+        for (value, field) in [(&edit.lower, &mut joint.lower), (&edit.upper, &mut joint.upper)] {
             if let Some(v) = value {
                 *field = v.get();
             }
