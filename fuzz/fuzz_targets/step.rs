@@ -109,11 +109,7 @@ impl FuzzParams {
             &mut p.torque_rate_max,
             &mut p.manipulability_min,
         ];
-        for (field, value) in fields.into_iter().zip(&self.scalars) {
-            if let Some(v) = value {
-                *field = v.get();
-            }
-        }
+        set_given(fields, &self.scalars);
         if let Some(q) = &self.q_desired {
             p.q_desired = q.map(Num::get);
         }
@@ -126,12 +122,17 @@ impl FuzzParams {
             &mut p.position_band,
             &mut p.tank_empty_damping,
         ];
-        for (field, value) in fields.into_iter().zip(&self.envelope_scalars) {
-            if let Some(v) = value {
-                *field = v.get();
-            }
-        }
+        set_given(fields, &self.envelope_scalars);
         p
+    }
+}
+
+/// Sets each field whose value is given (`Some`), in order; the others keep their defaults.
+fn set_given<'a>(fields: impl IntoIterator<Item = &'a mut f64>, values: &[Option<Num>]) {
+    for (field, value) in fields.into_iter().zip(values) {
+        if let Some(v) = value {
+            *field = v.get();
+        }
     }
 }
 
