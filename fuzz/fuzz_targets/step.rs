@@ -399,7 +399,11 @@ fuzz_target!(|input: Input| {
                     report.envelope_dissipation
                 );
                 if params.envelope == nsb_core::envelope::Envelope::Off {
-                    assert!(report.envelope_torque.iter().all(|t| *t == 0.0), "envelope off, τ_env = {:?}", report.envelope_torque);
+                    assert!(
+                        report.envelope_torque.iter().all(|t| *t == 0.0),
+                        "envelope off, τ_env = {:?}",
+                        report.envelope_torque
+                    );
                 }
                 if report.tank_empty {
                     assert!(report.power_task == 0.0 && report.power_nullspace == 0.0 && report.power_external == 0.0);
